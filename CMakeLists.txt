@@ -1,0 +1,131 @@
+cmake_minimum_required(VERSION 3.16)
+project(bla_drone CXX C)
+
+# The core libraries build and test without ROS (-DBLA_WITH_ROS=OFF, plain CMake); under
+# catkin the messages, nodes and rostests are added.
+option(BLA_WITH_ROS "Build the ROS messages, nodes and rostests (needs catkin)" ON)
+option(BLA_NATIVE "Tune for this machine's CPU (-march=native) instead of x86-64-v3" OFF)
+
+set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_POSITION_INDEPENDENT_CODE ON)
+if(NOT CMAKE_BUILD_TYPE)
+  set(CMAKE_BUILD_TYPE Release)
+endif()
+set(BLA_WARNINGS -Wall -Wextra -Werror)
+if(BLA_NATIVE)
+  set(BLA_ARCH -march=native)
+else()
+  set(BLA_ARCH -march=x86-64-v3)
+endif()
+
+if(BLA_WITH_ROS)
+  find_package(catkin QUIET COMPONENTS roscpp std_msgs message_generation rosbag rostest)
+  if(NOT catkin_FOUND)
+    message(STATUS "catkin not found: building the core libraries only")
+    set(BLA_WITH_ROS OFF)
+  endif()
+endif()
+
+find_package(Eigen3 3.3 REQUIRED NO_MODULE)
+find_package(nlohmann_json 3 REQUIRED)
+find_package(Threads REQUIRED)
+find_package(PkgConfig REQUIRED)
+pkg_check_modules(MATIO REQUIRED IMPORTED_TARGET matio)
+find_path(BIOSIG_INCLUDE_DIR biosig.h REQUIRED)
+find_library(BIOSIG_LIBRARY biosig REQUIRED)
+
+if(BLA_WITH_ROS)
+  add_message_files(DIRECTORY msg FILES EegChunk.msg EegEvent.msg)
+  generate_messages(DEPENDENCIES std_msgs)
+  catkin_package(
+    INCLUDE_DIRS include
+    LIBRARIES bla_eeg
+    CATKIN_DEPENDS roscpp std_msgs message_runtime)
+  set(BLA_RUNTIME_DIR ${CATKIN_DEVEL_PREFIX}/${CATKIN_PACKAGE_BIN_DESTINATION})
+else()
+  set(BLA_RUNTIME_DIR ${CMAKE_BINARY_DIR}/bin)
+  enable_testing()
+endif()
+
+# ---------------------------------------------------------------- core: eeg
+file(GLOB BLA_EEG_SOURCES CONFIGURE_DEPENDS src/eeg/*.cpp)
+add_library(bla_eeg ${BLA_EEG_SOURCES})
+target_include_directories(bla_eeg PUBLIC
+  $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include> ${BIOSIG_INCLUDE_DIR})
+target_link_libraries(bla_eeg PUBLIC Eigen3::Eigen PRIVATE ${BIOSIG_LIBRARY} PkgConfig::MATIO
+  nlohmann_json::nlohmann_json)
+target_compile_options(bla_eeg PRIVATE ${BLA_WARNINGS} ${BLA_ARCH})
+
+# ---------------------------------------------------------------- the `bla` tool
+file(GLOB BLA_TOOL_SOURCES CONFIGURE_DEPENDS src/tools/*.cpp)
+add_executable(bla ${BLA_TOOL_SOURCES})
+target_link_libraries(bla PRIVATE bla_eeg nlohmann_json::nlohmann_json Threads::Threads)
+find_package(benchmark QUIET)
+if(benchmark_FOUND)
+  target_link_libraries(bla PRIVATE benchmark::benchmark)
+  target_compile_definitions(bla PRIVATE BLA_HAVE_BENCHMARK=1)
+endif()
+target_compile_options(bla PRIVATE ${BLA_WARNINGS} ${BLA_ARCH})
+set_target_properties(bla PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${BLA_RUNTIME_DIR})
+
+# ---------------------------------------------------------------- ROS nodes
+if(BLA_WITH_ROS)
+  add_library(bla_ros src/nodes/ros_conversions.cpp)
+  target_include_directories(bla_ros PUBLIC include ${catkin_INCLUDE_DIRS})
+  target_link_libraries(bla_ros PUBLIC bla_eeg ${catkin_LIBRARIES})
+  add_dependencies(bla_ros ${PROJECT_NAME}_generate_messages_cpp)
+  target_compile_options(bla_ros PRIVATE ${BLA_WARNINGS})
+
+  foreach(node eeg_replay)
+    add_executable(${node} src/nodes/${node}.cpp)
+    target_link_libraries(${node} bla_ros)
+    target_compile_options(${node} PRIVATE ${BLA_WARNINGS})
+    add_dependencies(${node} ${PROJECT_NAME}_generate_messages_cpp)
+  endforeach()
+endif()
+
+# ---------------------------------------------------------------- tests
+# Unit tests: one gtest binary per file in test/unit, run with the data they need next to
+# them (test/data) and a scratch folder.
+set(BLA_TEST_DATA_DIR ${CMAKE_CURRENT_SOURCE_DIR}/test/data)
+file(GLOB BLA_UNIT_TESTS CONFIGURE_DEPENDS test/unit/test_*.cpp)
+if(BLA_WITH_ROS)
+  if(CATKIN_ENABLE_TESTING)
+    foreach(src ${BLA_UNIT_TESTS})
+      get_filename_component(name ${src} NAME_WE)
+      catkin_add_gtest(${name} ${src} WORKING_DIRECTORY ${CMAKE_BINARY_DIR})
+      target_link_libraries(${name} bla_eeg nlohmann_json::nlohmann_json)
+      target_compile_definitions(${name} PRIVATE BLA_TEST_DATA_DIR="${BLA_TEST_DATA_DIR}"
+        BLA_TOOL="$<TARGET_FILE:bla>" BLA_SOURCE_DIR="${CMAKE_CURRENT_SOURCE_DIR}")
+      target_compile_options(${name} PRIVATE ${BLA_WARNINGS})
+      add_dependencies(${name} bla)
+    endforeach()
+    file(GLOB BLA_ROS_TESTS CONFIGURE_DEPENDS test/ros/*.test)
+    foreach(t ${BLA_ROS_TESTS})
+      get_filename_component(name ${t} NAME_WE)
+      add_rostest_gtest(${name}_node ${t} test/ros/${name}.cpp)
+      target_link_libraries(${name}_node bla_ros)
+      add_dependencies(${name}_node ${PROJECT_NAME}_generate_messages_cpp bla eeg_replay)
+      target_compile_definitions(${name}_node PRIVATE BLA_TOOL="$<TARGET_FILE:bla>")
+    endforeach()
+  endif()
+else()
+  find_package(GTest REQUIRED)
+  foreach(src ${BLA_UNIT_TESTS})
+    get_filename_component(name ${src} NAME_WE)
+    add_executable(${name} ${src})
+    target_link_libraries(${name} bla_eeg nlohmann_json::nlohmann_json GTest::gtest GTest::gtest_main Threads::Threads)
+    target_compile_definitions(${name} PRIVATE BLA_TEST_DATA_DIR="${BLA_TEST_DATA_DIR}"
+      BLA_TOOL="$<TARGET_FILE:bla>" BLA_SOURCE_DIR="${CMAKE_CURRENT_SOURCE_DIR}")
+    target_compile_options(${name} PRIVATE ${BLA_WARNINGS})
+    add_test(NAME ${name} COMMAND ${name} WORKING_DIRECTORY ${CMAKE_BINARY_DIR})
+  endforeach()
+endif()
+
+if(BLA_WITH_ROS)
+  install(TARGETS bla_eeg bla ARCHIVE DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
+    LIBRARY DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION} RUNTIME DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
+  install(DIRECTORY include/ DESTINATION ${CATKIN_GLOBAL_INCLUDE_DESTINATION})
+  install(DIRECTORY launch config DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION})
+endif()

@@ -1,0 +1,86 @@
+#include "bla_drone/eeg/trials.h"
+
+#include <algorithm>
+#include <cmath>
+
+#include "bla_drone/eeg/bci_iv_2a.h"
+
+namespace bla::eeg {
+
+namespace code = bci2a::code;
+
+std::vector<int> eeg_channel_indices(const Recording& rec) {
+  std::vector<int> out;
+  for (int i = 0; i < rec.n_channels(); ++i)
+    if (rec.channels[i].kind == ChannelKind::Eeg) out.push_back(i);
+  return out;
+}
+
+std::vector<Trial> extract_trials(const Recording& rec, const TrialOptions& options) {
+  std::vector<const Event*> events;
+  for (const Event& e : rec.events) events.push_back(&e);
+  // Stable so that events at one sample keep their file order (768 before 1023 before cue).
+  std::stable_sort(events.begin(), events.end(),
+                   [](const Event* a, const Event* b) { return a->sample < b->sample; });
+
+  std::vector<Trial> all;
+  int run = -1;
+  // A cue or rejection belongs to the latest trial start before it, within one trial length.
+  const std::int64_t trial_span = static_cast<std::int64_t>(std::llround(8.0 * rec.sample_rate));
+  for (const Event* e : events) {
+    if (e->code == code::kNewRun) {
+      ++run;
+    } else if (e->code == code::kTrialStart) {
+      Trial t;
+      t.start_sample = e->sample;
+      t.run = std::max(run, 0);
+      t.index_in_session = static_cast<int>(all.size());
+      all.push_back(t);
+    } else if (!all.empty() && e->sample - all.back().start_sample < trial_span) {
+      Trial& t = all.back();
+      if (e->code == code::kRejectedTrial) t.rejected = true;
+      const int cls = bci2a::class_of_cue(e->code);
+      if (cls >= 0) t.label = cls;
+    }
+  }
+
+  if (!options.true_labels.empty()) {
+    if (options.true_labels.size() != all.size())
+      throw EegError(rec.source + ": " + std::to_string(options.true_labels.size()) +
+                     " true labels for " + std::to_string(all.size()) + " trials");
+    // Accept both 1..4 (the label files) and 0..3.
+    const int min_label = *std::min_element(options.true_labels.begin(), options.true_labels.end());
+    const int base = min_label >= 1 ? 1 : 0;
+    for (std::size_t i = 0; i < all.size(); ++i) {
+      const int label = options.true_labels[i] - base;
+      if (label < 0 || label >= bci2a::kNumClasses)
+        throw EegError(rec.source + ": true label " + std::to_string(options.true_labels[i]) +
+                       " of trial " + std::to_string(i + 1) + " is not a class");
+      all[i].label = label;
+    }
+  }
+
+  if (options.include_rejected) return all;
+  std::vector<Trial> kept;
+  std::copy_if(all.begin(), all.end(), std::back_inserter(kept),
+               [](const Trial& t) { return !t.rejected; });
+  return kept;
+}
+
+SampleMatrix trial_window(const Recording& rec, const Trial& trial, double offset_seconds,
+                          double length_seconds) {
+  const std::int64_t first =
+      trial.start_sample + static_cast<std::int64_t>(std::llround(offset_seconds * rec.sample_rate));
+  const std::int64_t length = static_cast<std::int64_t>(std::llround(length_seconds * rec.sample_rate));
+  if (first < 0 || first + length > rec.n_samples())
+    throw EegError(rec.source + ": window of trial " + std::to_string(trial.index_in_session + 1) +
+                   " (samples " + std::to_string(first) + ".." + std::to_string(first + length) +
+                   ") leaves the recording of " + std::to_string(rec.n_samples()) + " samples");
+  const std::vector<int> eeg = eeg_channel_indices(rec);
+  SampleMatrix window(length, static_cast<Eigen::Index>(eeg.size()));  // (875, 22) for BCI IV 2a
+  for (std::size_t c = 0; c < eeg.size(); ++c)
+    window.col(static_cast<Eigen::Index>(c)) = rec.samples.block(first, eeg[c], length, 1);
+  return window;
+}
+
+}  // namespace bla::eeg
