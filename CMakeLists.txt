@@ -55,7 +55,9 @@ target_include_directories(bla_eeg PUBLIC
   $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include> ${BIOSIG_INCLUDE_DIR})
 target_link_libraries(bla_eeg PUBLIC Eigen3::Eigen PRIVATE ${BIOSIG_LIBRARY} PkgConfig::MATIO
   nlohmann_json::nlohmann_json)
-target_compile_options(bla_eeg PRIVATE ${BLA_WARNINGS} ${BLA_ARCH})
+# The arch flags are PUBLIC: Eigen's alignment (16 vs 32 bytes with AVX) is part of the ABI,
+# so a test or node compiled without them frees matrices the library allocated differently.
+target_compile_options(bla_eeg PRIVATE ${BLA_WARNINGS} PUBLIC ${BLA_ARCH})
 
 # ---------------------------------------------------------------- the `bla` tool
 file(GLOB BLA_TOOL_SOURCES CONFIGURE_DEPENDS src/tools/*.cpp)
@@ -107,7 +109,8 @@ if(BLA_WITH_ROS)
       add_rostest_gtest(${name}_node ${t} test/ros/${name}.cpp)
       target_link_libraries(${name}_node bla_ros)
       add_dependencies(${name}_node ${PROJECT_NAME}_generate_messages_cpp bla eeg_replay)
-      target_compile_definitions(${name}_node PRIVATE BLA_TOOL="$<TARGET_FILE:bla>")
+      target_compile_definitions(${name}_node PRIVATE BLA_TOOL="$<TARGET_FILE:bla>"
+        BLA_EEG_REPLAY="$<TARGET_FILE:eeg_replay>")
     endforeach()
   endif()
 else()
@@ -119,6 +122,7 @@ else()
     target_compile_definitions(${name} PRIVATE BLA_TEST_DATA_DIR="${BLA_TEST_DATA_DIR}"
       BLA_TOOL="$<TARGET_FILE:bla>" BLA_SOURCE_DIR="${CMAKE_CURRENT_SOURCE_DIR}")
     target_compile_options(${name} PRIVATE ${BLA_WARNINGS})
+    add_dependencies(${name} bla)
     add_test(NAME ${name} COMMAND ${name} WORKING_DIRECTORY ${CMAKE_BINARY_DIR})
   endforeach()
 endif()

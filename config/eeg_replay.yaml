@@ -1,0 +1,10 @@
+# Defaults of the eeg_replay node (private parameters; the launch file's args override them).
+source: "synthetic:A01T"
+speed: 1.0
+chunk_size: 10
+loop: false
+start_offset: 0.0
+channels: ""
+seed: 2025
+# Data-quality warnings (eeg/events with WARNING_NAN / WARNING_FLAT)
+flat_seconds: 0.2     # a channel constant for this long is reported as a flat line

@@ -1,0 +1,18 @@
+# Sourced by the scripts: the workspace layout and a PATH on which ROS tools use Debian's
+# python3 (the machine's default python3 may be a pyenv build without catkin's modules).
+BLA_ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+BLA_WS="${BLA_WS:-$BLA_ROOT/ws}"
+export PATH="/usr/bin:/bin:/usr/sbin:/sbin:$PATH"
+export ROS_PYTHON_VERSION=3
+export PYTHONNOUSERSITE=1
+unset PYTHONHOME PYTHONPATH
+# Build jobs: all cores, but not more than 4 (catkin with Eigen needs ~1 GB per job).
+BLA_JOBS="${BLA_JOBS:-$(n=$(nproc); [ "$n" -gt 4 ] && echo 4 || echo "$n")}"
+
+bla_source_ws() {
+  # setup.bash reads unset variables; relax -u while sourcing it.
+  set +u
+  # shellcheck disable=SC1091
+  source "$BLA_WS/devel/setup.bash"
+  set -u
+}

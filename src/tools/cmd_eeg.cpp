@@ -1,0 +1,180 @@
+// EEG subcommands: bla synth, bla inspect, bla baseline.
+#include <algorithm>
+#include <cstdio>
+#include <filesystem>
+#include <iomanip>
+#include <iostream>
+#include <map>
+#include <nlohmann/json.hpp>
+#include <sstream>
+
+#include "bla_drone/eeg/bci_iv_2a.h"
+#include "bla_drone/eeg/csp_lda.h"
+#include "bla_drone/eeg/io.h"
+#include "bla_drone/eeg/synthetic.h"
+#include "bla_drone/eeg/trials.h"
+#include "cli.h"
+
+namespace fs = std::filesystem;
+using nlohmann::json;
+
+namespace {
+
+void print_written(const std::string& file) { std::cout << "  wrote " << file << std::endl; }
+
+}  // namespace
+
+BLA_COMMAND(run_synth, "synth", "write synthetic BCI IV 2a look-alike sessions (GDF, BNCI .mat, labels)") {
+  bla::tools::ArgParser args("synth",
+                             "Writes A0<s>T.gdf, A0<s>E.gdf, true_labels/A0<s>E.mat and the BNCI .mat layout\n"
+                             "of seeded synthetic motor-imagery subjects (see docs/synthetic_subjects.md).\n"
+                             "The same seed gives the same bytes.");
+  args.option("out", "DIR", "output folder (created if missing)", "", true)
+      .option("subjects", "LIST", "subjects, e.g. 1-9 or 1,3,7-8", "1-9")
+      .option("seed", "N", "random seed", "2025")
+      .option("json", "FILE", "write the list of files as JSON");
+  if (!args.parse(argc, argv)) return 0;
+  const auto subjects = bla::tools::parse_range_list(args.get("subjects"), 1, 9);
+  const long seed = args.get_int("seed");
+  if (seed < 0) throw bla::tools::UsageError("--seed must be >= 0");
+  std::cout << "bla synth: " << subjects.size() << " subject(s), seed " << seed << " -> "
+            << args.get("out") << std::endl;
+  const auto result = bla::eeg::write_synthetic_dataset(args.get("out"), subjects,
+                                                        static_cast<std::uint64_t>(seed), &print_written);
+  if (args.has("json"))
+    bla::tools::write_json_file(json{{"out", args.get("out")}, {"seed", seed}, {"subjects", subjects},
+                                     {"files", result.files}},
+                                args.get("json"));
+  return 0;
+}
+
+BLA_COMMAND(run_inspect, "inspect", "print header, channels, events and trials of an EEG file") {
+  bla::tools::ArgParser args("inspect",
+                             "Reads a GDF/EDF/BDF file (libbiosig) or a BNCI .mat file and prints its\n"
+                             "header, channels, rate, duration, event counts and trials per class.");
+  args.positional("FILE", "recording to inspect")
+      .option("labels", "FILE", "true-label file (A0xE.mat, classlabel) for an evaluation session")
+      .option("json", "FILE", "also write the summary as JSON ('-' = stdout only JSON)");
+  if (!args.parse(argc, argv)) return 0;
+  const std::string path = args.positionals().at(0);
+  const bla::eeg::Recording rec = bla::eeg::read_recording(path);
+  bla::eeg::TrialOptions trial_options;
+  trial_options.include_rejected = true;
+  if (args.has("labels")) trial_options.true_labels = bla::eeg::read_true_labels(args.get("labels"));
+  const auto trials = bla::eeg::extract_trials(rec, trial_options);
+
+  std::map<int, int> event_counts;
+  for (const auto& e : rec.events) ++event_counts[e.code];
+  std::map<std::string, int> per_class;
+  int rejected = 0;
+  for (const auto& t : trials) {
+    if (t.rejected) ++rejected;
+    else ++per_class[t.label >= 0 ? bla::eeg::bci2a::class_name(t.label) : "unknown"];
+  }
+
+  json j;
+  j["file"] = path;
+  j["patient_id"] = rec.patient_id;
+  j["recording_id"] = rec.recording_id;
+  j["sample_rate"] = rec.sample_rate;
+  j["n_samples"] = rec.n_samples();
+  j["duration_s"] = rec.duration_seconds();
+  j["channels"] = json::array();
+  for (const auto& c : rec.channels)
+    j["channels"].push_back({{"label", c.label}, {"kind", bla::eeg::to_string(c.kind)}, {"unit", c.unit}});
+  j["events"] = json::object();
+  for (const auto& [code, n] : event_counts)
+    j["events"][std::to_string(code)] = {{"count", n}, {"description", bla::eeg::bci2a::event_description(static_cast<std::uint16_t>(code))}};
+  j["trials"] = {{"total", trials.size()}, {"rejected", rejected}, {"per_class", per_class}};
+
+  const bool json_only = args.get("json") == "-";
+  if (!json_only) {
+    std::cout << path << "\n"
+              << "  patient " << rec.patient_id << ", recording " << rec.recording_id << "\n"
+              << "  " << rec.n_channels() << " channels at " << rec.sample_rate << " Hz, "
+              << rec.n_samples() << " samples (" << std::fixed << std::setprecision(1)
+              << rec.duration_seconds() << " s)\n  channels:";
+    for (const auto& c : rec.channels)
+      std::cout << ' ' << c.label << (c.kind == bla::eeg::ChannelKind::Eeg ? "" : std::string("[") + bla::eeg::to_string(c.kind) + "]");
+    std::cout << "\n  events:\n";
+    for (const auto& [code, n] : event_counts)
+      std::cout << "    " << std::setw(6) << code << "  " << std::setw(5) << n << "  "
+                << bla::eeg::bci2a::event_description(static_cast<std::uint16_t>(code)) << "\n";
+    std::cout << "  trials: " << trials.size() << " (" << rejected << " rejected)";
+    for (const auto& [name, n] : per_class) std::cout << ", " << name << " " << n;
+    std::cout << std::endl;
+  }
+  if (args.has("json")) bla::tools::write_json_file(j, args.get("json"));
+  return 0;
+}
+
+namespace {
+
+struct SessionWindows {
+  std::vector<bla::eeg::SampleMatrix> windows;
+  std::vector<int> labels;
+};
+
+// Decoding windows (2.5-6.0 s, EEG only) and labels of the non-rejected trials of a session.
+SessionWindows load_session(const std::string& dir, int subject, char session) {
+  const std::string stem = "A0" + std::to_string(subject) + session;
+  std::string path = (fs::path(dir) / (stem + ".gdf")).string();
+  if (!fs::exists(path)) path = (fs::path(dir) / (stem + ".mat")).string();
+  if (!fs::exists(path))
+    throw bla::eeg::EegError("no " + stem + ".gdf or " + stem + ".mat in " + dir);
+  const bla::eeg::Recording rec = bla::eeg::read_recording(path);
+  bla::eeg::TrialOptions options;
+  if (session == 'E') {
+    const fs::path labels = fs::path(dir) / "true_labels" / (stem + ".mat");
+    if (fs::exists(labels)) options.true_labels = bla::eeg::read_true_labels(labels.string());
+  }
+  SessionWindows out;
+  for (const auto& t : bla::eeg::extract_trials(rec, options)) {
+    if (t.label < 0) continue;
+    out.windows.push_back(bla::eeg::trial_window(rec, t));
+    out.labels.push_back(t.label);
+  }
+  if (out.windows.empty())
+    throw bla::eeg::EegError(path + ": no labelled trials (is the true-label file missing?)");
+  return out;
+}
+
+}  // namespace
+
+BLA_COMMAND(run_baseline, "baseline", "CSP+LDA accuracy, session T -> E, for one subject") {
+  bla::tools::ArgParser args("baseline",
+                             "Trains CSP+LDA (8-30 Hz, 3 filters per side) on session T and reports the\n"
+                             "4-class accuracy on session E (true labels from true_labels/A0xE.mat).");
+  args.option("data", "DIR", "folder with A0<s>T/E.gdf (or .mat) and true_labels/", "", true)
+      .option("subject", "LIST", "subject(s), e.g. 1 or 1-9", "", true)
+      .option("scheme", "ovr|pairwise", "multi-class scheme", "ovr")
+      .option("json", "FILE", "write the accuracies as JSON");
+  if (!args.parse(argc, argv)) return 0;
+  const auto subjects = bla::tools::parse_range_list(args.get("subject"), 1, 9);
+  bla::eeg::CspLdaOptions options;
+  if (args.get("scheme") == "pairwise") options.scheme = bla::eeg::CspLdaOptions::Scheme::Pairwise;
+  else if (args.get("scheme") != "ovr") throw bla::tools::UsageError("--scheme must be ovr or pairwise");
+
+  json results = json::array();
+  double sum = 0;
+  std::cout << "subject  train  test  accuracy (CSP+LDA, session T -> E)" << std::endl;
+  for (int s : subjects) {
+    const SessionWindows train = load_session(args.get("data"), s, 'T');
+    const SessionWindows test = load_session(args.get("data"), s, 'E');
+    bla::eeg::CspLda model(options);
+    model.fit(train.windows, train.labels);
+    const double acc = model.accuracy(test.windows, test.labels);
+    sum += acc;
+    std::cout << "  A0" << s << "     " << std::setw(4) << train.windows.size() << "  " << std::setw(4)
+              << test.windows.size() << "  " << std::fixed << std::setprecision(3) << acc << std::endl;
+    results.push_back({{"subject", s}, {"train_trials", train.windows.size()},
+                       {"test_trials", test.windows.size()}, {"accuracy", acc}});
+  }
+  const double mean = sum / subjects.size();
+  if (subjects.size() > 1) std::cout << "  mean            " << std::fixed << std::setprecision(3) << mean << std::endl;
+  if (args.has("json"))
+    bla::tools::write_json_file(json{{"protocol", "session T -> E"}, {"decoder", "CSP+LDA"},
+                                     {"scheme", args.get("scheme")}, {"subjects", results}, {"mean_accuracy", mean}},
+                                args.get("json"));
+  return 0;
+}

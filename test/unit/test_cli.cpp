@@ -1,0 +1,145 @@
+// The `bla` tool as a user runs it: exit codes, one-line errors, --help, JSON output, and
+// byte-identical output for the same seed.
+#include <gtest/gtest.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <array>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <iterator>
+#include <nlohmann/json.hpp>
+#include <string>
+
+namespace fs = std::filesystem;
+
+namespace {
+
+struct RunResult {
+  int status = -1;
+  std::string output;  // stdout and stderr together
+};
+
+RunResult run_bla(const std::string& arguments) {
+  const std::string command = std::string(BLA_TOOL) + " " + arguments + " 2>&1";
+  RunResult r;
+  FILE* pipe = popen(command.c_str(), "r");
+  if (!pipe) return r;
+  std::array<char, 4096> buffer{};
+  std::size_t n = 0;
+  while ((n = fread(buffer.data(), 1, buffer.size(), pipe)) > 0) r.output.append(buffer.data(), n);
+  const int raw = pclose(pipe);
+  r.status = WIFEXITED(raw) ? WEXITSTATUS(raw) : -1;
+  return r;
+}
+
+std::string read_bytes(const fs::path& p) {
+  std::ifstream in(p, std::ios::binary);
+  return {std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>()};
+}
+
+int count_lines(const std::string& s) {
+  int n = 0;
+  for (char c : s) n += c == '\n';
+  return n;
+}
+
+class CliTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    dir_ = fs::temp_directory_path() /
+           ("bla_cli_" + std::to_string(::getpid()) + "_" +
+            ::testing::UnitTest::GetInstance()->current_test_info()->name());
+    fs::remove_all(dir_);
+    fs::create_directories(dir_);
+  }
+  void TearDown() override { fs::remove_all(dir_); }
+  fs::path dir_;
+};
+
+}  // namespace
+
+TEST_F(CliTest, EverySubcommandHasHelp) {
+  for (const char* cmd : {"synth", "inspect", "baseline", "bench"}) {
+    const RunResult r = run_bla(std::string(cmd) + " --help");
+    EXPECT_EQ(r.status, 0) << cmd;
+    EXPECT_NE(r.output.find("usage: bla " + std::string(cmd)), std::string::npos) << r.output;
+  }
+  const RunResult top = run_bla("--help");
+  EXPECT_EQ(top.status, 0);
+  EXPECT_NE(top.output.find("synth"), std::string::npos);
+  EXPECT_NE(top.output.find("baseline"), std::string::npos);
+}
+
+TEST_F(CliTest, UsageErrorsAreOneLineAndExitTwo) {
+  RunResult r = run_bla("synth");
+  EXPECT_EQ(r.status, 2);
+  EXPECT_EQ(count_lines(r.output), 1) << r.output;
+  EXPECT_NE(r.output.find("missing --out"), std::string::npos) << r.output;
+
+  r = run_bla("synth --out " + dir_.string() + " --subjects 3-12");
+  EXPECT_EQ(r.status, 2);
+  EXPECT_NE(r.output.find("outside 1-9"), std::string::npos) << r.output;
+
+  r = run_bla("synth --out " + dir_.string() + " --seed abc");
+  EXPECT_EQ(r.status, 2);
+  EXPECT_NE(r.output.find("--seed expects an integer"), std::string::npos) << r.output;
+
+  r = run_bla("inspect --frobnicate x");
+  EXPECT_EQ(r.status, 2);
+  EXPECT_NE(r.output.find("unknown option --frobnicate"), std::string::npos) << r.output;
+
+  r = run_bla("no-such-command");
+  EXPECT_EQ(r.status, 2);
+}
+
+TEST_F(CliTest, MissingFileNamesTheFile) {
+  const std::string missing = (dir_ / "A09T.gdf").string();
+  const RunResult r = run_bla("inspect " + missing);
+  EXPECT_EQ(r.status, 1);
+  EXPECT_EQ(count_lines(r.output), 1) << r.output;
+  EXPECT_NE(r.output.find(missing), std::string::npos) << r.output;
+}
+
+TEST_F(CliTest, SynthIsByteIdenticalForTheSameSeedAndInspectReportsTheSession) {
+  const fs::path a = dir_ / "a", b = dir_ / "b", c = dir_ / "c";
+  ASSERT_EQ(run_bla("synth --out " + a.string() + " --subjects 2 --seed 7").status, 0);
+  ASSERT_EQ(run_bla("synth --out " + b.string() + " --subjects 2 --seed 7").status, 0);
+  ASSERT_EQ(run_bla("synth --out " + c.string() + " --subjects 2 --seed 8").status, 0);
+  for (const char* name : {"A02T.gdf", "A02E.gdf", "A02T.mat", "A02E.mat", "true_labels/A02E.mat"}) {
+    ASSERT_TRUE(fs::exists(a / name)) << name;
+    EXPECT_EQ(read_bytes(a / name), read_bytes(b / name)) << name << " differs for the same seed";
+  }
+  EXPECT_NE(read_bytes(a / "A02T.gdf"), read_bytes(c / "A02T.gdf")) << "seed has no effect";
+
+  const fs::path json_path = dir_ / "inspect.json";
+  const RunResult r = run_bla("inspect " + (a / "A02E.gdf").string() + " --labels " +
+                              (a / "true_labels/A02E.mat").string() + " --json " + json_path.string());
+  ASSERT_EQ(r.status, 0) << r.output;
+  std::ifstream in(json_path);
+  const nlohmann::json j = nlohmann::json::parse(in);
+  EXPECT_DOUBLE_EQ(j["sample_rate"].get<double>(), 250.0);
+  EXPECT_EQ(j["channels"].size(), 25u);
+  EXPECT_EQ(j["trials"]["total"].get<int>(), 288);
+  EXPECT_EQ(j["events"]["783"]["count"].get<int>(), 288);  // E sessions hide the cue
+  int labelled = 0;
+  for (const auto& [name, n] : j["trials"]["per_class"].items()) {
+    EXPECT_NE(name, "unknown");
+    labelled += n.get<int>();
+  }
+  EXPECT_EQ(labelled + j["trials"]["rejected"].get<int>(), 288);
+}
+
+TEST_F(CliTest, BaselineWritesJsonWithAnAccuracyAboveChance) {
+  ASSERT_EQ(run_bla("synth --out " + dir_.string() + " --subjects 1").status, 0);
+  const fs::path json_path = dir_ / "baseline.json";
+  const RunResult r = run_bla("baseline --data " + dir_.string() + " --subject 1 --json " + json_path.string());
+  ASSERT_EQ(r.status, 0) << r.output;
+  std::ifstream in(json_path);
+  const nlohmann::json j = nlohmann::json::parse(in);
+  ASSERT_EQ(j["subjects"].size(), 1u);
+  EXPECT_GT(j["subjects"][0]["test_trials"].get<int>(), 250);
+  // Chance is 0.25 for four balanced classes; subject 1 is a responder.
+  EXPECT_GT(j["mean_accuracy"].get<double>(), 0.4);
+}
