@@ -8,3 +8,5 @@ channels: ""
 seed: 2025
 # Data-quality warnings (eeg/events with WARNING_NAN / WARNING_FLAT)
 flat_seconds: 0.2     # a channel constant for this long is reported as a flat line
+frame_id: ""
+wait_for_subscribers: 0.0   # seconds to wait for subscribers before the clock starts

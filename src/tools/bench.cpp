@@ -1,0 +1,308 @@
+// `bla bench TARGET`: benchmarks, kept apart from the tests. Each target is one entry of
+// the dispatch table below (replay now; sim, lm, encoder, pipeline to come).
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <iomanip>
+#include <iostream>
+#include <limits>
+#include <nlohmann/json.hpp>
+#include <random>
+#include <sstream>
+#include <string>
+#include <vector>
+
+#ifdef BLA_HAVE_BENCHMARK
+#include <benchmark/benchmark.h>
+#endif
+
+#include "bla_drone/eeg/replay.h"
+#include "cli.h"
+
+using nlohmann::json;
+
+namespace {
+
+// ---------------------------------------------------------------------------- helpers
+
+struct Throughput {
+  std::string name;
+  double samples_per_s = 0;   // rows (one sample of every channel) per second
+  int channels = 0;
+};
+
+double percentile(std::vector<double> v, double p) {
+  if (v.empty()) return 0;
+  std::sort(v.begin(), v.end());
+  const double pos = p / 100.0 * static_cast<double>(v.size() - 1);
+  const std::size_t lo = static_cast<std::size_t>(std::floor(pos));
+  const std::size_t hi = std::min(lo + 1, v.size() - 1);
+  return v[lo] + (v[hi] - v[lo]) * (pos - static_cast<double>(lo));
+}
+
+// Gaussian noise in BCI IV 2a's shape (25 channels, 250 Hz): the work per sample of the
+// chunker and the scanner does not depend on what the values are, and this needs neither
+// a data file nor the synthetic generator's seconds of set-up.
+bla::eeg::Recording bench_recording(double seconds) {
+  bla::eeg::Recording rec;
+  rec.source = "bench noise";
+  rec.sample_rate = 250.0;
+  for (int c = 0; c < 25; ++c) rec.channels.push_back(bla::eeg::Channel{"ch" + std::to_string(c)});
+  const auto n = static_cast<Eigen::Index>(seconds * rec.sample_rate);
+  rec.samples.resize(n, 25);  // (n, 25)
+  std::mt19937 gen(7);
+  std::normal_distribution<float> g(0.f, 15.f);
+  for (Eigen::Index i = 0; i < rec.samples.size(); ++i) rec.samples.data()[i] = g(gen);
+  for (Eigen::Index s = 1000; s < n; s += 2000) rec.events.push_back({768, s, 1500, ""});
+  return rec;
+}
+
+// One full pass of the recording; returns the rows replayed. `scan` adds the quality scan.
+std::int64_t replay_pass(const bla::eeg::Recording& rec, int chunk, const std::vector<int>& columns,
+                         bool scan, std::size_t* sink) {
+  bla::eeg::ChunkerOptions o;
+  o.chunk_size = chunk;
+  o.columns = columns;
+  bla::eeg::Chunker chunker(rec, o);
+  std::vector<std::string> labels(static_cast<std::size_t>(chunker.n_channels()), "x");
+  bla::eeg::QualityScanner scanner(labels, rec.sample_rate);
+  std::vector<bla::eeg::QualityWarning> warnings;
+  bla::eeg::ChunkView v;
+  std::int64_t rows = 0;
+  while (chunker.next(v)) {
+    if (scan) scanner.scan(v, warnings);
+    rows += v.n_samples;
+    *sink += v.n_events + static_cast<std::size_t>(v.data[0] > 0.f);
+  }
+  *sink += warnings.size();
+  return rows;
+}
+
+struct ThroughputCase {
+  std::string name;
+  bool scan;
+  std::vector<int> columns;  // empty = all 25
+};
+
+std::vector<ThroughputCase> throughput_cases() {
+  std::vector<int> eeg22(22);
+  for (int c = 0; c < 22; ++c) eeg22[c] = c;
+  return {{"chunker/25ch", false, {}},
+          {"chunker+scan/25ch", true, {}},
+          {"chunker+scan/22ch-subset", true, eeg22}};
+}
+
+#ifdef BLA_HAVE_BENCHMARK
+// Prints Google Benchmark's usual table and keeps each case's samples/s for our summary.
+class CaptureReporter : public benchmark::ConsoleReporter {
+ public:
+  // No colour codes: the table goes to logs and CI as often as to a terminal.
+  CaptureReporter() : benchmark::ConsoleReporter(OO_Tabular) {}
+  std::vector<Throughput> results;
+  void ReportRuns(const std::vector<Run>& runs) override {
+    for (const Run& run : runs) {
+      const auto it = run.counters.find("samples/s");
+      if (it == run.counters.end() || run.run_type != Run::RT_Iteration) continue;
+      results.push_back({run.benchmark_name(), static_cast<double>(it->second.value), 0});
+    }
+    ConsoleReporter::ReportRuns(runs);
+  }
+};
+#endif
+
+std::vector<Throughput> measure_throughput(const bla::eeg::Recording& rec, int chunk, double min_time) {
+  const auto cases = throughput_cases();
+  std::vector<Throughput> out;
+#ifdef BLA_HAVE_BENCHMARK
+  for (const auto& c : cases) {
+    benchmark::RegisterBenchmark(c.name.c_str(), [&rec, chunk, c](benchmark::State& state) {
+      std::size_t sink = 0;
+      std::int64_t rows = 0;
+      for (auto _ : state) {
+        rows += replay_pass(rec, chunk, c.columns, c.scan, &sink);
+        benchmark::DoNotOptimize(sink);
+      }
+      state.counters["samples/s"] = benchmark::Counter(static_cast<double>(rows), benchmark::Counter::kIsRate);
+    })->Unit(benchmark::kMillisecond);
+  }
+  std::string min_time_flag = "--benchmark_min_time=" + std::to_string(min_time);
+  char arg0[] = "bla-bench";
+  char* bench_argv[] = {arg0, min_time_flag.data(), nullptr};
+  int bench_argc = 2;
+  benchmark::Initialize(&bench_argc, bench_argv);
+  CaptureReporter reporter;
+  benchmark::RunSpecifiedBenchmarks(&reporter);
+  benchmark::ClearRegisteredBenchmarks();
+  out = reporter.results;
+#else
+  // Without Google Benchmark: repeat passes for at least min_time and time them.
+  for (const auto& c : cases) {
+    std::size_t sink = 0;
+    std::int64_t rows = 0;
+    const auto t0 = std::chrono::steady_clock::now();
+    double elapsed = 0;
+    do {
+      rows += replay_pass(rec, chunk, c.columns, c.scan, &sink);
+      elapsed = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    } while (elapsed < min_time);
+    out.push_back({c.name, rows / elapsed, 0});
+    if (sink == 42) std::cout << "";  // keeps the loop observable
+  }
+#endif
+  for (std::size_t i = 0; i < out.size() && i < cases.size(); ++i)
+    out[i].channels = cases[i].columns.empty() ? rec.n_channels() : static_cast<int>(cases[i].columns.size());
+  return out;
+}
+
+struct PacingResult {
+  std::size_t chunks = 0;
+  double p50_us = 0, p99_us = 0, max_us = 0, mean_us = 0;
+};
+
+// The node's loop without ROS: chunk, scan, wait for the chunk's absolute deadline against
+// the real steady clock, and record how late each wake-up was.
+PacingResult measure_pacing(const bla::eeg::Recording& rec, double seconds, int chunk, double speed) {
+  bla::eeg::ReplayConfig config;
+  config.chunk_size = chunk;
+  config.loop = true;
+  config.speed = speed;
+  bla::eeg::Replay replay(rec, config);
+  bla::eeg::SteadyClock clock;
+  bla::eeg::Pacer pacer(clock, rec.sample_rate, speed);
+  std::vector<double> late_us;
+  bla::eeg::ReplayStep step;
+  pacer.start();
+  const std::int64_t end = pacer.due_ns(static_cast<std::int64_t>(seconds * rec.sample_rate));
+  while (replay.next(step)) {
+    const std::int64_t due_sample = step.chunk.stream_sample + step.chunk.n_samples;
+    if (pacer.due_ns(due_sample) > end) break;
+    late_us.push_back(static_cast<double>(pacer.wait_for(due_sample)) / 1000.0);
+  }
+  PacingResult r;
+  r.chunks = late_us.size();
+  r.p50_us = percentile(late_us, 50);
+  r.p99_us = percentile(late_us, 99);
+  r.max_us = late_us.empty() ? 0 : *std::max_element(late_us.begin(), late_us.end());
+  double sum = 0;
+  for (double v : late_us) sum += v;
+  r.mean_us = late_us.empty() ? 0 : sum / static_cast<double>(late_us.size());
+  return r;
+}
+
+std::string human_rate(double v) {
+  std::ostringstream out;
+  out << std::fixed << std::setprecision(1);
+  if (v >= 1e9)
+    out << v / 1e9 << " G";
+  else if (v >= 1e6)
+    out << v / 1e6 << " M";
+  else if (v >= 1e3)
+    out << v / 1e3 << " k";
+  else
+    out << v << " ";
+  return out.str();
+}
+
+// ---------------------------------------------------------------------------- targets
+
+int bench_replay(int argc, char** argv) {
+  bla::tools::ArgParser args("bench replay",
+                             "Throughput of the replay core at full speed (chunker alone, chunker +\n"
+                             "NaN/flat-line scan; samples/s, one sample = every channel) with Google\n"
+                             "Benchmark, then pacing: the replay loop against the real steady clock,\n"
+                             "and how late each chunk's wake-up is after its absolute deadline.");
+  args.option("seconds", "S", "length of the pacing run", "5")
+      .option("chunk", "N", "samples per chunk", "10")
+      .option("speed", "X", "pacing speed factor (> 0)", "1")
+      .option("data-seconds", "S", "length of the noise recording the throughput runs replay", "600")
+      .option("min-time", "S", "minimum time per throughput case", "0.5")
+      .option("json", "FILE", "write the results as JSON");
+  if (!args.parse(argc, argv)) return 0;
+  const double seconds = args.get_double("seconds");
+  const long chunk = args.get_int("chunk");
+  const double speed = args.get_double("speed");
+  const double data_seconds = args.get_double("data-seconds");
+  const double min_time = args.get_double("min-time");
+  if (!(seconds > 0)) throw bla::tools::UsageError("--seconds must be > 0");
+  if (chunk < 1 || chunk > 100000) throw bla::tools::UsageError("--chunk must be in 1..100000");
+  if (!(speed > 0) || !std::isfinite(speed)) throw bla::tools::UsageError("--speed must be > 0");
+  if (!(data_seconds >= 1)) throw bla::tools::UsageError("--data-seconds must be >= 1");
+  if (!(min_time > 0)) throw bla::tools::UsageError("--min-time must be > 0");
+
+  const bla::eeg::Recording rec = bench_recording(data_seconds);
+  std::cout << "bla bench replay: " << rec.n_channels() << " channels x " << rec.n_samples()
+            << " samples (" << data_seconds << " s at 250 Hz), chunk " << chunk << "\n\n";
+  const auto throughput = measure_throughput(rec, static_cast<int>(chunk), min_time);
+  std::cout << "\npacing " << seconds << " s at speed " << speed << " (chunk " << chunk << ") ..."
+            << std::endl;
+  const PacingResult pacing = measure_pacing(rec, seconds, static_cast<int>(chunk), speed);
+
+  std::cout << "\n  " << std::left << std::setw(28) << "case" << std::right << std::setw(16)
+            << "samples/s" << std::setw(18) << "x real time" << std::setw(20) << "channel-samples/s\n";
+  for (const auto& t : throughput)
+    std::cout << "  " << std::left << std::setw(28) << t.name << std::right << std::setw(16)
+              << human_rate(t.samples_per_s) << std::setw(18) << std::fixed << std::setprecision(0)
+              << t.samples_per_s / rec.sample_rate << std::setw(19) << human_rate(t.samples_per_s * t.channels)
+              << "\n";
+  std::cout << std::fixed << std::setprecision(1) << "\n  pacing: " << pacing.chunks
+            << " chunks, wake-up after deadline p50 " << pacing.p50_us << " us, p99 " << pacing.p99_us
+            << " us, max " << pacing.max_us << " us, mean " << pacing.mean_us << " us\n";
+
+  if (args.has("json")) {
+    json j;
+    j["target"] = "replay";
+    j["recording"] = {{"channels", rec.n_channels()}, {"samples", rec.n_samples()},
+                      {"sample_rate", rec.sample_rate}};
+    j["chunk"] = chunk;
+    j["throughput"] = json::array();
+    for (const auto& t : throughput)
+      j["throughput"].push_back({{"case", t.name}, {"samples_per_s", t.samples_per_s},
+                                 {"channels", t.channels},
+                                 {"realtime_factor", t.samples_per_s / rec.sample_rate}});
+    j["pacing"] = {{"seconds", seconds}, {"speed", speed}, {"chunks", pacing.chunks},
+                   {"late_us", {{"p50", pacing.p50_us}, {"p99", pacing.p99_us},
+                                {"max", pacing.max_us}, {"mean", pacing.mean_us}}}};
+#ifdef BLA_HAVE_BENCHMARK
+    j["google_benchmark"] = true;
+#else
+    j["google_benchmark"] = false;
+#endif
+    bla::tools::write_json_file(j, args.get("json"));
+  }
+  return 0;
+}
+
+struct Target {
+  const char* name;
+  const char* summary;
+  int (*run)(int argc, char** argv);
+};
+
+// Future targets (sim, lm, encoder, pipeline) are one line each here.
+const Target kTargets[] = {
+    {"replay", "EEG replay core: chunker + quality-scan throughput, pacing error", &bench_replay},
+};
+
+std::string target_list() {
+  std::string out;
+  for (const Target& t : kTargets) out += (out.empty() ? "" : ", ") + std::string(t.name);
+  return out;
+}
+
+}  // namespace
+
+BLA_COMMAND(run_bench, "bench", "benchmarks: bla bench TARGET (replay)") {
+  // argv[0] = "bench", argv[1] = TARGET, then the target's options.
+  if (argc < 2 || std::string(argv[1]) == "--help" || std::string(argv[1]) == "-h") {
+    std::ostream& out = argc < 2 ? std::cerr : std::cout;
+    out << "usage: bla bench TARGET [options]   (bla bench TARGET --help for details)\n\n"
+           "Benchmarks, apart from the tests (Google Benchmark where it measures throughput).\n\n"
+           "targets:\n";
+    for (const Target& t : kTargets) out << "  " << std::left << std::setw(12) << t.name << t.summary << "\n";
+    return argc < 2 ? 2 : 0;
+  }
+  const std::string name = argv[1];
+  for (const Target& t : kTargets)
+    if (name == t.name) return t.run(argc - 1, argv + 1);
+  throw bla::tools::UsageError("unknown target '" + name + "' (targets: " + target_list() + ")");
+}
