@@ -24,6 +24,10 @@ struct SyntheticSubject {
   double blink_rate_per_min = 10.0;
   double session_gain_shift = 0.1;   // relative gain change T -> E
   double pattern_shift = 0.1;        // relative change of source mixing T -> E
+  double mu_rms_uv = 5.0;            // mu rhythm at the hand areas (rest, peak electrode)
+  double beta_rms_uv = 2.0;          // beta rhythm at the hand areas
+  double alpha_rms_uv = 6.0;         // posterior alpha (eyes open), a class-free distractor
+  double heart_rate_bpm = 70.0;      // ECG leaking in through the mastoid reference
 };
 
 struct SyntheticOptions {
