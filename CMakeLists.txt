@@ -98,7 +98,8 @@ if(BLA_WITH_ROS)
       get_filename_component(name ${src} NAME_WE)
       catkin_add_gtest(${name} ${src} WORKING_DIRECTORY ${CMAKE_BINARY_DIR})
       # catkin links gtest without its main(); the unit tests, as in the plain build, use it.
-      target_link_libraries(${name} bla_eeg nlohmann_json::nlohmann_json GTest::gtest_main)
+      target_link_libraries(${name} bla_eeg nlohmann_json::nlohmann_json PkgConfig::MATIO ${BIOSIG_LIBRARY}
+        GTest::gtest_main)
       target_compile_definitions(${name} PRIVATE BLA_TEST_DATA_DIR="${BLA_TEST_DATA_DIR}"
         BLA_TOOL="$<TARGET_FILE:bla>" BLA_SOURCE_DIR="${CMAKE_CURRENT_SOURCE_DIR}")
       target_compile_options(${name} PRIVATE ${BLA_WARNINGS})
@@ -119,7 +120,8 @@ else()
   foreach(src ${BLA_UNIT_TESTS})
     get_filename_component(name ${src} NAME_WE)
     add_executable(${name} ${src})
-    target_link_libraries(${name} bla_eeg nlohmann_json::nlohmann_json GTest::gtest GTest::gtest_main Threads::Threads)
+    target_link_libraries(${name} bla_eeg nlohmann_json::nlohmann_json PkgConfig::MATIO ${BIOSIG_LIBRARY}
+      GTest::gtest GTest::gtest_main Threads::Threads)
     target_compile_definitions(${name} PRIVATE BLA_TEST_DATA_DIR="${BLA_TEST_DATA_DIR}"
       BLA_TOOL="$<TARGET_FILE:bla>" BLA_SOURCE_DIR="${CMAKE_CURRENT_SOURCE_DIR}")
     target_compile_options(${name} PRIVATE ${BLA_WARNINGS})
