@@ -1,7 +1,10 @@
 # Sourced by the scripts: the workspace layout and a PATH on which ROS tools use Debian's
 # python3 (the machine's default python3 may be a pyenv build without catkin's modules).
 BLA_ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-BLA_WS="${BLA_WS:-$BLA_ROOT/ws}"
+# A dot folder: roslaunch searches a package tree for launch files following links and
+# skipping only dot folders, so a visible workspace inside the package (whose src/ links back
+# here) would be searched without end.
+BLA_WS="${BLA_WS:-$BLA_ROOT/.ws}"
 export PATH="/usr/bin:/bin:/usr/sbin:/sbin:$PATH"
 export ROS_PYTHON_VERSION=3
 export PYTHONNOUSERSITE=1
