@@ -858,7 +858,8 @@ Recording synthesize_session(int subject, char session, const SyntheticOptions& 
 }
 
 SynthWriteResult write_synthetic_dataset(const std::string& out_dir, const std::vector<int>& subjects,
-                                         std::uint64_t seed, void (*progress)(const std::string& file)) {
+                                         std::uint64_t seed, void (*progress)(const std::string& file),
+                                         SynthFormats formats) {
   namespace fs = std::filesystem;
   std::error_code ec;
   fs::create_directories(fs::path(out_dir) / "true_labels", ec);
@@ -883,15 +884,20 @@ SynthWriteResult write_synthetic_dataset(const std::string& out_dir, const std::
       std::vector<int> labels;
       const Recording rec = synthesize_session(subject, session, opt, &labels);
       const fs::path base = fs::path(out_dir) / (tag + session);
-      write_gdf(rec, base.string() + ".gdf");
-      done(base.string() + ".gdf");
+      if (formats.gdf) {
+        write_gdf(rec, base.string() + ".gdf");
+        done(base.string() + ".gdf");
+      }
       if (session == 'E') {
         const fs::path lab = fs::path(out_dir) / "true_labels" / (tag + "E.mat");
         write_true_labels(labels, lab.string());
         done(lab);
       }
-      write_bnci_mat(rec, base.string() + ".mat", session == 'E' ? labels : std::vector<int>{}, gender, age);
-      done(base.string() + ".mat");
+      if (formats.mat) {
+        write_bnci_mat(rec, base.string() + ".mat", session == 'E' ? labels : std::vector<int>{}, gender,
+                       age);
+        done(base.string() + ".mat");
+      }
     }
   }
   return result;

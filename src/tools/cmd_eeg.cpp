@@ -32,15 +32,26 @@ BLA_COMMAND(run_synth, "synth", "write synthetic BCI IV 2a look-alike sessions (
   args.option("out", "DIR", "output folder (created if missing)", "", true)
       .option("subjects", "LIST", "subjects, e.g. 1-9 or 1,3,7-8", "1-9")
       .option("seed", "N", "random seed", "2025")
+      .option("formats", "LIST", "gdf, mat or gdf,mat (the BNCI .mat files are ~120 MB a session)", "gdf,mat")
       .option("json", "FILE", "write the list of files as JSON");
   if (!args.parse(argc, argv)) return 0;
   const auto subjects = bla::tools::parse_range_list(args.get("subjects"), 1, 9);
   const long seed = args.get_int("seed");
   if (seed < 0) throw bla::tools::UsageError("--seed must be >= 0");
+  bla::eeg::SynthFormats formats{false, false};
+  {
+    std::stringstream list(args.get("formats"));
+    std::string item;
+    while (std::getline(list, item, ',')) {
+      if (item == "gdf") formats.gdf = true;
+      else if (item == "mat") formats.mat = true;
+      else throw bla::tools::UsageError("--formats: unknown format '" + item + "' (gdf, mat)");
+    }
+  }
   std::cout << "bla synth: " << subjects.size() << " subject(s), seed " << seed << " -> "
             << args.get("out") << std::endl;
   const auto result = bla::eeg::write_synthetic_dataset(args.get("out"), subjects,
-                                                        static_cast<std::uint64_t>(seed), &print_written);
+                                                        static_cast<std::uint64_t>(seed), &print_written, formats);
   if (args.has("json"))
     bla::tools::write_json_file(json{{"out", args.get("out")}, {"seed", seed}, {"subjects", subjects},
                                      {"files", result.files}},

@@ -86,6 +86,10 @@ TEST_F(CliTest, UsageErrorsAreOneLineAndExitTwo) {
   EXPECT_EQ(r.status, 2);
   EXPECT_NE(r.output.find("--seed expects an integer"), std::string::npos) << r.output;
 
+  r = run_bla("synth --out " + dir_.string() + " --formats gdf,edf");
+  EXPECT_EQ(r.status, 2);
+  EXPECT_NE(r.output.find("unknown format 'edf'"), std::string::npos) << r.output;
+
   r = run_bla("inspect --frobnicate x");
   EXPECT_EQ(r.status, 2);
   EXPECT_NE(r.output.find("unknown option --frobnicate"), std::string::npos) << r.output;
@@ -106,7 +110,8 @@ TEST_F(CliTest, SynthIsByteIdenticalForTheSameSeedAndInspectReportsTheSession) {
   const fs::path a = dir_ / "a", b = dir_ / "b", c = dir_ / "c";
   ASSERT_EQ(run_bla("synth --out " + a.string() + " --subjects 2 --seed 7").status, 0);
   ASSERT_EQ(run_bla("synth --out " + b.string() + " --subjects 2 --seed 7").status, 0);
-  ASSERT_EQ(run_bla("synth --out " + c.string() + " --subjects 2 --seed 8").status, 0);
+  ASSERT_EQ(run_bla("synth --out " + c.string() + " --subjects 2 --seed 8 --formats gdf").status, 0);
+  EXPECT_FALSE(fs::exists(c / "A02T.mat")) << "--formats gdf wrote a .mat file";
   for (const char* name : {"A02T.gdf", "A02E.gdf", "A02T.mat", "A02E.mat", "true_labels/A02E.mat"}) {
     ASSERT_TRUE(fs::exists(a / name)) << name;
     EXPECT_EQ(read_bytes(a / name), read_bytes(b / name)) << name << " differs for the same seed";
@@ -132,7 +137,7 @@ TEST_F(CliTest, SynthIsByteIdenticalForTheSameSeedAndInspectReportsTheSession) {
 }
 
 TEST_F(CliTest, BaselineWritesJsonWithAnAccuracyAboveChance) {
-  ASSERT_EQ(run_bla("synth --out " + dir_.string() + " --subjects 1").status, 0);
+  ASSERT_EQ(run_bla("synth --out " + dir_.string() + " --subjects 1 --formats gdf").status, 0);
   const fs::path json_path = dir_ / "baseline.json";
   const RunResult r = run_bla("baseline --data " + dir_.string() + " --subject 1 --json " + json_path.string());
   ASSERT_EQ(r.status, 0) << r.output;

@@ -11,7 +11,7 @@ namespace bla::eeg {
 
 // A new recording with exactly `labels` as its channels, in that order, picked from `rec`
 // by label (normalize_label: case, punctuation and "EEG-" prefixes ignored). Throws
-// EegError listing every missing channel ("missing channels: CPz, POz in FILE").
+// EegError listing every missing channel ("FILE: missing channels CPz, POz (have: ...)").
 Recording select_channels(const Recording& rec, const std::vector<std::string>& labels);
 
 // Band-limited resampling (windowed-sinc polyphase, anti-aliasing at the lower Nyquist) to

@@ -48,11 +48,19 @@ struct SynthWriteResult {
   std::vector<std::string> files;  // every file written
 };
 
+// Which files write_synthetic_dataset makes. The BNCI .mat files are uncompressed (about
+// 120 MB a session against 30 MB of GDF), so callers that only replay can skip them.
+struct SynthFormats {
+  bool gdf = true;
+  bool mat = true;
+};
+
 // Writes, for each subject, A0<s>T.gdf, A0<s>E.gdf, true_labels/A0<s>E.mat (classlabel) and
 // the BNCI layout A0<s>T.mat, A0<s>E.mat into `out_dir` (created if missing). A04T gets a
 // single EOG run, as the real file. `progress` is called after each file.
 SynthWriteResult write_synthetic_dataset(const std::string& out_dir, const std::vector<int>& subjects,
                                          std::uint64_t seed,
-                                         void (*progress)(const std::string& file) = nullptr);
+                                         void (*progress)(const std::string& file) = nullptr,
+                                         SynthFormats formats = {});
 
 }  // namespace bla::eeg
