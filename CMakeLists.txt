@@ -20,7 +20,8 @@ else()
 endif()
 
 if(BLA_WITH_ROS)
-  find_package(catkin QUIET COMPONENTS roscpp std_msgs message_generation rosbag rostest)
+  find_package(catkin QUIET COMPONENTS roscpp std_msgs message_generation rosbag rostest
+    geometry_msgs nav_msgs sensor_msgs visualization_msgs std_srvs tf2 tf2_ros)
   if(NOT catkin_FOUND)
     message(STATUS "catkin not found: building the core libraries only")
     set(BLA_WITH_ROS OFF)
@@ -34,14 +35,18 @@ find_package(PkgConfig REQUIRED)
 pkg_check_modules(MATIO REQUIRED IMPORTED_TARGET matio)
 find_path(BIOSIG_INCLUDE_DIR biosig.h REQUIRED)
 find_library(BIOSIG_LIBRARY biosig REQUIRED)
+find_package(Bullet REQUIRED)
+pkg_check_modules(URDFDOM REQUIRED IMPORTED_TARGET urdfdom)
+pkg_check_modules(TINYXML2 REQUIRED IMPORTED_TARGET tinyxml2)
 
 if(BLA_WITH_ROS)
-  add_message_files(DIRECTORY msg FILES EegChunk.msg EegEvent.msg)
-  generate_messages(DEPENDENCIES std_msgs)
+  add_message_files(DIRECTORY msg FILES EegChunk.msg EegEvent.msg DroneAction.msg)
+  generate_messages(DEPENDENCIES std_msgs geometry_msgs)
   catkin_package(
     INCLUDE_DIRS include
-    LIBRARIES bla_eeg
-    CATKIN_DEPENDS roscpp std_msgs message_runtime)
+    LIBRARIES bla_eeg bla_actions bla_sim
+    CATKIN_DEPENDS roscpp std_msgs message_runtime geometry_msgs nav_msgs sensor_msgs
+      visualization_msgs std_srvs tf2_ros)
   set(BLA_RUNTIME_DIR ${CATKIN_DEVEL_PREFIX}/${CATKIN_PACKAGE_BIN_DESTINATION})
 else()
   set(BLA_RUNTIME_DIR ${CMAKE_BINARY_DIR}/bin)
@@ -59,10 +64,25 @@ target_link_libraries(bla_eeg PUBLIC Eigen3::Eigen PRIVATE ${BIOSIG_LIBRARY} Pkg
 # so a test or node compiled without them frees matrices the library allocated differently.
 target_compile_options(bla_eeg PRIVATE ${BLA_WARNINGS} PUBLIC ${BLA_ARCH})
 
+# ---------------------------------------------------------------- core: actions (the BLA vocabulary)
+add_library(bla_actions src/bla/actions.cpp)
+target_include_directories(bla_actions PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>)
+target_compile_options(bla_actions PRIVATE ${BLA_WARNINGS} PUBLIC ${BLA_ARCH})
+
+# ---------------------------------------------------------------- core: sim (Bullet quadrotor)
+file(GLOB BLA_SIM_SOURCES CONFIGURE_DEPENDS src/sim/*.cpp)
+add_library(bla_sim ${BLA_SIM_SOURCES})
+target_include_directories(bla_sim PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>)
+target_include_directories(bla_sim SYSTEM PRIVATE ${BULLET_INCLUDE_DIRS})
+target_link_libraries(bla_sim PUBLIC Eigen3::Eigen PRIVATE ${BULLET_LIBRARIES} PkgConfig::URDFDOM
+  PkgConfig::TINYXML2)
+target_compile_options(bla_sim PRIVATE ${BLA_WARNINGS} PUBLIC ${BLA_ARCH})
+target_compile_definitions(bla_sim PUBLIC BLA_DEFAULT_URDF="${CMAKE_CURRENT_SOURCE_DIR}/urdf/quadrotor.urdf")
+
 # ---------------------------------------------------------------- the `bla` tool
 file(GLOB BLA_TOOL_SOURCES CONFIGURE_DEPENDS src/tools/*.cpp)
 add_executable(bla ${BLA_TOOL_SOURCES})
-target_link_libraries(bla PRIVATE bla_eeg nlohmann_json::nlohmann_json Threads::Threads)
+target_link_libraries(bla PRIVATE bla_eeg bla_actions bla_sim nlohmann_json::nlohmann_json Threads::Threads)
 find_package(benchmark QUIET)
 if(benchmark_FOUND)
   target_link_libraries(bla PRIVATE benchmark::benchmark)
@@ -75,11 +95,11 @@ set_target_properties(bla PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${BLA_RUNTIME_DIR}
 if(BLA_WITH_ROS)
   add_library(bla_ros src/nodes/ros_conversions.cpp)
   target_include_directories(bla_ros PUBLIC include ${catkin_INCLUDE_DIRS})
-  target_link_libraries(bla_ros PUBLIC bla_eeg ${catkin_LIBRARIES})
+  target_link_libraries(bla_ros PUBLIC bla_eeg bla_actions bla_sim ${catkin_LIBRARIES})
   add_dependencies(bla_ros ${PROJECT_NAME}_generate_messages_cpp)
   target_compile_options(bla_ros PRIVATE ${BLA_WARNINGS})
 
-  foreach(node eeg_replay)
+  foreach(node eeg_replay quadrotor_sim)
     add_executable(${node} src/nodes/${node}.cpp)
     target_link_libraries(${node} bla_ros)
     target_compile_options(${node} PRIVATE ${BLA_WARNINGS})
@@ -98,8 +118,8 @@ if(BLA_WITH_ROS)
       get_filename_component(name ${src} NAME_WE)
       catkin_add_gtest(${name} ${src} WORKING_DIRECTORY ${CMAKE_BINARY_DIR})
       # catkin links gtest without its main(); the unit tests, as in the plain build, use it.
-      target_link_libraries(${name} bla_eeg nlohmann_json::nlohmann_json PkgConfig::MATIO ${BIOSIG_LIBRARY}
-        GTest::gtest_main)
+      target_link_libraries(${name} bla_eeg bla_actions bla_sim nlohmann_json::nlohmann_json
+        PkgConfig::MATIO ${BIOSIG_LIBRARY} GTest::gtest_main)
       target_compile_definitions(${name} PRIVATE BLA_TEST_DATA_DIR="${BLA_TEST_DATA_DIR}"
         BLA_TOOL="$<TARGET_FILE:bla>" BLA_SOURCE_DIR="${CMAKE_CURRENT_SOURCE_DIR}")
       target_compile_options(${name} PRIVATE ${BLA_WARNINGS})
@@ -110,9 +130,9 @@ if(BLA_WITH_ROS)
       get_filename_component(name ${t} NAME_WE)
       add_rostest_gtest(${name}_node ${t} test/ros/${name}.cpp)
       target_link_libraries(${name}_node bla_ros)
-      add_dependencies(${name}_node ${PROJECT_NAME}_generate_messages_cpp bla eeg_replay)
+      add_dependencies(${name}_node ${PROJECT_NAME}_generate_messages_cpp bla eeg_replay quadrotor_sim)
       target_compile_definitions(${name}_node PRIVATE BLA_TOOL="$<TARGET_FILE:bla>"
-        BLA_EEG_REPLAY="$<TARGET_FILE:eeg_replay>")
+        BLA_EEG_REPLAY="$<TARGET_FILE:eeg_replay>" BLA_SOURCE_DIR="${CMAKE_CURRENT_SOURCE_DIR}")
     endforeach()
   endif()
 else()
@@ -120,8 +140,8 @@ else()
   foreach(src ${BLA_UNIT_TESTS})
     get_filename_component(name ${src} NAME_WE)
     add_executable(${name} ${src})
-    target_link_libraries(${name} bla_eeg nlohmann_json::nlohmann_json PkgConfig::MATIO ${BIOSIG_LIBRARY}
-      GTest::gtest GTest::gtest_main Threads::Threads)
+    target_link_libraries(${name} bla_eeg bla_actions bla_sim nlohmann_json::nlohmann_json
+      PkgConfig::MATIO ${BIOSIG_LIBRARY} GTest::gtest GTest::gtest_main Threads::Threads)
     target_compile_definitions(${name} PRIVATE BLA_TEST_DATA_DIR="${BLA_TEST_DATA_DIR}"
       BLA_TOOL="$<TARGET_FILE:bla>" BLA_SOURCE_DIR="${CMAKE_CURRENT_SOURCE_DIR}")
     target_compile_options(${name} PRIVATE ${BLA_WARNINGS})
@@ -131,8 +151,8 @@ else()
 endif()
 
 if(BLA_WITH_ROS)
-  install(TARGETS bla_eeg bla ARCHIVE DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
+  install(TARGETS bla_eeg bla_actions bla_sim bla ARCHIVE DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
     LIBRARY DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION} RUNTIME DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
   install(DIRECTORY include/ DESTINATION ${CATKIN_GLOBAL_INCLUDE_DESTINATION})
-  install(DIRECTORY launch config DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION})
+  install(DIRECTORY launch config urdf DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION})
 endif()

@@ -17,6 +17,18 @@
   <depend>rosbag</depend>
   <build_depend>message_generation</build_depend>
   <exec_depend>message_runtime</exec_depend>
+  <depend>geometry_msgs</depend>
+  <depend>nav_msgs</depend>
+  <depend>sensor_msgs</depend>
+  <depend>visualization_msgs</depend>
+  <depend>std_srvs</depend>
+  <depend>tf2</depend>
+  <depend>tf2_ros</depend>
+  <depend>urdfdom</depend>
+  <depend>bullet</depend>
+  <depend>tinyxml2</depend>
+  <exec_depend>robot_state_publisher</exec_depend>
+  <exec_depend>rviz</exec_depend>
   <depend>eigen</depend>
   <depend>biosig</depend>
   <depend>libmatio-dev</depend>

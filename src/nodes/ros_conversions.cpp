@@ -1,6 +1,8 @@
 #include "bla_drone/ros/conversions.h"
 
 #include <cmath>
+#include <cstdio>
+#include <utility>
 
 #include "bla_drone/eeg/bci_iv_2a.h"
 
@@ -72,5 +74,196 @@ ros::Time to_ros_time(std::int64_t ns) {
 }
 
 std::int64_t to_ns(const ros::Time& t) { return static_cast<std::int64_t>(t.toNSec()); }
+
+}  // namespace bla::conversions
+
+// ---------------------------------------------------------------------------- quadrotor
+
+namespace bla::conversions {
+
+std::array<std::uint8_t, 3> action_tokens_from_msg(const bla_drone::DroneAction& msg) {
+  // uint8[] arrives as bytes; widen first so the core check sees the values as sent.
+  const std::vector<int> tokens(msg.tokens.begin(), msg.tokens.end());
+  sim::validate_action_tokens(tokens);
+  return {static_cast<std::uint8_t>(tokens[0]), static_cast<std::uint8_t>(tokens[1]),
+          static_cast<std::uint8_t>(tokens[2])};
+}
+
+sim::VelocityCommand velocity_command_from_msg(const geometry_msgs::Twist& msg) {
+  const std::array<std::pair<const char*, double>, 4> used = {{{"linear.x", msg.linear.x},
+                                                               {"linear.y", msg.linear.y},
+                                                               {"linear.z", msg.linear.z},
+                                                               {"angular.z", msg.angular.z}}};
+  for (const auto& [name, value] : used)
+    if (!std::isfinite(value))
+      throw sim::SimError(std::string("cmd_vel ") + name + " is " + std::to_string(value) + ", expected a finite number");
+  sim::VelocityCommand c;
+  c.forward = msg.linear.x;
+  c.lateral = msg.linear.y;
+  c.vertical = msg.linear.z;
+  c.yaw_rate = msg.angular.z;
+  c.hold = false;
+  return c;
+}
+
+geometry_msgs::Pose to_pose(const sim::State& state) {
+  geometry_msgs::Pose p;
+  p.position.x = state.position.x();
+  p.position.y = state.position.y();
+  p.position.z = state.position.z();
+  const Eigen::Quaterniond q = state.orientation.normalized();
+  p.orientation.x = q.x();
+  p.orientation.y = q.y();
+  p.orientation.z = q.z();
+  p.orientation.w = q.w();
+  return p;
+}
+
+void to_msg(const sim::State& state, const ros::Time& stamp, const std::string& frame_id,
+            const std::string& child_frame_id, nav_msgs::Odometry& msg) {
+  msg.header.stamp = stamp;
+  msg.header.frame_id = frame_id;
+  msg.child_frame_id = child_frame_id;
+  msg.pose.pose = to_pose(state);
+  const Eigen::Vector3d v_body = state.orientation.normalized().conjugate() * state.velocity;
+  msg.twist.twist.linear.x = v_body.x();
+  msg.twist.twist.linear.y = v_body.y();
+  msg.twist.twist.linear.z = v_body.z();
+  msg.twist.twist.angular.x = state.angular_velocity.x();
+  msg.twist.twist.angular.y = state.angular_velocity.y();
+  msg.twist.twist.angular.z = state.angular_velocity.z();
+  // Ground truth: a small diagonal says "exact" to consumers that read the covariance
+  // (robot_localization rejects all-zero covariances as unset).
+  msg.pose.covariance.fill(0.0);
+  msg.twist.covariance.fill(0.0);
+  for (int i = 0; i < 6; ++i) {
+    msg.pose.covariance[static_cast<std::size_t>(i * 7)] = 1e-9;
+    msg.twist.covariance[static_cast<std::size_t>(i * 7)] = 1e-9;
+  }
+}
+
+geometry_msgs::TransformStamped to_transform(const sim::State& state, const ros::Time& stamp,
+                                             const std::string& frame_id, const std::string& child_frame_id) {
+  geometry_msgs::TransformStamped t;
+  t.header.stamp = stamp;
+  t.header.frame_id = frame_id;
+  t.child_frame_id = child_frame_id;
+  const geometry_msgs::Pose p = to_pose(state);
+  t.transform.translation.x = p.position.x;
+  t.transform.translation.y = p.position.y;
+  t.transform.translation.z = p.position.z;
+  t.transform.rotation = p.orientation;
+  return t;
+}
+
+void to_msg(const sim::State& state, const sim::QuadrotorModel& model, const ros::Time& stamp,
+            sensor_msgs::JointState& msg) {
+  msg.header.stamp = stamp;
+  const std::size_t n = model.rotors.size();
+  msg.name.resize(n);
+  msg.position.resize(n);
+  msg.velocity.resize(n);
+  msg.effort.clear();
+  for (std::size_t i = 0; i < n; ++i) {
+    if (msg.name[i] != model.rotors[i].joint) msg.name[i] = model.rotors[i].joint;
+    // Wrapped, so the angle stays exact in float consumers after hours of spinning.
+    msg.position[i] = std::remainder(state.rotor_angles[i], 2.0 * M_PI);
+    msg.velocity[i] = model.rotors[i].spin * state.rotor_speeds[i];
+  }
+}
+
+bool append_to_path(nav_msgs::Path& path, const geometry_msgs::PoseStamped& pose, double min_step,
+                    std::size_t max_length) {
+  if (!path.poses.empty()) {
+    const geometry_msgs::Point& a = path.poses.back().pose.position;
+    const geometry_msgs::Point& b = pose.pose.position;
+    const double d = std::hypot(b.x - a.x, b.y - a.y, b.z - a.z);
+    if (d < min_step) return false;
+  }
+  path.poses.push_back(pose);
+  if (path.poses.size() > max_length)
+    path.poses.erase(path.poses.begin(), path.poses.begin() + static_cast<std::ptrdiff_t>(path.poses.size() - max_length));
+  path.header.stamp = pose.header.stamp;
+  path.header.frame_id = pose.header.frame_id;
+  return true;
+}
+
+visualization_msgs::Marker fence_marker(const Eigen::Vector3d& min, const Eigen::Vector3d& max,
+                                        const ros::Time& stamp, const std::string& frame_id) {
+  visualization_msgs::Marker m;
+  m.header.stamp = stamp;
+  m.header.frame_id = frame_id;
+  m.ns = "geofence";
+  m.id = 0;
+  m.type = visualization_msgs::Marker::LINE_LIST;
+  m.action = visualization_msgs::Marker::ADD;
+  m.pose.orientation.w = 1.0;
+  m.scale.x = 0.03;  // line width, m
+  m.color.r = 1.0f;
+  m.color.g = 0.55f;
+  m.color.b = 0.0f;
+  m.color.a = 0.8f;
+  const auto corner = [&](int i) {
+    geometry_msgs::Point p;
+    p.x = (i & 1) ? max.x() : min.x();
+    p.y = (i & 2) ? max.y() : min.y();
+    p.z = (i & 4) ? max.z() : min.z();
+    return p;
+  };
+  // An edge joins two corners that differ in exactly one coordinate bit.
+  for (int i = 0; i < 8; ++i)
+    for (int bit = 1; bit < 8; bit <<= 1)
+      if (!(i & bit)) {
+        m.points.push_back(corner(i));
+        m.points.push_back(corner(i | bit));
+      }
+  return m;
+}
+
+visualization_msgs::Marker text_marker(const sim::State& state, sim::FlightStatus status, const std::string& text,
+                                       double height, int id, const std::string& ns, const ros::Time& stamp,
+                                       const std::string& frame_id) {
+  visualization_msgs::Marker m;
+  m.header.stamp = stamp;
+  m.header.frame_id = frame_id;
+  m.ns = ns;
+  m.id = id;
+  m.type = visualization_msgs::Marker::TEXT_VIEW_FACING;
+  m.action = visualization_msgs::Marker::ADD;
+  m.pose.position.x = state.position.x();
+  m.pose.position.y = state.position.y();
+  m.pose.position.z = state.position.z() + height;
+  m.pose.orientation.w = 1.0;
+  m.scale.z = 0.1;  // text height, m
+  m.color.a = 1.0f;
+  m.color.r = 1.0f;
+  m.color.g = status == sim::FlightStatus::Crashed ? 0.2f : 1.0f;
+  m.color.b = status == sim::FlightStatus::Flying ? 1.0f : 0.2f;
+  m.text = text;
+  return m;
+}
+
+std::string describe_command(const std::string& last_source, const sim::VelocityCommand& active,
+                             bool timed_out, double timeout) {
+  char buf[160];
+  if (timed_out) {
+    std::snprintf(buf, sizeof buf, "hover (no command for %.1f s)", timeout);
+    return buf;
+  }
+  std::string what;
+  if (active.hold) {
+    what = "hold";
+  } else {
+    const std::array<std::pair<const char*, double>, 4> axes = {
+        {{"fwd", active.forward}, {"left", active.lateral}, {"up", active.vertical}, {"yaw", active.yaw_rate}}};
+    for (const auto& [name, value] : axes) {
+      if (value == 0.0) continue;
+      std::snprintf(buf, sizeof buf, "%s%s %.2f", what.empty() ? "" : " ", name, value);
+      what += buf;
+    }
+    if (what.empty()) what = "zero velocity";
+  }
+  return last_source.empty() ? what : last_source + ": " + what;
+}
 
 }  // namespace bla::conversions

@@ -1,5 +1,5 @@
 // `bla bench TARGET`: benchmarks, kept apart from the tests. Each target is one entry of
-// the dispatch table below (replay now; sim, lm, encoder, pipeline to come).
+// the dispatch table below (replay and sim now; lm, encoder, pipeline to come).
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -16,7 +16,9 @@
 #include <benchmark/benchmark.h>
 #endif
 
+#include "bla_drone/bla/actions.h"
 #include "bla_drone/eeg/replay.h"
+#include "bla_drone/sim/quadrotor.h"
 #include "cli.h"
 
 using nlohmann::json;
@@ -272,6 +274,133 @@ int bench_replay(int argc, char** argv) {
   return 0;
 }
 
+// ---------------------------------------------------------------------------- sim
+
+struct SimCase {
+  std::string name;
+  double rate;   // Hz
+  bool forward;  // fly forward (command re-sent every 0.1 s) instead of holding a hover
+};
+
+struct SimResult {
+  std::string name;
+  double rate = 0;
+  double realtime_factor = 0;  // simulated seconds per wall second
+  double steps_per_s = 0;
+};
+
+// One iteration: reset to a hover at 2 m and fly `seconds` of simulated time.
+double sim_pass(bla::sim::QuadrotorSim& s, bool forward, double seconds) {
+  s.reset(Eigen::Vector3d(0, 0, 2), 0);
+  const auto n = static_cast<long>(std::llround(seconds * s.world().physics_rate));
+  const long every = std::max(1L, static_cast<long>(std::llround(0.1 * s.world().physics_rate)));
+  const auto tokens = bla::actions::action_tokens(forward ? bla::actions::Action::Forward : bla::actions::Action::Hover);
+  for (long i = 0; i < n; ++i) {
+    if (i % every == 0) s.set_action(tokens);
+    s.step();
+  }
+  return s.state().position.x();
+}
+
+#ifdef BLA_HAVE_BENCHMARK
+class SimCaptureReporter : public benchmark::ConsoleReporter {
+ public:
+  SimCaptureReporter() : benchmark::ConsoleReporter(OO_Tabular) {}
+  std::vector<std::pair<std::string, double>> rtf;
+  void ReportRuns(const std::vector<Run>& runs) override {
+    for (const Run& run : runs) {
+      const auto it = run.counters.find("x_realtime");
+      if (it == run.counters.end() || run.run_type != Run::RT_Iteration) continue;
+      rtf.emplace_back(run.benchmark_name(), static_cast<double>(it->second.value));
+    }
+    ConsoleReporter::ReportRuns(runs);
+  }
+};
+#endif
+
+int bench_sim(int argc, char** argv) {
+  bla::tools::ArgParser args("bench sim",
+                             "Real-time factor of the headless Bullet quadrotor (simulated seconds per wall\n"
+                             "second, one thread), hovering and flying forward, at 240 Hz and 1 kHz physics,\n"
+                             "with Google Benchmark. One iteration = reset + `--flight` s of simulated time.");
+  args.option("urdf", "FILE", "quadrotor model", BLA_DEFAULT_URDF)
+      .option("flight", "S", "simulated seconds per iteration", "1")
+      .option("min-time", "S", "minimum time per case", "0.5")
+      .option("json", "FILE", "write the results as JSON");
+  if (!args.parse(argc, argv)) return 0;
+  const double flight = args.get_double("flight"), min_time = args.get_double("min-time");
+  if (!(flight > 0 && flight <= 600)) throw bla::tools::UsageError("--flight must be in (0, 600]");
+  if (!(min_time > 0)) throw bla::tools::UsageError("--min-time must be > 0");
+  const bla::sim::QuadrotorModel model = bla::sim::load_quadrotor_urdf(args.get("urdf"));
+  const std::vector<SimCase> cases = {{"sim/hover/240Hz", 240, false}, {"sim/forward/240Hz", 240, true},
+                                      {"sim/hover/1kHz", 1000, false}, {"sim/forward/1kHz", 1000, true}};
+  std::cout << "bla bench sim: " << model.source << ", " << flight << " s of flight per iteration\n\n";
+  std::vector<SimResult> results;
+#ifdef BLA_HAVE_BENCHMARK
+  for (const SimCase& c : cases) {
+    benchmark::RegisterBenchmark(c.name.c_str(), [&model, c, flight](benchmark::State& state) {
+      bla::sim::WorldConfig w;
+      w.physics_rate = c.rate;
+      bla::sim::QuadrotorSim s(model, w);
+      double sink = 0, simulated = 0;
+      for (auto _ : state) {
+        sink += sim_pass(s, c.forward, flight);
+        simulated += flight;
+        benchmark::DoNotOptimize(sink);
+      }
+      state.counters["x_realtime"] = benchmark::Counter(simulated, benchmark::Counter::kIsRate);
+    })->Unit(benchmark::kMillisecond);
+  }
+  std::string min_time_flag = "--benchmark_min_time=" + std::to_string(min_time);
+  char arg0[] = "bla-bench";
+  char* bench_argv[] = {arg0, min_time_flag.data(), nullptr};
+  int bench_argc = 2;
+  benchmark::Initialize(&bench_argc, bench_argv);
+  SimCaptureReporter reporter;
+  benchmark::RunSpecifiedBenchmarks(&reporter);
+  benchmark::ClearRegisteredBenchmarks();
+  for (std::size_t i = 0; i < reporter.rtf.size() && i < cases.size(); ++i)
+    results.push_back({cases[i].name, cases[i].rate, reporter.rtf[i].second, reporter.rtf[i].second * cases[i].rate});
+#else
+  for (const SimCase& c : cases) {
+    bla::sim::WorldConfig w;
+    w.physics_rate = c.rate;
+    bla::sim::QuadrotorSim s(model, w);
+    double sink = 0, simulated = 0, elapsed = 0;
+    const auto t0 = std::chrono::steady_clock::now();
+    do {
+      sink += sim_pass(s, c.forward, flight);
+      simulated += flight;
+      elapsed = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    } while (elapsed < min_time);
+    if (sink == 42) std::cout << "";
+    results.push_back({c.name, c.rate, simulated / elapsed, simulated / elapsed * c.rate});
+  }
+#endif
+  std::cout << "\n  " << std::left << std::setw(22) << "case" << std::right << std::setw(16) << "x real time"
+            << std::setw(18) << "physics steps/s\n";
+  for (const auto& r : results)
+    std::cout << "  " << std::left << std::setw(22) << r.name << std::right << std::setw(16) << std::fixed
+              << std::setprecision(0) << r.realtime_factor << std::setw(17) << human_rate(r.steps_per_s) << "\n";
+  if (args.has("json")) {
+    json j;
+    j["target"] = "sim";
+    j["urdf"] = model.source;
+    j["flight_s"] = flight;
+    j["cases"] = json::array();
+    for (const auto& r : results)
+      j["cases"].push_back({{"case", r.name}, {"physics_rate_hz", r.rate}, {"realtime_factor", r.realtime_factor},
+                            {"steps_per_s", r.steps_per_s}});
+#ifdef BLA_HAVE_BENCHMARK
+    j["google_benchmark"] = true;
+#else
+    j["google_benchmark"] = false;
+#endif
+    bla::tools::write_json_file(j, args.get("json"));
+  }
+  return 0;
+}
+
 struct Target {
   const char* name;
   const char* summary;
@@ -281,6 +410,7 @@ struct Target {
 // Future targets (sim, lm, encoder, pipeline) are one line each here.
 const Target kTargets[] = {
     {"replay", "EEG replay core: chunker + quality-scan throughput, pacing error", &bench_replay},
+    {"sim", "Bullet quadrotor: real-time factor at 240 Hz and 1 kHz, hover and forward", &bench_sim},
 };
 
 std::string target_list() {
@@ -291,7 +421,7 @@ std::string target_list() {
 
 }  // namespace
 
-BLA_COMMAND(run_bench, "bench", "benchmarks: bla bench TARGET (replay)") {
+BLA_COMMAND(run_bench, "bench", "benchmarks: bla bench TARGET (replay, sim)") {
   // argv[0] = "bench", argv[1] = TARGET, then the target's options.
   if (argc < 2 || std::string(argv[1]) == "--help" || std::string(argv[1]) == "-h") {
     std::ostream& out = argc < 2 ? std::cerr : std::cout;

@@ -1,16 +1,28 @@
-// The one boundary between the core EEG types and the bla_drone messages (as grid_map's
-// GridMapRosConverter is for grid maps): nodes and rostests convert here and nowhere else.
+// The one boundary between the core types (EEG, quadrotor) and the ROS messages (as
+// grid_map's GridMapRosConverter is for grid maps): nodes and rostests convert here and
+// nowhere else.
 #pragma once
 
+#include <geometry_msgs/Pose.h>
+#include <geometry_msgs/TransformStamped.h>
+#include <geometry_msgs/Twist.h>
+#include <nav_msgs/Odometry.h>
+#include <nav_msgs/Path.h>
 #include <ros/time.h>
+#include <sensor_msgs/JointState.h>
+#include <visualization_msgs/Marker.h>
 
+#include <array>
+#include <cstdint>
 #include <string>
 #include <vector>
 
+#include "bla_drone/DroneAction.h"
 #include "bla_drone/EegChunk.h"
 #include "bla_drone/EegEvent.h"
 #include "bla_drone/eeg/recording.h"
 #include "bla_drone/eeg/replay.h"
+#include "bla_drone/sim/quadrotor.h"
 
 namespace bla::conversions {
 
@@ -39,5 +51,54 @@ eeg::Event from_msg(const bla_drone::EegEvent& msg, double sample_rate);
 // Nanoseconds of a clock reading -> ros::Time, and back.
 ros::Time to_ros_time(std::int64_t ns);
 std::int64_t to_ns(const ros::Time& t);
+
+// ---------------------------------------------------------------------------- quadrotor
+
+// The three tokens of an action message, checked by sim::validate_action_tokens. Throws
+// sim::SimError naming the problem ("action has 2 tokens, expected 3", "token 0 is 3, ...").
+std::array<std::uint8_t, 3> action_tokens_from_msg(const bla_drone::DroneAction& msg);
+
+// A Twist in the body-level terms of the simulator: linear.x forward, linear.y left,
+// linear.z up, angular.z yaw rate (left positive); the other fields are ignored, as a
+// quadrotor cannot follow them. Throws sim::SimError on a NaN or infinite field in use.
+sim::VelocityCommand velocity_command_from_msg(const geometry_msgs::Twist& msg);
+
+geometry_msgs::Pose to_pose(const sim::State& state);
+
+// Odometry in REP 105 terms: pose in `frame_id` (world), twist in `child_frame_id` (body),
+// so the world-frame velocity of the state is rotated into the body frame.
+void to_msg(const sim::State& state, const ros::Time& stamp, const std::string& frame_id,
+            const std::string& child_frame_id, nav_msgs::Odometry& msg);
+
+// world -> base_link.
+geometry_msgs::TransformStamped to_transform(const sim::State& state, const ros::Time& stamp,
+                                             const std::string& frame_id, const std::string& child_frame_id);
+
+// Rotor joints (names from the model, i.e. the URDF) with their spin angles (wrapped to
+// [-pi, pi)) and signed speeds, for robot_state_publisher. Reuses the message's buffers.
+void to_msg(const sim::State& state, const sim::QuadrotorModel& model, const ros::Time& stamp,
+            sensor_msgs::JointState& msg);
+
+// Appends `pose` to the trail when it lies at least `min_step` metres from the last point
+// (a hovering drone adds nothing) and drops the oldest points beyond `max_length`.
+// Returns whether the path changed.
+bool append_to_path(nav_msgs::Path& path, const geometry_msgs::PoseStamped& pose, double min_step,
+                    std::size_t max_length);
+
+// The geofence as the twelve edges of its box (a LINE_LIST).
+visualization_msgs::Marker fence_marker(const Eigen::Vector3d& min, const Eigen::Vector3d& max,
+                                        const ros::Time& stamp, const std::string& frame_id);
+
+// Text shown above the drone: `text` at `height` metres above it, coloured by status
+// (white flying, yellow landed, red crashed).
+visualization_msgs::Marker text_marker(const sim::State& state, sim::FlightStatus status, const std::string& text,
+                                       double height, int id, const std::string& ns, const ros::Time& stamp,
+                                       const std::string& frame_id);
+
+// One line describing what the drone is doing: the last command it was given (an action's
+// name and tokens, or "cmd_vel") and what it follows after the timeout and fence rules,
+// e.g. "forward [2,1,1]: fwd 1.00 m/s" or "hover (no command for 0.5 s)".
+std::string describe_command(const std::string& last_source, const sim::VelocityCommand& active,
+                             bool timed_out, double timeout);
 
 }  // namespace bla::conversions
