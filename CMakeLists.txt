@@ -93,7 +93,7 @@ set_target_properties(bla PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${BLA_RUNTIME_DIR}
 
 # ---------------------------------------------------------------- ROS nodes
 if(BLA_WITH_ROS)
-  add_library(bla_ros src/nodes/ros_conversions.cpp)
+  add_library(bla_ros src/nodes/ros_conversions.cpp src/nodes/ros_params.cpp)
   target_include_directories(bla_ros PUBLIC include ${catkin_INCLUDE_DIRS})
   target_link_libraries(bla_ros PUBLIC bla_eeg bla_actions bla_sim ${catkin_LIBRARIES})
   add_dependencies(bla_ros ${PROJECT_NAME}_generate_messages_cpp)

@@ -23,8 +23,11 @@
 #include "bla_drone/EegEvent.h"
 #include "bla_drone/eeg/replay.h"
 #include "bla_drone/ros/conversions.h"
+#include "bla_drone/ros/params.h"
 
 namespace {
+
+using bla::ros_params::number_param;
 
 using bla::eeg::ReplayError;
 
@@ -33,14 +36,6 @@ struct NodeParams {
   std::string frame_id;
   double wait_for_subscribers = 0;
 };
-
-double number_param(const ros::NodeHandle& pnh, const std::string& name, double fallback) {
-  XmlRpc::XmlRpcValue v;
-  if (!pnh.getParam(name, v)) return fallback;
-  if (v.getType() == XmlRpc::XmlRpcValue::TypeDouble) return static_cast<double>(v);
-  if (v.getType() == XmlRpc::XmlRpcValue::TypeInt) return static_cast<int>(v);
-  throw ReplayError("parameter ~" + name + " must be a number");
-}
 
 NodeParams read_params(const ros::NodeHandle& pnh) {
   NodeParams p;

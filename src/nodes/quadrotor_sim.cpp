@@ -38,9 +38,14 @@
 #include "bla_drone/DroneAction.h"
 #include "bla_drone/bla/actions.h"
 #include "bla_drone/ros/conversions.h"
+#include "bla_drone/ros/params.h"
 #include "bla_drone/sim/quadrotor.h"
 
 namespace {
+
+using bla::ros_params::bool_param;
+using bla::ros_params::number_param;
+using bla::ros_params::vector_param;
 
 using bla::sim::SimError;
 namespace conv = bla::conversions;
@@ -58,38 +63,6 @@ struct NodeParams {
   double path_min_step = 0.05;
   int path_max_length = 2000;
 };
-
-double number_param(const ros::NodeHandle& pnh, const std::string& name, double fallback) {
-  XmlRpc::XmlRpcValue v;
-  if (!pnh.getParam(name, v)) return fallback;
-  if (v.getType() == XmlRpc::XmlRpcValue::TypeDouble) return static_cast<double>(v);
-  if (v.getType() == XmlRpc::XmlRpcValue::TypeInt) return static_cast<int>(v);
-  throw SimError("parameter ~" + name + " must be a number");
-}
-
-bool bool_param(const ros::NodeHandle& pnh, const std::string& name, bool fallback) {
-  XmlRpc::XmlRpcValue v;
-  if (!pnh.getParam(name, v)) return fallback;
-  if (v.getType() != XmlRpc::XmlRpcValue::TypeBoolean) throw SimError("parameter ~" + name + " must be true or false");
-  return static_cast<bool>(v);
-}
-
-Eigen::Vector3d vector_param(const ros::NodeHandle& pnh, const std::string& name, const Eigen::Vector3d& fallback) {
-  XmlRpc::XmlRpcValue v;
-  if (!pnh.getParam(name, v)) return fallback;
-  const std::string what = "parameter ~" + name + " must be a list of three numbers [x, y, z]";
-  if (v.getType() != XmlRpc::XmlRpcValue::TypeArray || v.size() != 3) throw SimError(what);
-  Eigen::Vector3d out;
-  for (int i = 0; i < 3; ++i) {
-    if (v[i].getType() == XmlRpc::XmlRpcValue::TypeDouble)
-      out[i] = static_cast<double>(v[i]);
-    else if (v[i].getType() == XmlRpc::XmlRpcValue::TypeInt)
-      out[i] = static_cast<int>(v[i]);
-    else
-      throw SimError(what);
-  }
-  return out;
-}
 
 NodeParams read_params(const ros::NodeHandle& pnh) {
   NodeParams p;
