@@ -38,13 +38,15 @@ find_library(BIOSIG_LIBRARY biosig REQUIRED)
 find_package(Bullet REQUIRED)
 pkg_check_modules(URDFDOM REQUIRED IMPORTED_TARGET urdfdom)
 pkg_check_modules(TINYXML2 REQUIRED IMPORTED_TARGET tinyxml2)
+pkg_check_modules(PCRE2 REQUIRED IMPORTED_TARGET libpcre2-8)
+pkg_check_modules(UTF8PROC REQUIRED IMPORTED_TARGET libutf8proc)
 
 if(BLA_WITH_ROS)
   add_message_files(DIRECTORY msg FILES EegChunk.msg EegEvent.msg DroneAction.msg)
   generate_messages(DEPENDENCIES std_msgs geometry_msgs)
   catkin_package(
     INCLUDE_DIRS include
-    LIBRARIES bla_eeg bla_actions bla_sim
+    LIBRARIES bla_eeg bla_actions bla_sim bla_lm
     CATKIN_DEPENDS roscpp std_msgs message_runtime geometry_msgs nav_msgs sensor_msgs
       visualization_msgs std_srvs tf2_ros)
   set(BLA_RUNTIME_DIR ${CATKIN_DEVEL_PREFIX}/${CATKIN_PACKAGE_BIN_DESTINATION})
@@ -79,10 +81,18 @@ target_link_libraries(bla_sim PUBLIC Eigen3::Eigen PRIVATE ${BULLET_LIBRARIES} P
 target_compile_options(bla_sim PRIVATE ${BLA_WARNINGS} PUBLIC ${BLA_ARCH})
 target_compile_definitions(bla_sim PUBLIC BLA_DEFAULT_URDF="${CMAKE_CURRENT_SOURCE_DIR}/urdf/quadrotor.urdf")
 
+# ---------------------------------------------------------------- core: lm (transformer runtime)
+file(GLOB BLA_LM_SOURCES CONFIGURE_DEPENDS src/lm/*.cpp)
+add_library(bla_lm ${BLA_LM_SOURCES})
+target_include_directories(bla_lm PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>)
+target_link_libraries(bla_lm PUBLIC Eigen3::Eigen PRIVATE nlohmann_json::nlohmann_json PkgConfig::PCRE2
+  PkgConfig::UTF8PROC Threads::Threads)
+target_compile_options(bla_lm PRIVATE ${BLA_WARNINGS} PUBLIC ${BLA_ARCH})
+
 # ---------------------------------------------------------------- the `bla` tool
 file(GLOB BLA_TOOL_SOURCES CONFIGURE_DEPENDS src/tools/*.cpp)
 add_executable(bla ${BLA_TOOL_SOURCES})
-target_link_libraries(bla PRIVATE bla_eeg bla_actions bla_sim nlohmann_json::nlohmann_json Threads::Threads)
+target_link_libraries(bla PRIVATE bla_eeg bla_actions bla_sim bla_lm nlohmann_json::nlohmann_json Threads::Threads)
 find_package(benchmark QUIET)
 if(benchmark_FOUND)
   target_link_libraries(bla PRIVATE benchmark::benchmark)
@@ -118,7 +128,7 @@ if(BLA_WITH_ROS)
       get_filename_component(name ${src} NAME_WE)
       catkin_add_gtest(${name} ${src} WORKING_DIRECTORY ${CMAKE_BINARY_DIR})
       # catkin links gtest without its main(); the unit tests, as in the plain build, use it.
-      target_link_libraries(${name} bla_eeg bla_actions bla_sim nlohmann_json::nlohmann_json
+      target_link_libraries(${name} bla_eeg bla_actions bla_sim bla_lm nlohmann_json::nlohmann_json
         PkgConfig::MATIO ${BIOSIG_LIBRARY} GTest::gtest_main)
       target_compile_definitions(${name} PRIVATE BLA_TEST_DATA_DIR="${BLA_TEST_DATA_DIR}"
         BLA_TOOL="$<TARGET_FILE:bla>" BLA_SOURCE_DIR="${CMAKE_CURRENT_SOURCE_DIR}")
@@ -140,7 +150,7 @@ else()
   foreach(src ${BLA_UNIT_TESTS})
     get_filename_component(name ${src} NAME_WE)
     add_executable(${name} ${src})
-    target_link_libraries(${name} bla_eeg bla_actions bla_sim nlohmann_json::nlohmann_json
+    target_link_libraries(${name} bla_eeg bla_actions bla_sim bla_lm nlohmann_json::nlohmann_json
       PkgConfig::MATIO ${BIOSIG_LIBRARY} GTest::gtest GTest::gtest_main Threads::Threads)
     target_compile_definitions(${name} PRIVATE BLA_TEST_DATA_DIR="${BLA_TEST_DATA_DIR}"
       BLA_TOOL="$<TARGET_FILE:bla>" BLA_SOURCE_DIR="${CMAKE_CURRENT_SOURCE_DIR}")
@@ -151,7 +161,7 @@ else()
 endif()
 
 if(BLA_WITH_ROS)
-  install(TARGETS bla_eeg bla_actions bla_sim bla ARCHIVE DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
+  install(TARGETS bla_eeg bla_actions bla_sim bla_lm bla ARCHIVE DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
     LIBRARY DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION} RUNTIME DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
   install(DIRECTORY include/ DESTINATION ${CATKIN_GLOBAL_INCLUDE_DESTINATION})
   install(DIRECTORY launch config urdf DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION})
