@@ -207,6 +207,17 @@ std::string human_rate(double v) {
 
 // ---------------------------------------------------------------------------- targets
 
+// Every bench report says whether its figures came from Google Benchmark or from the
+// plain timing loop used when the library is missing.
+void write_bench_json(json j, const std::string& path) {
+#ifdef BLA_HAVE_BENCHMARK
+  j["google_benchmark"] = true;
+#else
+  j["google_benchmark"] = false;
+#endif
+  bla::tools::write_json_file(j, path);
+}
+
 int bench_replay(int argc, char** argv) {
   bla::tools::ArgParser args("bench replay",
                              "Throughput of the replay core at full speed (chunker alone, chunker +\n"
@@ -264,12 +275,7 @@ int bench_replay(int argc, char** argv) {
     j["pacing"] = {{"seconds", seconds}, {"speed", speed}, {"chunks", pacing.chunks},
                    {"late_us", {{"p50", pacing.p50_us}, {"p99", pacing.p99_us},
                                 {"max", pacing.max_us}, {"mean", pacing.mean_us}}}};
-#ifdef BLA_HAVE_BENCHMARK
-    j["google_benchmark"] = true;
-#else
-    j["google_benchmark"] = false;
-#endif
-    bla::tools::write_json_file(j, args.get("json"));
+    write_bench_json(j, args.get("json"));
   }
   return 0;
 }
@@ -391,12 +397,7 @@ int bench_sim(int argc, char** argv) {
     for (const auto& r : results)
       j["cases"].push_back({{"case", r.name}, {"physics_rate_hz", r.rate}, {"realtime_factor", r.realtime_factor},
                             {"steps_per_s", r.steps_per_s}});
-#ifdef BLA_HAVE_BENCHMARK
-    j["google_benchmark"] = true;
-#else
-    j["google_benchmark"] = false;
-#endif
-    bla::tools::write_json_file(j, args.get("json"));
+    write_bench_json(j, args.get("json"));
   }
   return 0;
 }
