@@ -421,6 +421,14 @@ std::int64_t Pacer::wait_for(std::int64_t stream_sample, bool* interrupted) {
   return clock_.now_ns() - due;
 }
 
+std::int64_t Pacer::drop_backlog(std::int64_t stream_sample, std::int64_t max_lag_ns) {
+  if (!paced()) return 0;
+  const std::int64_t lag = clock_.now_ns() - due_ns(stream_sample);
+  if (lag <= max_lag_ns) return 0;
+  t0_ += lag;
+  return lag;
+}
+
 // ---------------------------------------------------------------------------- replay
 
 void validate_config(const ReplayConfig& config) {

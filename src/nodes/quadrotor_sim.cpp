@@ -28,15 +28,14 @@
 #include <tf2_ros/transform_broadcaster.h>
 #include <visualization_msgs/MarkerArray.h>
 
-#include <chrono>
 #include <cmath>
 #include <cstdio>
 #include <memory>
 #include <string>
-#include <thread>
 
 #include "bla_drone/DroneAction.h"
 #include "bla_drone/bla/actions.h"
+#include "bla_drone/eeg/replay.h"
 #include "bla_drone/ros/conversions.h"
 #include "bla_drone/ros/params.h"
 #include "bla_drone/sim/quadrotor.h"
@@ -145,17 +144,18 @@ class QuadrotorSimNode {
   }
 
   void run() {
-    using Clock = std::chrono::steady_clock;
     const double dt = sim_.dt();
-    const bool paced = params_.speed > 0;
-    const auto tick = std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(dt / params_.speed));
+    // Absolute deadlines of physics ticks (the EEG replay's pacer), so lateness never adds up.
+    bla::eeg::SteadyClock clock;
+    bla::eeg::Pacer pacer(clock, params_.world.physics_rate, params_.speed);
+    std::int64_t ticks = 0;
     const double publish_period = 1.0 / params_.publish_rate;
     // Path and markers change slowly and are large: about 10 Hz is plenty for rviz.
     const int slow_every = std::max(1, static_cast<int>(std::lround(params_.publish_rate / 10.0)));
     const ros::WallTime wall0 = ros::WallTime::now();
     clock_origin_ = ros::Time(wall0.sec, wall0.nsec);
 
-    auto deadline = Clock::now();
+    pacer.start();
     double next_publish = 0;
     long publishes = 0;
     publish(ros_stamp(), true);
@@ -178,16 +178,13 @@ class QuadrotorSimNode {
         next_publish += publish_period;
         publish(ros_stamp(), ++publishes % slow_every == 0);
       }
-      if (!paced) continue;
-      deadline += tick;
-      const auto now = Clock::now();
-      if (now - deadline > std::chrono::milliseconds(250)) {
-        // Far behind (a stalled machine): restart the schedule instead of sprinting.
+      if (!pacer.paced()) continue;
+      ++ticks;
+      // Far behind (a stalled machine): restart the schedule instead of sprinting.
+      if (const std::int64_t dropped = pacer.drop_backlog(ticks, 250000000))
         ROS_WARN_THROTTLE(5.0, "quadrotor_sim: %.0f ms behind real time x %.2f; dropping the backlog",
-                          std::chrono::duration<double, std::milli>(now - deadline).count(), params_.speed);
-        deadline = now;
-      }
-      std::this_thread::sleep_until(deadline);
+                          dropped * 1e-6, params_.speed);
+      pacer.wait_for(ticks);
     }
   }
 

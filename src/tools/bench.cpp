@@ -110,6 +110,17 @@ class CaptureReporter : public benchmark::ConsoleReporter {
     ConsoleReporter::ReportRuns(runs);
   }
 };
+// Runs the benchmarks registered so far for at least `min_time` s each, reports them to
+// `reporter` (which also prints the usual table) and unregisters them.
+void run_registered_benchmarks(double min_time, benchmark::BenchmarkReporter& reporter) {
+  std::string min_time_flag = "--benchmark_min_time=" + std::to_string(min_time);
+  char arg0[] = "bla-bench";
+  char* bench_argv[] = {arg0, min_time_flag.data(), nullptr};
+  int bench_argc = 2;
+  benchmark::Initialize(&bench_argc, bench_argv);
+  benchmark::RunSpecifiedBenchmarks(&reporter);
+  benchmark::ClearRegisteredBenchmarks();
+}
 #endif
 
 std::vector<Throughput> measure_throughput(const bla::eeg::Recording& rec, int chunk, double min_time) {
@@ -127,14 +138,8 @@ std::vector<Throughput> measure_throughput(const bla::eeg::Recording& rec, int c
       state.counters["samples/s"] = benchmark::Counter(static_cast<double>(rows), benchmark::Counter::kIsRate);
     })->Unit(benchmark::kMillisecond);
   }
-  std::string min_time_flag = "--benchmark_min_time=" + std::to_string(min_time);
-  char arg0[] = "bla-bench";
-  char* bench_argv[] = {arg0, min_time_flag.data(), nullptr};
-  int bench_argc = 2;
-  benchmark::Initialize(&bench_argc, bench_argv);
   CaptureReporter reporter;
-  benchmark::RunSpecifiedBenchmarks(&reporter);
-  benchmark::ClearRegisteredBenchmarks();
+  run_registered_benchmarks(min_time, reporter);
   out = reporter.results;
 #else
   // Without Google Benchmark: repeat passes for at least min_time and time them.
@@ -357,14 +362,8 @@ int bench_sim(int argc, char** argv) {
       state.counters["x_realtime"] = benchmark::Counter(simulated, benchmark::Counter::kIsRate);
     })->Unit(benchmark::kMillisecond);
   }
-  std::string min_time_flag = "--benchmark_min_time=" + std::to_string(min_time);
-  char arg0[] = "bla-bench";
-  char* bench_argv[] = {arg0, min_time_flag.data(), nullptr};
-  int bench_argc = 2;
-  benchmark::Initialize(&bench_argc, bench_argv);
   SimCaptureReporter reporter;
-  benchmark::RunSpecifiedBenchmarks(&reporter);
-  benchmark::ClearRegisteredBenchmarks();
+  run_registered_benchmarks(min_time, reporter);
   for (std::size_t i = 0; i < reporter.rtf.size() && i < cases.size(); ++i)
     results.push_back({cases[i].name, cases[i].rate, reporter.rtf[i].second, reporter.rtf[i].second * cases[i].rate});
 #else

@@ -370,6 +370,19 @@ TEST(Pacer, SpeedScalesAndLatenessDoesNotAccumulate) {
   }
 }
 
+TEST(Pacer, DropsABacklogLongerThanTheLimitOnly) {
+  FakeClock clock;
+  Pacer pacer(clock, 1000.0, 1.0);  // 1 ms per tick
+  pacer.start();
+  clock.t += 100000000;  // 100 ms stall: tick 10 is 90 ms overdue
+  EXPECT_EQ(pacer.drop_backlog(10, 250000000), 0);
+  EXPECT_EQ(pacer.due_ns(10), 1000 + 10000000);
+  clock.t += 300000000;  // now 390 ms overdue: dropped, tick 10 due now, later ticks follow
+  EXPECT_EQ(pacer.drop_backlog(10, 250000000), 390000000);
+  EXPECT_EQ(pacer.due_ns(10), clock.t);
+  EXPECT_EQ(pacer.due_ns(11), clock.t + 1000000);
+}
+
 TEST(Pacer, SpeedZeroNeverSleeps) {
   FakeClock clock;
   Pacer pacer(clock, 250.0, 0.0);

@@ -173,6 +173,7 @@ class QualityScanner {
 // ---------------------------------------------------------------------------- pacing
 
 // Time source of the Pacer in nanoseconds; steady, ROS (sim) time or a fake in tests.
+// The Pacer paces any fixed-rate stream: EEG samples here, physics ticks in quadrotor_sim.
 class Clock {
  public:
   virtual ~Clock() = default;
@@ -204,6 +205,10 @@ class Pacer {
   // unless the clock woke early), or -1 with `*interrupted` set when the clock gave up.
   std::int64_t wait_for(std::int64_t stream_sample, bool* interrupted = nullptr);
   bool paced() const { return speed_ > 0; }
+  // When the clock is more than `max_lag_ns` past due_ns(stream_sample) (a stalled machine),
+  // moves t0 so that this sample is due now, instead of sprinting to catch up; returns the
+  // lag that was dropped, 0 when none was.
+  std::int64_t drop_backlog(std::int64_t stream_sample, std::int64_t max_lag_ns);
 
  private:
   Clock& clock_;
