@@ -4,6 +4,7 @@ project(bla_drone CXX C)
 # The core libraries build and test without ROS (-DBLA_WITH_ROS=OFF, plain CMake); under
 # catkin the messages, nodes and rostests are added.
 option(BLA_WITH_ROS "Build the ROS messages, nodes and rostests (needs catkin)" ON)
+option(BLA_WITH_TORCH "Build the LibTorch training layer and the reference tests (when libtorch is found)" ON)
 option(BLA_NATIVE "Tune for this machine's CPU (-march=native) instead of x86-64-v3" OFF)
 
 set(CMAKE_CXX_STANDARD 17)
@@ -46,7 +47,7 @@ if(BLA_WITH_ROS)
   generate_messages(DEPENDENCIES std_msgs geometry_msgs)
   catkin_package(
     INCLUDE_DIRS include
-    LIBRARIES bla_eeg bla_actions bla_sim bla_lm
+    LIBRARIES bla_eeg bla_actions bla_sim bla_lm bla_encoder
     CATKIN_DEPENDS roscpp std_msgs message_runtime geometry_msgs nav_msgs sensor_msgs
       visualization_msgs std_srvs tf2_ros)
   set(BLA_RUNTIME_DIR ${CATKIN_DEVEL_PREFIX}/${CATKIN_PACKAGE_BIN_DESTINATION})
@@ -89,10 +90,44 @@ target_link_libraries(bla_lm PUBLIC Eigen3::Eigen PRIVATE nlohmann_json::nlohman
   PkgConfig::UTF8PROC Threads::Threads)
 target_compile_options(bla_lm PRIVATE ${BLA_WARNINGS} PUBLIC ${BLA_ARCH})
 
+# ---------------------------------------------------------------- core: encoder (EEG-Inception inference)
+file(GLOB BLA_ENCODER_SOURCES CONFIGURE_DEPENDS src/encoder/*.cpp)
+add_library(bla_encoder ${BLA_ENCODER_SOURCES} ${CMAKE_CURRENT_SOURCE_DIR}/include/bla_drone/lm/kernels.h)
+target_include_directories(bla_encoder PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>)
+target_link_libraries(bla_encoder PUBLIC bla_eeg bla_lm Eigen3::Eigen PRIVATE nlohmann_json::nlohmann_json
+  Threads::Threads)
+target_compile_options(bla_encoder PRIVATE ${BLA_WARNINGS} PUBLIC ${BLA_ARCH})
+
+# ---------------------------------------------------------------- training (LibTorch, optional)
+# Models for training and the independent reference implementations the runtime is tested
+# against. Inference never links it.
+set(BLA_HAVE_TORCH OFF)
+if(BLA_WITH_TORCH)
+  find_package(Torch QUIET)
+  if(Torch_FOUND)
+    set(BLA_HAVE_TORCH ON)
+  else()
+    message(STATUS "LibTorch not found: training tools and reference tests are not built")
+  endif()
+endif()
+if(BLA_HAVE_TORCH)
+  file(GLOB BLA_TRAIN_SOURCES CONFIGURE_DEPENDS src/train/*.cpp)
+  add_library(bla_train ${BLA_TRAIN_SOURCES})
+  target_include_directories(bla_train PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>)
+  target_include_directories(bla_train SYSTEM PUBLIC ${TORCH_INCLUDE_DIRS})
+  target_link_libraries(bla_train PUBLIC ${TORCH_LIBRARIES} bla_encoder bla_lm bla_eeg bla_actions
+    PRIVATE nlohmann_json::nlohmann_json)
+  target_compile_options(bla_train PRIVATE ${BLA_WARNINGS} PUBLIC ${BLA_ARCH})
+  target_compile_definitions(bla_train PUBLIC BLA_HAVE_TORCH=1)
+endif()
+
 # ---------------------------------------------------------------- the `bla` tool
 file(GLOB BLA_TOOL_SOURCES CONFIGURE_DEPENDS src/tools/*.cpp)
 add_executable(bla ${BLA_TOOL_SOURCES})
-target_link_libraries(bla PRIVATE bla_eeg bla_actions bla_sim bla_lm nlohmann_json::nlohmann_json Threads::Threads)
+target_link_libraries(bla PRIVATE bla_eeg bla_actions bla_sim bla_lm bla_encoder nlohmann_json::nlohmann_json Threads::Threads)
+if(BLA_HAVE_TORCH)
+  target_link_libraries(bla PRIVATE bla_train)
+endif()
 find_package(benchmark QUIET)
 if(benchmark_FOUND)
   target_link_libraries(bla PRIVATE benchmark::benchmark)
@@ -122,13 +157,20 @@ endif()
 # them (test/data) and a scratch folder.
 set(BLA_TEST_DATA_DIR ${CMAKE_CURRENT_SOURCE_DIR}/test/data)
 file(GLOB BLA_UNIT_TESTS CONFIGURE_DEPENDS test/unit/test_*.cpp)
+# test_torch_*.cpp compare the runtime with LibTorch; they exist only where LibTorch does.
+set(BLA_UNIT_TEST_LIBS bla_eeg bla_actions bla_sim bla_lm bla_encoder)
+if(BLA_HAVE_TORCH)
+  list(APPEND BLA_UNIT_TEST_LIBS bla_train)
+else()
+  list(FILTER BLA_UNIT_TESTS EXCLUDE REGEX "/test_torch_[^/]*\\.cpp$")
+endif()
 if(BLA_WITH_ROS)
   if(CATKIN_ENABLE_TESTING)
     foreach(src ${BLA_UNIT_TESTS})
       get_filename_component(name ${src} NAME_WE)
       catkin_add_gtest(${name} ${src} WORKING_DIRECTORY ${CMAKE_BINARY_DIR})
       # catkin links gtest without its main(); the unit tests, as in the plain build, use it.
-      target_link_libraries(${name} bla_eeg bla_actions bla_sim bla_lm nlohmann_json::nlohmann_json
+      target_link_libraries(${name} ${BLA_UNIT_TEST_LIBS} nlohmann_json::nlohmann_json
         PkgConfig::MATIO ${BIOSIG_LIBRARY} GTest::gtest_main)
       target_compile_definitions(${name} PRIVATE BLA_TEST_DATA_DIR="${BLA_TEST_DATA_DIR}"
         BLA_TOOL="$<TARGET_FILE:bla>" BLA_SOURCE_DIR="${CMAKE_CURRENT_SOURCE_DIR}")
@@ -150,7 +192,7 @@ else()
   foreach(src ${BLA_UNIT_TESTS})
     get_filename_component(name ${src} NAME_WE)
     add_executable(${name} ${src})
-    target_link_libraries(${name} bla_eeg bla_actions bla_sim bla_lm nlohmann_json::nlohmann_json
+    target_link_libraries(${name} ${BLA_UNIT_TEST_LIBS} nlohmann_json::nlohmann_json
       PkgConfig::MATIO ${BIOSIG_LIBRARY} GTest::gtest GTest::gtest_main Threads::Threads)
     target_compile_definitions(${name} PRIVATE BLA_TEST_DATA_DIR="${BLA_TEST_DATA_DIR}"
       BLA_TOOL="$<TARGET_FILE:bla>" BLA_SOURCE_DIR="${CMAKE_CURRENT_SOURCE_DIR}")
@@ -161,7 +203,7 @@ else()
 endif()
 
 if(BLA_WITH_ROS)
-  install(TARGETS bla_eeg bla_actions bla_sim bla_lm bla ARCHIVE DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
+  install(TARGETS bla_eeg bla_actions bla_sim bla_lm bla_encoder bla ARCHIVE DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
     LIBRARY DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION} RUNTIME DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
   install(DIRECTORY include/ DESTINATION ${CATKIN_GLOBAL_INCLUDE_DESTINATION})
   install(DIRECTORY launch config urdf DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION})

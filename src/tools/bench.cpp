@@ -1,5 +1,5 @@
-// `bla bench TARGET`: benchmarks, kept apart from the tests. Each target is one entry of
-// the dispatch table below (replay and sim now; lm, encoder, pipeline to come).
+// `bla bench TARGET`: benchmarks, kept apart from the tests. Targets register themselves
+// with BLA_BENCH_TARGET (bench.h); replay and sim are here, the others in their own files.
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -12,10 +12,7 @@
 #include <string>
 #include <vector>
 
-#ifdef BLA_HAVE_BENCHMARK
-#include <benchmark/benchmark.h>
-#endif
-
+#include "bench.h"
 #include "bla_drone/bla/actions.h"
 #include "bla_drone/eeg/replay.h"
 #include "bla_drone/sim/quadrotor.h"
@@ -33,14 +30,11 @@ struct Throughput {
   int channels = 0;
 };
 
-double percentile(std::vector<double> v, double p) {
-  if (v.empty()) return 0;
-  std::sort(v.begin(), v.end());
-  const double pos = p / 100.0 * static_cast<double>(v.size() - 1);
-  const std::size_t lo = static_cast<std::size_t>(std::floor(pos));
-  const std::size_t hi = std::min(lo + 1, v.size() - 1);
-  return v[lo] + (v[hi] - v[lo]) * (pos - static_cast<double>(lo));
-}
+using bla::tools::percentile;
+using bla::tools::write_bench_json;
+#ifdef BLA_HAVE_BENCHMARK
+using bla::tools::run_registered_benchmarks;
+#endif
 
 // Gaussian noise in BCI IV 2a's shape (25 channels, 250 Hz): the work per sample of the
 // chunker and the scanner does not depend on what the values are, and this needs neither
@@ -110,17 +104,6 @@ class CaptureReporter : public benchmark::ConsoleReporter {
     ConsoleReporter::ReportRuns(runs);
   }
 };
-// Runs the benchmarks registered so far for at least `min_time` s each, reports them to
-// `reporter` (which also prints the usual table) and unregisters them.
-void run_registered_benchmarks(double min_time, benchmark::BenchmarkReporter& reporter) {
-  std::string min_time_flag = "--benchmark_min_time=" + std::to_string(min_time);
-  char arg0[] = "bla-bench";
-  char* bench_argv[] = {arg0, min_time_flag.data(), nullptr};
-  int bench_argc = 2;
-  benchmark::Initialize(&bench_argc, bench_argv);
-  benchmark::RunSpecifiedBenchmarks(&reporter);
-  benchmark::ClearRegisteredBenchmarks();
-}
 #endif
 
 std::vector<Throughput> measure_throughput(const bla::eeg::Recording& rec, int chunk, double min_time) {
@@ -212,18 +195,7 @@ std::string human_rate(double v) {
 
 // ---------------------------------------------------------------------------- targets
 
-// Every bench report says whether its figures came from Google Benchmark or from the
-// plain timing loop used when the library is missing.
-void write_bench_json(json j, const std::string& path) {
-#ifdef BLA_HAVE_BENCHMARK
-  j["google_benchmark"] = true;
-#else
-  j["google_benchmark"] = false;
-#endif
-  bla::tools::write_json_file(j, path);
-}
-
-int bench_replay(int argc, char** argv) {
+BLA_BENCH_TARGET(bench_replay, "replay", "EEG replay core: chunker + quality-scan throughput, pacing error") {
   bla::tools::ArgParser args("bench replay",
                              "Throughput of the replay core at full speed (chunker alone, chunker +\n"
                              "NaN/flat-line scan; samples/s, one sample = every channel) with Google\n"
@@ -329,7 +301,7 @@ class SimCaptureReporter : public benchmark::ConsoleReporter {
 };
 #endif
 
-int bench_sim(int argc, char** argv) {
+BLA_BENCH_TARGET(bench_sim, "sim", "Bullet quadrotor: real-time factor at 240 Hz and 1 kHz, hover and forward") {
   bla::tools::ArgParser args("bench sim",
                              "Real-time factor of the headless Bullet quadrotor (simulated seconds per wall\n"
                              "second, one thread), hovering and flying forward, at 240 Hz and 1 kHz physics,\n"
@@ -401,38 +373,71 @@ int bench_sim(int argc, char** argv) {
   return 0;
 }
 
-struct Target {
-  const char* name;
-  const char* summary;
-  int (*run)(int argc, char** argv);
-};
-
-// Future targets (sim, lm, encoder, pipeline) are one line each here.
-const Target kTargets[] = {
-    {"replay", "EEG replay core: chunker + quality-scan throughput, pacing error", &bench_replay},
-    {"sim", "Bullet quadrotor: real-time factor at 240 Hz and 1 kHz, hover and forward", &bench_sim},
-};
-
 std::string target_list() {
   std::string out;
-  for (const Target& t : kTargets) out += (out.empty() ? "" : ", ") + std::string(t.name);
+  for (const auto& t : bla::tools::bench_registry()) out += (out.empty() ? "" : ", ") + t.name;
   return out;
 }
 
 }  // namespace
 
-BLA_COMMAND(run_bench, "bench", "benchmarks: bla bench TARGET (replay, sim)") {
+namespace bla::tools {
+
+double percentile(std::vector<double> v, double p) {
+  if (v.empty()) return 0;
+  std::sort(v.begin(), v.end());
+  const double pos = p / 100.0 * static_cast<double>(v.size() - 1);
+  const std::size_t lo = static_cast<std::size_t>(std::floor(pos));
+  const std::size_t hi = std::min(lo + 1, v.size() - 1);
+  return v[lo] + (v[hi] - v[lo]) * (pos - static_cast<double>(lo));
+}
+
+void write_bench_json(json j, const std::string& path) {
+#ifdef BLA_HAVE_BENCHMARK
+  j["google_benchmark"] = true;
+#else
+  j["google_benchmark"] = false;
+#endif
+  write_json_file(j, path);
+}
+
+#ifdef BLA_HAVE_BENCHMARK
+void run_registered_benchmarks(double min_time, benchmark::BenchmarkReporter& reporter) {
+  std::string min_time_flag = "--benchmark_min_time=" + std::to_string(min_time);
+  char arg0[] = "bla-bench";
+  char* bench_argv[] = {arg0, min_time_flag.data(), nullptr};
+  int bench_argc = 2;
+  benchmark::Initialize(&bench_argc, bench_argv);
+  benchmark::RunSpecifiedBenchmarks(&reporter);
+  benchmark::ClearRegisteredBenchmarks();
+}
+#endif
+
+std::vector<BenchTarget>& bench_registry() {
+  static std::vector<BenchTarget> registry;
+  return registry;
+}
+
+BenchTargetRegistrar::BenchTargetRegistrar(const char* name, const char* summary, BenchFn fn) {
+  bench_registry().push_back({name, summary, fn});
+}
+
+}  // namespace bla::tools
+
+BLA_COMMAND(run_bench, "bench", "benchmarks: bla bench TARGET (replay, sim, lm, encoder, ...)") {
   // argv[0] = "bench", argv[1] = TARGET, then the target's options.
   if (argc < 2 || std::string(argv[1]) == "--help" || std::string(argv[1]) == "-h") {
     std::ostream& out = argc < 2 ? std::cerr : std::cout;
     out << "usage: bla bench TARGET [options]   (bla bench TARGET --help for details)\n\n"
            "Benchmarks, apart from the tests (Google Benchmark where it measures throughput).\n\n"
            "targets:\n";
-    for (const Target& t : kTargets) out << "  " << std::left << std::setw(12) << t.name << t.summary << "\n";
+    auto targets = bla::tools::bench_registry();
+    std::sort(targets.begin(), targets.end(), [](const auto& a, const auto& b) { return a.name < b.name; });
+    for (const auto& t : targets) out << "  " << std::left << std::setw(12) << t.name << t.summary << "\n";
     return argc < 2 ? 2 : 0;
   }
   const std::string name = argv[1];
-  for (const Target& t : kTargets)
+  for (const auto& t : bla::tools::bench_registry())
     if (name == t.name) return t.run(argc - 1, argv + 1);
   throw bla::tools::UsageError("unknown target '" + name + "' (targets: " + target_list() + ")");
 }

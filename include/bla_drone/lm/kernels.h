@@ -1,0 +1,99 @@
+// The numeric kernels of the transformer runtime: a small thread pool and linear layers whose
+// weights are held in fp32, bf16 or 8-bit with per-group scales.
+//
+// Shapes follow the Hugging Face convention: a linear weight is [out, in] (rows = outputs),
+// activations are row-major [n, in], results [n, out].
+#pragma once
+
+#include <cstddef>
+#include <cstdint>
+#include <functional>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "bla_drone/lm/safetensors.h"  // TensorView, LmError
+
+namespace bla::lm {
+
+// Fixed set of worker threads. parallel_for runs on the calling thread plus size() - 1
+// workers and returns when every chunk is done. Not re-entrant: one parallel_for at a time
+// per pool (each Session owns its pool).
+class ThreadPool {
+ public:
+  explicit ThreadPool(int threads = 0);  // <= 0: std::thread::hardware_concurrency()
+  ~ThreadPool();
+  ThreadPool(const ThreadPool&) = delete;
+  ThreadPool& operator=(const ThreadPool&) = delete;
+
+  int size() const;
+  // Calls fn(begin, end) on disjoint ranges that cover [0, n); ranges hold at least `grain`
+  // items (except possibly the last). n <= grain runs inline on the caller.
+  void parallel_for(std::int64_t n, std::int64_t grain,
+                    const std::function<void(std::int64_t, std::int64_t)>& fn);
+
+ private:
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+};
+
+// How the runtime stores a weight matrix.
+//   F32: as is.  BF16: upper 16 bits of fp32, rounded to nearest even.
+//   Q8:  the layout of GGML's Q8_0: each row is cut into blocks of kQ8Block consecutive
+//        input columns; a block stores an fp16 scale d = max|w| / 127 and 32 int8 values
+//        q = round(w / d), w ~ d * q. Identical blocks go into GGUF as Q8_0 unchanged.
+enum class WeightFormat { F32, BF16, Q8 };
+constexpr int kQ8Block = 32;
+
+const char* to_string(WeightFormat format);  // "f32", "bf16", "q8"
+// Accepts "f32"/"fp32", "bf16", "q8"/"int8"/"q8_0" (case-insensitive); throws LmError.
+WeightFormat weight_format_from_string(const std::string& name);
+
+// One linear layer's weight [rows = out, cols = in], owned, 64-byte aligned, in `format`.
+// Q8 needs cols % kQ8Block == 0 (every Qwen3 width is; from_* throws LmError otherwise).
+class PackedMatrix {
+ public:
+  PackedMatrix();
+  ~PackedMatrix();
+  PackedMatrix(PackedMatrix&&) noexcept;
+  PackedMatrix& operator=(PackedMatrix&&) noexcept;
+
+  // Converts a 2-D F32/F16/BF16 tensor; throws LmError naming the tensor and file if it is
+  // not 2-D or has another dtype.
+  static PackedMatrix from_tensor(const TensorView& tensor, WeightFormat format);
+  // `values` is [rows, cols] row-major.
+  static PackedMatrix from_float(const float* values, std::int64_t rows, std::int64_t cols,
+                                 WeightFormat format);
+
+  std::int64_t rows() const;
+  std::int64_t cols() const;
+  WeightFormat format() const;
+  std::size_t bytes() const;  // storage size (what one pass over the weights reads)
+
+  // Row r as float (dequantized): out[cols]. Used for embedding lookups.
+  void row_to_float(std::int64_t r, float* out) const;
+  // Q8 only: row r's blocks (cols / kQ8Block of them), each 2 bytes of fp16 scale then
+  // 32 int8 — the exact GGML block_q8_0 bytes. BF16 only: raw_bf16(). For export.
+  const std::uint8_t* raw_q8_row(std::int64_t r) const;
+  const std::uint16_t* raw_bf16() const;
+  const float* raw_f32() const;
+
+  struct Impl;
+
+ private:
+  std::unique_ptr<Impl> impl_;
+};
+
+// y[n, w.rows()] = x[n, w.cols()] * w^T.  n == 1 is the decode case (bandwidth-bound
+// matrix-vector product: threads split the rows), n > 1 the batched prefill (matrix
+// product, weights read once per block of rows). For Q8 the activations may be quantized
+// to 8 bits per kQ8Block group as GGML does; the result then differs from the exact product
+// by about that rounding.
+void matmul(const PackedMatrix& w, const float* x, std::int64_t n, float* y, ThreadPool& pool);
+
+// Only the listed output rows: y[n, rows.size()], column j = row rows[j] of w. Used for
+// logits restricted to an allowed token set. Row ids are checked (LmError when outside).
+void matmul_rows(const PackedMatrix& w, const std::vector<std::int32_t>& rows, const float* x,
+                 std::int64_t n, float* y, ThreadPool& pool);
+
+}  // namespace bla::lm
