@@ -1,0 +1,88 @@
+// The instruction language: phrasings a person would type, the paper's template, and the
+// precise reasons for rejected instructions.
+#include <gtest/gtest.h>
+
+#include "bla_drone/bla/instruction.h"
+
+namespace {
+
+using bla::actions::Action;
+using bla::actions::Mapping;
+using bla::actions::parse_instruction;
+
+Mapping parse_ok(const std::string& text) {
+  const auto r = parse_instruction(text);
+  EXPECT_TRUE(r.ok()) << "'" << text << "': " << r.error;
+  return r.mapping.value_or(Mapping{});
+}
+
+std::string parse_error(const std::string& text) {
+  const auto r = parse_instruction(text);
+  EXPECT_FALSE(r.ok()) << "'" << text << "' was accepted";
+  return r.error;
+}
+
+const Mapping kExample = {Action::Forward, Action::Ascend, Action::Hover, Action::TurnLeft};
+
+TEST(Instruction, IssueExampleAndSynonyms) {
+  EXPECT_EQ(parse_ok("left hand: fly forward; right hand: go up; feet means hover and tongue turn left"),
+            kExample);
+  EXPECT_EQ(parse_ok("Left-hand -> forward, Right-Hand -> ascend, feet = stay put, tongue = yaw left"),
+            kExample);
+  EXPECT_EQ(parse_ok("tongue: rotate to the left\nfeet: hold position\nright fist: climb\nleft arm: ahead"),
+            kExample);
+  EXPECT_EQ(parse_ok("move forward with the left hand, rise with the right hand, do nothing with "
+                     "both feet, counterclockwise with the tongue"),
+            kExample);
+  EXPECT_EQ(parse_ok("LH: forward | RH: up | feet: hover | tongue: left"), kExample);
+  const Mapping other = {Action::TurnRight, Action::Backward, Action::Descend, Action::Ascend};
+  EXPECT_EQ(parse_ok("left: turn right; right: back; foot: sink; mouth: take off"), other);
+  EXPECT_EQ(parse_ok("imagine your tongue to gain altitude, the feet to lose altitude, "
+                     "the right hand to reverse and the left hand to turn right"),
+            other);
+}
+
+TEST(Instruction, PaperTemplateParses) {
+  const std::string paper =
+      "Control the drone using the following mental-command mapping:\n"
+      "- Left-hand imagery: fly forward\n"
+      "- Right-hand imagery: ascend\n"
+      "- Feet imagery: hover\n"
+      "- Tongue imagery: turn left\n"
+      "Execute the action associated with the current brain signal.";
+  EXPECT_EQ(parse_ok(paper), kExample);
+}
+
+TEST(Instruction, CanonicalRoundTripsAll840) {
+  for (int i = 0; i < bla::actions::kNumMappings; ++i) {
+    const Mapping m = bla::actions::mapping_at(static_cast<std::uint16_t>(i));
+    const std::string text = bla::actions::canonical_instruction(m);
+    const auto r = parse_instruction(text);
+    ASSERT_TRUE(r.ok()) << text << ": " << r.error;
+    EXPECT_EQ(*r.mapping, m) << text;
+  }
+  EXPECT_EQ(bla::actions::canonical_instruction(kExample),
+            "left hand: fly forward; right hand: ascend; feet: hover; tongue: turn left");
+}
+
+TEST(Instruction, RejectionsNameTheFault) {
+  EXPECT_EQ(parse_error("left hand: forward; right hand: up; feet: hover; tongue: spin"),
+            "unknown action 'spin' for tongue (actions: forward, backward, turn left, turn right, "
+            "ascend, descend, hover)");
+  EXPECT_EQ(parse_error("left hand: forward; right hand: up; tongue: hover; tongue: turn left"),
+            "tongue is mapped twice");
+  EXPECT_EQ(parse_error("left hand: forward; right hand: up; tongue: turn left"), "feet has no action");
+  EXPECT_EQ(parse_error("left hand: forward; right hand: up; feet:; tongue: turn left"),
+            "feet has no action");
+  EXPECT_EQ(parse_error("left hand: forward; right hand: up; feet: hover; tongue: hover"),
+            "feet and tongue both map to hover (the four actions must differ)");
+  EXPECT_EQ(parse_error("left hand: forward and up; right hand: down; feet: hover; tongue: back"),
+            "left hand has two actions in 'left hand: forward and up': fly forward and ascend");
+  EXPECT_NE(parse_error("go up; left hand: forward; right hand: down; feet: hover; tongue: back")
+                .find("no class for 'go up'"),
+            std::string::npos);
+  EXPECT_NE(parse_error("").find("no mapping found"), std::string::npos);
+  EXPECT_NE(parse_error("hello drone").find("no mapping found"), std::string::npos);
+}
+
+}  // namespace
