@@ -307,7 +307,25 @@ ParsedInstruction parse_instruction(const std::string& text) {
     }
     pieces.push_back(joined);
   }
-  for (const std::string& piece : pieces) {
+  // A piece naming only a class next to one naming only an action is one clause
+  // ("When you imagine your left hand, the drone should fly forward.").
+  std::vector<std::string> merged;
+  for (std::size_t i = 0; i < pieces.size(); ++i) {
+    if (i + 1 < pieces.size()) {
+      const Clause a = analyse(pieces[i]), b = analyse(pieces[i + 1]);
+      const bool class_then_action = !a.classes.empty() && a.actions.empty() &&
+                                     b.classes.empty() && !b.actions.empty();
+      const bool action_then_class = a.classes.empty() && !a.actions.empty() &&
+                                     !b.classes.empty() && b.actions.empty();
+      if (class_then_action || action_then_class) {
+        merged.push_back(pieces[i] + ", " + pieces[i + 1]);
+        ++i;
+        continue;
+      }
+    }
+    merged.push_back(pieces[i]);
+  }
+  for (const std::string& piece : merged) {
     const Clause clause = analyse(piece);
     if (clause.classes.empty() && clause.actions.empty()) {
       // A preamble or closing sentence; words we do not know are fine there.

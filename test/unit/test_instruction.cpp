@@ -1,8 +1,9 @@
-// The instruction language: phrasings a person would type, the paper's template, and the
-// precise reasons for rejected instructions.
+// The instruction language (phrasings a person would type, the paper's template, precise
+// reasons for rejected instructions), the generated paraphrases and the prompt layouts.
 #include <gtest/gtest.h>
 
 #include "bla_drone/bla/instruction.h"
+#include "bla_drone/bla/prompt.h"
 
 namespace {
 
@@ -83,6 +84,59 @@ TEST(Instruction, RejectionsNameTheFault) {
             std::string::npos);
   EXPECT_NE(parse_error("").find("no mapping found"), std::string::npos);
   EXPECT_NE(parse_error("hello drone").find("no mapping found"), std::string::npos);
+}
+
+}  // namespace
+
+// ---------------------------------------------------------------- phrasings and layouts
+
+namespace {
+
+TEST(Phrasing, EveryStyleOfEveryMappingParsesBack) {
+  int distinct_texts = 0;
+  for (int i = 0; i < bla::actions::kNumMappings; ++i) {
+    const Mapping m = bla::actions::mapping_at(static_cast<std::uint16_t>(i));
+    for (bla::actions::Phrasing p : bla::actions::all_phrasings()) {
+      for (std::uint64_t seed = 0; seed < 3; ++seed) {
+        const std::string text = bla::actions::render_instruction(m, p, seed);
+        const auto r = parse_instruction(text);
+        ASSERT_TRUE(r.ok()) << bla::actions::to_string(p) << " '" << text << "': " << r.error;
+        ASSERT_EQ(*r.mapping, m) << text;
+        if (seed > 0 && text != bla::actions::render_instruction(m, p, 0)) ++distinct_texts;
+      }
+    }
+  }
+  // The random styles really vary with the seed (4 of 6 styles draw order or synonyms).
+  EXPECT_GT(distinct_texts, 840 * 4);
+}
+
+TEST(Phrasing, DeterministicAndPaperTemplateExact) {
+  const Mapping m = kExample;
+  EXPECT_EQ(bla::actions::render_instruction(m, bla::actions::Phrasing::Terse, 7),
+            bla::actions::render_instruction(m, bla::actions::Phrasing::Terse, 7));
+  EXPECT_EQ(bla::actions::render_instruction(m, bla::actions::Phrasing::Paper),
+            "Control the drone using the following mental-command mapping:\n"
+            "- Left-hand imagery: fly forward\n- Right-hand imagery: ascend\n"
+            "- Feet imagery: hover\n- Tongue imagery: turn left\n"
+            "Execute the action associated with the current brain signal.");
+  for (const char* name : {"paper", "canonical", "arrows", "terse", "verbose", "means"})
+    EXPECT_STREQ(bla::actions::to_string(bla::actions::phrasing_from_string(name)), name);
+  EXPECT_THROW(bla::actions::phrasing_from_string("poem"), std::invalid_argument);
+}
+
+TEST(PromptLayout, InstructionFirstPutsTheInstructionInThePrefix) {
+  using bla::actions::PromptLayout;
+  const auto paper = bla::actions::prompt_text(PromptLayout::Paper, "INSTR");
+  EXPECT_EQ(paper.before_brain, "");
+  EXPECT_EQ(paper.after_brain,
+            "Control the drone according to the brain signal and the following instructions:\n"
+            "INSTR\nDrone action:");
+  const auto first = bla::actions::prompt_text(PromptLayout::InstructionFirst, "INSTR");
+  EXPECT_NE(first.before_brain.find("INSTR"), std::string::npos);
+  EXPECT_EQ(first.after_brain.find("INSTR"), std::string::npos);
+  EXPECT_EQ(first.after_brain, "\nDrone action:");
+  EXPECT_EQ(bla::actions::prompt_layout_from_string("instruction_first"), PromptLayout::InstructionFirst);
+  EXPECT_THROW(bla::actions::prompt_layout_from_string("brain_last"), std::invalid_argument);
 }
 
 }  // namespace

@@ -1,0 +1,55 @@
+// The BLA prompt, defined once: how an instruction is phrased (the paper's template and a
+// family of paraphrases generated from the action table and the 840 mappings) and where the
+// brain tokens go relative to the text (the prompt layout). Training, evaluation and the
+// live policy all build their prompts here.
+#pragma once
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include "bla_drone/bla/actions.h"
+
+namespace bla::actions {
+
+// Where the brain tokens sit.
+//   Paper:            [brain] "Control the drone according to the brain signal and the
+//                     following instructions:\n{instruction}\nDrone action:" [3 actions]
+//                     — the reference code's order.
+//   InstructionFirst: "Control the drone according to the following instructions:\n
+//                     {instruction}\nBrain signal:" [brain] "\nDrone action:" [3 actions]
+//                     — the instruction is a prefix, so the runtime caches it across windows.
+enum class PromptLayout { Paper, InstructionFirst };
+
+const char* to_string(PromptLayout layout);  // "paper", "instruction_first"
+// Throws std::invalid_argument listing the accepted names.
+PromptLayout prompt_layout_from_string(const std::string& name);
+
+// The text around the brain tokens: prompt = before_brain + [brain tokens] + after_brain,
+// then the action tokens. Each part is tokenized on its own.
+struct PromptText {
+  std::string before_brain;
+  std::string after_brain;
+};
+PromptText prompt_text(PromptLayout layout, const std::string& instruction);
+
+// Ways of phrasing an instruction. Every phrasing of every mapping parses back to that
+// mapping with parse_instruction (a test checks all 840 x all styles).
+enum class Phrasing {
+  Paper,      // the paper's template: header, "- Left-hand imagery: fly forward" lines, closing
+  Canonical,  // "left hand: fly forward; right hand: ascend; feet: hover; tongue: turn left"
+  Arrows,     // "tongue -> turn left, feet -> hover, ..." (class order shuffled)
+  Terse,      // "LH forward, RH up, feet hover, tongue left" style, synonyms drawn at random
+  Verbose,    // "When you imagine moving your left hand, the drone should fly forward. ..."
+  Means,      // "feet means hover and left hand means go ahead and ..." (shuffled, synonyms)
+};
+constexpr int kNumPhrasings = 6;
+const std::vector<Phrasing>& all_phrasings();
+const char* to_string(Phrasing p);  // "paper", "canonical", "arrows", "terse", "verbose", "means"
+Phrasing phrasing_from_string(const std::string& name);  // throws std::invalid_argument
+
+// Renders `m` in style `p`. Styles with random choices (class order, synonyms) draw them
+// from `seed`: the same (mapping, style, seed) gives the same text on every machine.
+std::string render_instruction(const Mapping& m, Phrasing p, std::uint64_t seed = 0);
+
+}  // namespace bla::actions
