@@ -12,6 +12,7 @@
 #include "bla_drone/eeg/csp_lda.h"
 #include "bla_drone/eeg/io.h"
 #include "bla_drone/eeg/synthetic.h"
+#include "bla_drone/eeg/dataset.h"
 #include "bla_drone/eeg/trials.h"
 #include "cli.h"
 
@@ -121,34 +122,7 @@ BLA_COMMAND(run_inspect, "inspect", "print header, channels, events and trials o
 
 namespace {
 
-struct SessionWindows {
-  std::vector<bla::eeg::SampleMatrix> windows;
-  std::vector<int> labels;
-};
-
-// Decoding windows (2.5-6.0 s, EEG only) and labels of the non-rejected trials of a session.
-SessionWindows load_session(const std::string& dir, int subject, char session) {
-  const std::string stem = "A0" + std::to_string(subject) + session;
-  std::string path = (fs::path(dir) / (stem + ".gdf")).string();
-  if (!fs::exists(path)) path = (fs::path(dir) / (stem + ".mat")).string();
-  if (!fs::exists(path))
-    throw bla::eeg::EegError("no " + stem + ".gdf or " + stem + ".mat in " + dir);
-  const bla::eeg::Recording rec = bla::eeg::read_recording(path);
-  bla::eeg::TrialOptions options;
-  if (session == 'E') {
-    const fs::path labels = fs::path(dir) / "true_labels" / (stem + ".mat");
-    if (fs::exists(labels)) options.true_labels = bla::eeg::read_true_labels(labels.string());
-  }
-  SessionWindows out;
-  for (const auto& t : bla::eeg::extract_trials(rec, options)) {
-    if (t.label < 0) continue;
-    out.windows.push_back(bla::eeg::trial_window(rec, t));
-    out.labels.push_back(t.label);
-  }
-  if (out.windows.empty())
-    throw bla::eeg::EegError(path + ": no labelled trials (is the true-label file missing?)");
-  return out;
-}
+using bla::eeg::load_session_windows;
 
 }  // namespace
 
@@ -170,8 +144,8 @@ BLA_COMMAND(run_baseline, "baseline", "CSP+LDA accuracy, session T -> E, for one
   double sum = 0;
   std::cout << "subject  train  test  accuracy (CSP+LDA, session T -> E)" << std::endl;
   for (int s : subjects) {
-    const SessionWindows train = load_session(args.get("data"), s, 'T');
-    const SessionWindows test = load_session(args.get("data"), s, 'E');
+    const auto train = load_session_windows(args.get("data"), s, 'T');
+    const auto test = load_session_windows(args.get("data"), s, 'E');
     bla::eeg::CspLda model(options);
     model.fit(train.windows, train.labels);
     const double acc = model.accuracy(test.windows, test.labels);

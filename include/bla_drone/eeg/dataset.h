@@ -1,0 +1,26 @@
+// Labelled decoding windows of one BCI IV 2a-style session, found by the competition's file
+// names: A0<s>T / A0<s>E as .gdf (or BNCI .mat) in a folder, the E session's labels in
+// true_labels/A0<s>E.mat. Used by the baseline, the trainers and the evaluation.
+#pragma once
+
+#include <string>
+#include <vector>
+
+#include "bla_drone/eeg/recording.h"
+
+namespace bla::eeg {
+
+struct SessionWindows {
+  int subject = 0;
+  char session = 'T';
+  std::string path;                     // the recording read
+  std::vector<SampleMatrix> windows;    // each (875, 22): 2.5-6.0 s after trial start, EEG only
+  std::vector<int> labels;              // class 0..3
+  std::vector<int> trial_index;         // Trial::index_in_session of each window
+};
+
+// Non-rejected, labelled trials. Throws EegError naming the folder when no file is found,
+// and the file when it has no labelled trial (e.g. an E session without its label file).
+SessionWindows load_session_windows(const std::string& dir, int subject, char session);
+
+}  // namespace bla::eeg

@@ -1,0 +1,38 @@
+#include "bla_drone/eeg/dataset.h"
+
+#include <filesystem>
+
+#include "bla_drone/eeg/io.h"
+#include "bla_drone/eeg/trials.h"
+
+namespace fs = std::filesystem;
+
+namespace bla::eeg {
+
+SessionWindows load_session_windows(const std::string& dir, int subject, char session) {
+  const std::string stem = "A0" + std::to_string(subject) + session;
+  std::string path = (fs::path(dir) / (stem + ".gdf")).string();
+  if (!fs::exists(path)) path = (fs::path(dir) / (stem + ".mat")).string();
+  if (!fs::exists(path)) throw EegError("no " + stem + ".gdf or " + stem + ".mat in " + dir);
+  const Recording rec = read_recording(path);
+  TrialOptions options;
+  if (session == 'E') {
+    const fs::path labels = fs::path(dir) / "true_labels" / (stem + ".mat");
+    if (fs::exists(labels)) options.true_labels = read_true_labels(labels.string());
+  }
+  SessionWindows out;
+  out.subject = subject;
+  out.session = session;
+  out.path = path;
+  for (const auto& t : extract_trials(rec, options)) {
+    if (t.label < 0) continue;
+    out.windows.push_back(trial_window(rec, t));
+    out.labels.push_back(t.label);
+    out.trial_index.push_back(t.index_in_session);
+  }
+  if (out.windows.empty())
+    throw EegError(path + ": no labelled trials (is the true-label file missing?)");
+  return out;
+}
+
+}  // namespace bla::eeg
