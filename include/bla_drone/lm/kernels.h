@@ -73,7 +73,10 @@ class PackedMatrix {
   // Row r as float (dequantized): out[cols]. Used for embedding lookups.
   void row_to_float(std::int64_t r, float* out) const;
   // Q8 only: row r's blocks (cols / kQ8Block of them), each 2 bytes of fp16 scale then
-  // 32 int8 — the exact GGML block_q8_0 bytes. BF16 only: raw_bf16(). For export.
+  // 32 int8 — the exact GGML block_q8_0 bytes; rows are contiguous (row r + 1 starts
+  // right after row r). BF16 only: raw_bf16(), F32 only: raw_f32(), both [rows, cols]
+  // row-major. For export. Each returns nullptr when the matrix has another format;
+  // raw_q8_row throws LmError for a row outside [0, rows).
   const std::uint8_t* raw_q8_row(std::int64_t r) const;
   const std::uint16_t* raw_bf16() const;
   const float* raw_f32() const;
@@ -86,14 +89,24 @@ class PackedMatrix {
 
 // y[n, w.rows()] = x[n, w.cols()] * w^T.  n == 1 is the decode case (bandwidth-bound
 // matrix-vector product: threads split the rows), n > 1 the batched prefill (matrix
-// product, weights read once per block of rows). For Q8 the activations may be quantized
-// to 8 bits per kQ8Block group as GGML does; the result then differs from the exact product
-// by about that rounding.
+// product, weights read once per block of rows). For Q8 the activations are quantized to
+// 8 bits per kQ8Block group as GGML does (dx = max|x| / 127, kept in fp32); the result then
+// differs from the product with the dequantized weights by at most
+// sum over blocks of dx / 2 * sum |w|. Each output is computed the same way whatever the
+// thread count (results are reproducible run to run). x and y must not overlap.
 void matmul(const PackedMatrix& w, const float* x, std::int64_t n, float* y, ThreadPool& pool);
 
 // Only the listed output rows: y[n, rows.size()], column j = row rows[j] of w. Used for
 // logits restricted to an allowed token set. Row ids are checked (LmError when outside).
 void matmul_rows(const PackedMatrix& w, const std::vector<std::int32_t>& rows, const float* x,
                  std::int64_t n, float* y, ThreadPool& pool);
+
+// The instruction set the kernels run with: "avx512-vnni" when the CPU has AVX-512 F/BW/DQ/VL
+// and VNNI (chosen at run time; the build targets AVX2), else "avx2". The environment
+// variable BLA_KERNEL_ISA=avx2 or set_kernel_isa("avx2") forces the AVX2 kernels (tests
+// cover both paths); set_kernel_isa("auto") restores the default. Not to be called while a
+// product runs.
+const char* kernel_isa();
+void set_kernel_isa(const std::string& name);
 
 }  // namespace bla::lm

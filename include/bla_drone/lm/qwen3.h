@@ -94,11 +94,13 @@ class Session {
   // hidden size differs from the model's.
   std::int64_t prefill(const Prompt& prompt, std::vector<float>* all_logits = nullptr);
 
-  // Appends one token at the next position (a decode step).
+  // Appends one token at the next position (a decode step). Throws LmError for an id
+  // outside the vocabulary or a full cache.
   void append_token(std::int32_t id);
 
   // Logits at the last position: the whole vocabulary, or only `allowed` (same order; the
-  // lm_head rows of other tokens are not computed).
+  // lm_head rows of other tokens are not computed). Throws LmError when the cache is empty
+  // or an allowed id is outside the vocabulary.
   std::vector<float> logits() const;
   std::vector<float> logits(const std::vector<std::int32_t>& allowed) const;
 
@@ -110,7 +112,9 @@ class Session {
   // prefill(prompt), then `steps` greedy choices (argmax over `allowed`, or over the whole
   // vocabulary when it is empty; ties take the lowest id), each appended before the next.
   // step_logits holds, per step, the logits over `allowed` (or the vocabulary) when
-  // keep_logits is true.
+  // keep_logits is true. The last choice is not appended (nothing would read its keys), so
+  // afterwards position() == prompt.size() + steps - 1 (steps >= 1); a later prefill of
+  // prompt + tokens reuses all of that.
   Generation generate(const Prompt& prompt, int steps,
                       const std::vector<std::int32_t>& allowed = {}, bool keep_logits = false);
 

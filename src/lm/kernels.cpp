@@ -1,0 +1,1062 @@
+// Thread pool, packed weight storage and the linear-layer kernels (see kernels.h).
+#include "bla_drone/lm/kernels.h"
+
+#include <algorithm>
+#include <atomic>
+#include <cctype>
+#include <chrono>
+#include <cmath>
+#include <condition_variable>
+#include <cstdlib>
+#include <cstring>
+#include <exception>
+#include <immintrin.h>
+#include <mutex>
+#include <sys/mman.h>
+#include <thread>
+
+namespace bla::lm {
+
+// ------------------------------------------------------------------ thread pool
+
+// One job at a time. `ticket` packs the job's generation (32 bits), its chunk count (16)
+// and the next unclaimed chunk (16). A thread claims a chunk with a compare-exchange that
+// only succeeds for the current generation, so a worker that wakes up late can never take
+// part in a job it did not see start. The job's other fields (fn, n) stay valid while any
+// claimed chunk is unfinished, because the caller returns only when `done` reaches the
+// chunk count; so the caller never waits for idle workers, only for running chunks.
+struct ThreadPool::Impl {
+  int threads = 1;
+  std::vector<std::thread> workers;
+  std::mutex mutex;
+  std::condition_variable wake;
+  std::atomic<std::uint64_t> ticket{0};
+  std::atomic<int> sleepers{0};
+  std::atomic<bool> stop{false};
+  const std::function<void(std::int64_t, std::int64_t)>* fn = nullptr;
+  std::int64_t n = 0;
+  std::atomic<std::int64_t> done{0};
+  std::mutex error_mutex;
+  std::exception_ptr error;
+
+  static std::uint64_t gen_of(std::uint64_t t) { return t >> 32; }
+  static std::uint64_t chunks_of(std::uint64_t t) { return (t >> 16) & 0xffffu; }
+  static std::uint64_t next_of(std::uint64_t t) { return t & 0xffffu; }
+
+  // Runs chunks of generation `gen` until none is left unclaimed.
+  void run_chunks(std::uint64_t gen) {
+    std::uint64_t t = ticket.load(std::memory_order_acquire);
+    for (;;) {
+      if (gen_of(t) != gen || next_of(t) >= chunks_of(t)) return;
+      if (!ticket.compare_exchange_weak(t, t + 1, std::memory_order_acq_rel,
+                                        std::memory_order_acquire))
+        continue;
+      const std::int64_t chunks = static_cast<std::int64_t>(chunks_of(t));
+      const std::int64_t c = static_cast<std::int64_t>(next_of(t));
+      try {
+        (*fn)(n * c / chunks, n * (c + 1) / chunks);
+      } catch (...) {
+        std::lock_guard<std::mutex> lock(error_mutex);
+        if (!error) error = std::current_exception();
+      }
+      done.fetch_add(1, std::memory_order_acq_rel);
+      t = ticket.load(std::memory_order_acquire);
+    }
+  }
+
+  void worker_loop() {
+    std::uint64_t seen = 0;
+    for (;;) {
+      // Spin briefly: a decode step issues a parallel_for every few tens of microseconds,
+      // and a condition-variable wake-up costs about as much as the work itself.
+      const auto spin_until = std::chrono::steady_clock::now() + std::chrono::microseconds(300);
+      std::uint64_t gen = 0;
+      for (int i = 0;; ++i) {
+        if (stop.load(std::memory_order_relaxed)) return;
+        gen = gen_of(ticket.load(std::memory_order_acquire));
+        if (gen != seen) break;
+        if ((i & 63) == 63 && std::chrono::steady_clock::now() > spin_until) {
+          std::unique_lock<std::mutex> lock(mutex);
+          sleepers.fetch_add(1, std::memory_order_seq_cst);
+          wake.wait(lock, [&] {
+            gen = gen_of(ticket.load(std::memory_order_seq_cst));
+            return stop.load() || gen != seen;
+          });
+          sleepers.fetch_sub(1, std::memory_order_relaxed);
+          if (stop.load()) return;
+          break;
+        }
+#if defined(__x86_64__) || defined(__i386__)
+        __builtin_ia32_pause();
+#endif
+      }
+      seen = gen;
+      run_chunks(gen);
+    }
+  }
+};
+
+ThreadPool::ThreadPool(int threads) : impl_(std::make_unique<Impl>()) {
+  if (threads <= 0) threads = static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
+  impl_->threads = threads;
+  impl_->workers.reserve(static_cast<std::size_t>(threads - 1));
+  for (int i = 1; i < threads; ++i) impl_->workers.emplace_back([this] { impl_->worker_loop(); });
+}
+
+ThreadPool::~ThreadPool() {
+  {
+    std::lock_guard<std::mutex> lock(impl_->mutex);
+    impl_->stop.store(true);
+  }
+  impl_->wake.notify_all();
+  for (auto& t : impl_->workers) t.join();
+}
+
+int ThreadPool::size() const { return impl_->threads; }
+
+void ThreadPool::parallel_for(std::int64_t n, std::int64_t grain,
+                              const std::function<void(std::int64_t, std::int64_t)>& fn) {
+  if (n <= 0) return;
+  grain = std::max<std::int64_t>(grain, 1);
+  Impl& p = *impl_;
+  if (n <= grain || p.threads == 1) {
+    fn(0, n);
+    return;
+  }
+  // Chunks of at least `grain` items, a few per thread so a descheduled worker (the machine
+  // is shared) does not hold everything up: the others take its share.
+  std::int64_t chunks = std::min<std::int64_t>(n / grain, 4 * static_cast<std::int64_t>(p.threads));
+  chunks = std::clamp<std::int64_t>(chunks, 1, 0xffff);
+  // No chunk of the previous job is running (it returned after all were done), and late
+  // workers only ever read `ticket`: the fields are free to write.
+  p.fn = &fn;
+  p.n = n;
+  p.done.store(0, std::memory_order_relaxed);
+  p.error = nullptr;
+  const std::uint64_t gen = Impl::gen_of(p.ticket.load(std::memory_order_relaxed)) + 1;
+  p.ticket.store((gen << 32) | (static_cast<std::uint64_t>(chunks) << 16), std::memory_order_seq_cst);
+  if (p.sleepers.load(std::memory_order_seq_cst) > 0) {
+    { std::lock_guard<std::mutex> lock(p.mutex); }
+    p.wake.notify_all();
+  }
+  p.run_chunks(gen);
+  for (int i = 0; p.done.load(std::memory_order_acquire) < chunks; ++i) {
+    if (i > 4096) std::this_thread::yield();
+#if defined(__x86_64__) || defined(__i386__)
+    else __builtin_ia32_pause();
+#endif
+  }
+  if (p.error) {
+    std::exception_ptr e = p.error;
+    p.error = nullptr;
+    std::rethrow_exception(e);
+  }
+}
+
+// ------------------------------------------------------------------ formats
+
+const char* to_string(WeightFormat format) {
+  switch (format) {
+    case WeightFormat::F32: return "f32";
+    case WeightFormat::BF16: return "bf16";
+    case WeightFormat::Q8: return "q8";
+  }
+  return "?";
+}
+
+WeightFormat weight_format_from_string(const std::string& name) {
+  std::string s;
+  for (char c : name) s.push_back(static_cast<char>(std::tolower(static_cast<unsigned char>(c))));
+  if (s == "f32" || s == "fp32") return WeightFormat::F32;
+  if (s == "bf16") return WeightFormat::BF16;
+  if (s == "q8" || s == "int8" || s == "q8_0") return WeightFormat::Q8;
+  throw LmError("unknown weight format \"" + name + "\" (expected f32, bf16 or q8)");
+}
+
+// ------------------------------------------------------------------ packed matrix
+
+namespace {
+
+constexpr std::size_t kQ8BlockBytes = 2 + kQ8Block;  // fp16 scale + 32 int8
+
+struct AlignedFree {
+  void operator()(std::uint8_t* p) const { std::free(p); }
+};
+
+// 64-byte aligned, with one spare cache line so vector loads that run a little past the
+// last row stay inside the allocation; the spare line is zeroed, the rest is written by the
+// caller. Large matrices are 2 MB aligned and asked to be backed by transparent huge pages:
+// on this VM first-touch page faults run at about 0.1 GB/s with 4 KB pages and twice that
+// with huge pages, which dominates model loading; fewer TLB misses also help the decode
+// pass.
+std::unique_ptr<std::uint8_t[], AlignedFree> aligned_bytes(std::size_t bytes) {
+  constexpr std::size_t kHuge = std::size_t{2} << 20;
+  const bool huge = bytes >= 2 * kHuge;
+  const std::size_t align = huge ? kHuge : 64;
+  const std::size_t size = (bytes + 64 + align - 1) / align * align;
+  auto* p = static_cast<std::uint8_t*>(std::aligned_alloc(align, size));
+  if (!p) throw LmError("PackedMatrix: cannot allocate " + std::to_string(bytes) + " bytes");
+#ifdef MADV_HUGEPAGE
+  if (huge) madvise(p, size, MADV_HUGEPAGE);  // a hint: failure just means small pages
+#endif
+  std::memset(p + bytes, 0, size - bytes);
+  return std::unique_ptr<std::uint8_t[], AlignedFree>(p);
+}
+
+// GGML's quantize_row_q8_0 reference: d = amax / 127, id = 1 / d (0 when d is 0),
+// q = roundf(w * id) (halves away from zero); the block keeps d as fp16. Vectorized with the
+// same float operations: roundf is trunc(v) plus sign(v) when |v - trunc(v)| >= 0.5, and
+// v - trunc(v) is exact, so the bytes equal the scalar reference's.
+void quantize_q8_block(const float* w, std::uint8_t* block) {
+  const __m256 sign_mask = _mm256_set1_ps(-0.0f);
+  __m256 v[4];
+  __m256 m = _mm256_setzero_ps();
+  for (int k = 0; k < 4; ++k) {
+    v[k] = _mm256_loadu_ps(w + 8 * k);
+    m = _mm256_max_ps(m, _mm256_andnot_ps(sign_mask, v[k]));
+  }
+  __m128 m4 = _mm_max_ps(_mm256_castps256_ps128(m), _mm256_extractf128_ps(m, 1));
+  m4 = _mm_max_ps(m4, _mm_movehl_ps(m4, m4));
+  m4 = _mm_max_ss(m4, _mm_movehdup_ps(m4));
+  const float amax = _mm_cvtss_f32(m4);
+  const float d = amax / 127.0f;
+  const float id = d != 0.0f ? 1.0f / d : 0.0f;
+  const std::uint16_t h = float_to_f16(d);
+  std::memcpy(block, &h, 2);
+  const __m256 vid = _mm256_set1_ps(id);
+  const __m256 half = _mm256_set1_ps(0.5f);
+  const __m256 one = _mm256_set1_ps(1.0f);
+  __m256i q[4];
+  for (int k = 0; k < 4; ++k) {
+    const __m256 x = _mm256_mul_ps(v[k], vid);
+    const __m256 t = _mm256_round_ps(x, _MM_FROUND_TO_ZERO | _MM_FROUND_NO_EXC);
+    const __m256 frac = _mm256_andnot_ps(sign_mask, _mm256_sub_ps(x, t));
+    const __m256 up = _mm256_and_ps(_mm256_cmp_ps(frac, half, _CMP_GE_OQ),
+                                    _mm256_or_ps(one, _mm256_and_ps(sign_mask, x)));
+    q[k] = _mm256_cvttps_epi32(_mm256_add_ps(t, up));
+  }
+  const __m256i packed = _mm256_permutevar8x32_epi32(
+      _mm256_packs_epi16(_mm256_packs_epi32(q[0], q[1]), _mm256_packs_epi32(q[2], q[3])),
+      _mm256_setr_epi32(0, 4, 1, 5, 2, 6, 3, 7));
+  _mm256_storeu_si256(reinterpret_cast<__m256i*>(block + 2), packed);
+}
+
+}  // namespace
+
+struct PackedMatrix::Impl {
+  std::int64_t rows = 0;
+  std::int64_t cols = 0;
+  WeightFormat format = WeightFormat::F32;
+  std::size_t bytes = 0;
+  std::size_t row_bytes = 0;
+  std::unique_ptr<std::uint8_t[], AlignedFree> data;
+
+  const std::uint8_t* row(std::int64_t r) const {
+    return data.get() + static_cast<std::size_t>(r) * row_bytes;
+  }
+  std::uint8_t* row(std::int64_t r) { return data.get() + static_cast<std::size_t>(r) * row_bytes; }
+
+  // Stores rows [r0, r0 + count) from float values [count, cols].
+  void store_rows(std::int64_t r0, std::int64_t count, const float* values) {
+    for (std::int64_t i = 0; i < count; ++i) {
+      const float* v = values + i * cols;
+      std::uint8_t* dst = row(r0 + i);
+      switch (format) {
+        case WeightFormat::F32: std::memcpy(dst, v, static_cast<std::size_t>(cols) * 4); break;
+        case WeightFormat::BF16:
+          for (std::int64_t c = 0; c < cols; ++c) {
+            const std::uint16_t b = float_to_bf16(v[c]);
+            std::memcpy(dst + 2 * c, &b, 2);
+          }
+          break;
+        case WeightFormat::Q8:
+          for (std::int64_t b = 0; b < cols / kQ8Block; ++b)
+            quantize_q8_block(v + b * kQ8Block, dst + b * kQ8BlockBytes);
+          break;
+      }
+    }
+  }
+
+  static std::unique_ptr<Impl> make(std::int64_t rows, std::int64_t cols, WeightFormat format,
+                                    const std::string& what) {
+    if (rows <= 0 || cols <= 0)
+      throw LmError(what + ": weight shape [" + std::to_string(rows) + ", " +
+                    std::to_string(cols) + "] has an empty dimension");
+    if (format == WeightFormat::Q8 && cols % kQ8Block != 0)
+      throw LmError(what + ": q8 needs the column count (" + std::to_string(cols) +
+                    ") to be a multiple of " + std::to_string(kQ8Block));
+    auto impl = std::make_unique<Impl>();
+    impl->rows = rows;
+    impl->cols = cols;
+    impl->format = format;
+    switch (format) {
+      case WeightFormat::F32: impl->row_bytes = static_cast<std::size_t>(cols) * 4; break;
+      case WeightFormat::BF16: impl->row_bytes = static_cast<std::size_t>(cols) * 2; break;
+      case WeightFormat::Q8:
+        impl->row_bytes = static_cast<std::size_t>(cols / kQ8Block) * kQ8BlockBytes;
+        break;
+    }
+    impl->bytes = impl->row_bytes * static_cast<std::size_t>(rows);
+    impl->data = aligned_bytes(impl->bytes);
+    return impl;
+  }
+};
+
+PackedMatrix::PackedMatrix() = default;
+PackedMatrix::~PackedMatrix() = default;
+PackedMatrix::PackedMatrix(PackedMatrix&&) noexcept = default;
+PackedMatrix& PackedMatrix::operator=(PackedMatrix&&) noexcept = default;
+
+PackedMatrix PackedMatrix::from_float(const float* values, std::int64_t rows, std::int64_t cols,
+                                      WeightFormat format) {
+  PackedMatrix m;
+  m.impl_ = Impl::make(rows, cols, format, "PackedMatrix::from_float");
+  m.impl_->store_rows(0, rows, values);
+  return m;
+}
+
+PackedMatrix PackedMatrix::from_tensor(const TensorView& tensor, WeightFormat format) {
+  const std::string what = tensor.file + ": tensor " + tensor.name;
+  if (tensor.shape.size() != 2)
+    throw LmError(what + " has shape " + shape_to_string(tensor.shape) +
+                  ", a linear weight must be 2-D");
+  if (tensor.dtype != DType::F32 && tensor.dtype != DType::F16 && tensor.dtype != DType::BF16)
+    throw LmError(what + " has dtype " + std::string(to_string(tensor.dtype)) +
+                  ", expected F32, F16 or BF16");
+  const std::int64_t rows = tensor.shape[0];
+  const std::int64_t cols = tensor.shape[1];
+  PackedMatrix m;
+  m.impl_ = Impl::make(rows, cols, format, what);
+  if (tensor.bytes != static_cast<std::size_t>(rows * cols) * element_size(tensor.dtype))
+    throw LmError(what + ": " + std::to_string(tensor.bytes) + " bytes do not match shape " +
+                  shape_to_string(tensor.shape));
+  // Convert in slices of rows so a 150k-row embedding never needs a full fp32 copy.
+  const std::int64_t slice = std::max<std::int64_t>(1, (std::int64_t{1} << 20) / cols);
+  std::vector<float> buf(static_cast<std::size_t>(std::min(slice, rows) * cols));
+  const std::size_t esize = element_size(tensor.dtype);
+  for (std::int64_t r0 = 0; r0 < rows; r0 += slice) {
+    const std::int64_t count = std::min(slice, rows - r0);
+    TensorView part;
+    part.name = tensor.name;
+    part.dtype = tensor.dtype;
+    part.shape = {count, cols};
+    part.data = tensor.data + static_cast<std::size_t>(r0 * cols) * esize;
+    part.bytes = static_cast<std::size_t>(count * cols) * esize;
+    part.file = tensor.file;
+    to_float(part, buf.data());
+    m.impl_->store_rows(r0, count, buf.data());
+  }
+  return m;
+}
+
+std::int64_t PackedMatrix::rows() const { return impl_ ? impl_->rows : 0; }
+std::int64_t PackedMatrix::cols() const { return impl_ ? impl_->cols : 0; }
+WeightFormat PackedMatrix::format() const { return impl_ ? impl_->format : WeightFormat::F32; }
+std::size_t PackedMatrix::bytes() const { return impl_ ? impl_->bytes : 0; }
+
+void PackedMatrix::row_to_float(std::int64_t r, float* out) const {
+  if (!impl_ || r < 0 || r >= impl_->rows)
+    throw LmError("PackedMatrix::row_to_float: row " + std::to_string(r) + " outside [0, " +
+                  std::to_string(rows()) + ")");
+  const std::uint8_t* src = impl_->row(r);
+  const std::int64_t cols = impl_->cols;
+  switch (impl_->format) {
+    case WeightFormat::F32: std::memcpy(out, src, static_cast<std::size_t>(cols) * 4); break;
+    case WeightFormat::BF16:
+      for (std::int64_t c = 0; c < cols; ++c) {
+        std::uint16_t b;
+        std::memcpy(&b, src + 2 * c, 2);
+        out[c] = bf16_to_float(b);
+      }
+      break;
+    case WeightFormat::Q8:
+      for (std::int64_t b = 0; b < cols / kQ8Block; ++b) {
+        const std::uint8_t* blk = src + b * kQ8BlockBytes;
+        std::uint16_t h;
+        std::memcpy(&h, blk, 2);
+        const float d = f16_to_float(h);
+        for (int i = 0; i < kQ8Block; ++i)
+          out[b * kQ8Block + i] = d * static_cast<float>(static_cast<std::int8_t>(blk[2 + i]));
+      }
+      break;
+  }
+}
+
+const std::uint8_t* PackedMatrix::raw_q8_row(std::int64_t r) const {
+  if (!impl_ || impl_->format != WeightFormat::Q8) return nullptr;
+  if (r < 0 || r >= impl_->rows)
+    throw LmError("PackedMatrix::raw_q8_row: row " + std::to_string(r) + " outside [0, " +
+                  std::to_string(rows()) + ")");
+  return impl_->row(r);
+}
+
+const std::uint16_t* PackedMatrix::raw_bf16() const {
+  if (!impl_ || impl_->format != WeightFormat::BF16) return nullptr;
+  return reinterpret_cast<const std::uint16_t*>(impl_->data.get());
+}
+
+const float* PackedMatrix::raw_f32() const {
+  if (!impl_ || impl_->format != WeightFormat::F32) return nullptr;
+  return reinterpret_cast<const float*>(impl_->data.get());
+}
+
+// ------------------------------------------------------------------ products
+
+namespace {
+
+// The kernels below use AVX2 + FMA + F16C, which the build targets (x86-64-v3); an AVX-512
+// VNNI set further down is chosen at run time where the CPU has it.
+//
+// For a given instruction set and token count, every output element (weight row r, token
+// t) is accumulated by the same instruction sequence whatever tile it falls in, so results
+// do not depend on the thread count, on tile boundaries, or on whether it came from matmul
+// or matmul_rows.
+
+// Activations quantized like GGML's q8_0 rows: per 32 values a float scale dx = max|x| / 127
+// and 32 int8 q = round(x / dx); |q| is kept too for the maddubs sign trick.
+struct QuantizedActs {
+  std::int64_t nb = 0;              // blocks per row
+  std::vector<float> scale;         // [n, nb]
+  std::vector<std::int8_t> values;  // [n, cols]
+  std::vector<std::uint8_t> absv;   // [n, cols], |values|
+  // AVX-512 layout (see q8_tile_512): token pairs interleaved per block.
+  std::vector<std::int8_t> pairx;   // [ceil(n / 2), nb, 64]
+  std::vector<float> pairdx;        // [ceil(n / 2), nb, 16]
+  std::vector<float> corr;          // [n, nb]: -128 * dx * sum of the block's q
+  // AVX-512 decode layout (n == 1, see q8_decode_512), per block 8 lanes:
+  std::vector<std::int32_t> bias;   // [nb, 8]: -128 * (sum of each lane's 4 values of q)
+  std::vector<float> dx8;           // [nb, 8]: dx repeated
+};
+
+void quantize_acts(const float* x, std::int64_t n, std::int64_t cols, QuantizedActs& out) {
+  const std::int64_t nb = cols / kQ8Block;
+  out.nb = nb;
+  out.scale.resize(static_cast<std::size_t>(n * nb));
+  out.values.resize(static_cast<std::size_t>(n * cols));
+  out.absv.resize(static_cast<std::size_t>(n * cols));
+  const __m256 sign_mask = _mm256_set1_ps(-0.0f);
+  const __m256i perm = _mm256_setr_epi32(0, 4, 1, 5, 2, 6, 3, 7);
+  for (std::int64_t i = 0; i < n * nb; ++i) {
+    const float* v = x + i * kQ8Block;  // rows are contiguous, cols % 32 == 0
+    const __m256 v0 = _mm256_loadu_ps(v), v1 = _mm256_loadu_ps(v + 8);
+    const __m256 v2 = _mm256_loadu_ps(v + 16), v3 = _mm256_loadu_ps(v + 24);
+    __m256 m = _mm256_max_ps(_mm256_andnot_ps(sign_mask, v0), _mm256_andnot_ps(sign_mask, v1));
+    m = _mm256_max_ps(m, _mm256_max_ps(_mm256_andnot_ps(sign_mask, v2),
+                                       _mm256_andnot_ps(sign_mask, v3)));
+    __m128 m4 = _mm_max_ps(_mm256_castps256_ps128(m), _mm256_extractf128_ps(m, 1));
+    m4 = _mm_max_ps(m4, _mm_movehl_ps(m4, m4));
+    m4 = _mm_max_ss(m4, _mm_movehdup_ps(m4));
+    const float amax = _mm_cvtss_f32(m4);
+    const float d = amax / 127.0f;
+    const float id = d != 0.0f ? 1.0f / d : 0.0f;
+    out.scale[static_cast<std::size_t>(i)] = d;
+    const __m256 s = _mm256_set1_ps(id);
+    constexpr int kRound = _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC;
+    const __m256i i0 = _mm256_cvtps_epi32(_mm256_round_ps(_mm256_mul_ps(v0, s), kRound));
+    const __m256i i1 = _mm256_cvtps_epi32(_mm256_round_ps(_mm256_mul_ps(v1, s), kRound));
+    const __m256i i2 = _mm256_cvtps_epi32(_mm256_round_ps(_mm256_mul_ps(v2, s), kRound));
+    const __m256i i3 = _mm256_cvtps_epi32(_mm256_round_ps(_mm256_mul_ps(v3, s), kRound));
+    // packs interleaves the 128-bit lanes; the permute restores column order.
+    const __m256i p = _mm256_permutevar8x32_epi32(
+        _mm256_packs_epi16(_mm256_packs_epi32(i0, i1), _mm256_packs_epi32(i2, i3)), perm);
+    _mm256_storeu_si256(reinterpret_cast<__m256i*>(out.values.data() + i * kQ8Block), p);
+    _mm256_storeu_si256(reinterpret_cast<__m256i*>(out.absv.data() + i * kQ8Block),
+                        _mm256_abs_epi8(p));
+  }
+}
+
+inline float hsum(__m256 v) {
+  __m128 s = _mm_add_ps(_mm256_castps256_ps128(v), _mm256_extractf128_ps(v, 1));
+  s = _mm_add_ps(s, _mm_movehl_ps(s, s));
+  s = _mm_add_ss(s, _mm_movehdup_ps(s));
+  return _mm_cvtss_f32(s);
+}
+
+inline float load_f16(const std::uint8_t* p) {
+  std::uint16_t h;
+  std::memcpy(&h, p, 2);
+  return _cvtsh_ss(h);
+}
+
+// The weight as the kernels see it: base pointer and byte stride between rows.
+struct WeightRef {
+  const std::uint8_t* base = nullptr;
+  std::size_t row_bytes = 0;
+  std::int64_t rows = 0;
+  std::int64_t cols = 0;
+  WeightFormat format = WeightFormat::F32;
+  const std::uint8_t* row(std::int64_t r) const {
+    return base + static_cast<std::size_t>(r) * row_bytes;
+  }
+};
+
+// A tile's operands: R weight rows, T activation rows; y[t * ldy + r] (y already offset to
+// the tile's first output column and token).
+struct TileArgs {
+  const std::uint8_t* const* w;  // R row pointers
+  std::int64_t cols;
+  const float* x;                 // f32/bf16: first token's row, stride cols
+  const QuantizedActs* q;         // q8
+  std::int64_t t0;                // q8: first token index
+  float* y;
+  std::int64_t ldy;
+  int nt;                         // tokens in this tile (<= the kernel's T)
+};
+
+// Q8 x Q8 tile. Per 32-column block: s = sign(w, x) (w with x's sign), maddubs(|x|, s) adds
+// pairs of int8 products into int16 (no saturation: 2 * 127 * 127 < 32767), madd with ones
+// adds pairs into int32, and the float sum gets the two scales.
+template <int R, int T>
+void q8_tile(const TileArgs& a) {
+  const std::int64_t nb = a.cols / kQ8Block;
+  const std::int8_t* xq[T];
+  const std::uint8_t* xa[T];
+  const float* xd[T];
+  for (int t = 0; t < T; ++t) {
+    xq[t] = a.q->values.data() + (a.t0 + t) * a.cols;
+    xa[t] = a.q->absv.data() + (a.t0 + t) * a.cols;
+    xd[t] = a.q->scale.data() + (a.t0 + t) * nb;
+  }
+  __m256 acc[R][T];
+  for (int r = 0; r < R; ++r)
+    for (int t = 0; t < T; ++t) acc[r][t] = _mm256_setzero_ps();
+  const __m256i ones = _mm256_set1_epi16(1);
+  for (std::int64_t b = 0; b < nb; ++b) {
+    for (int r = 0; r < R; ++r) {
+      const std::uint8_t* blk = a.w[r] + b * kQ8BlockBytes;
+      if (T == 1) _mm_prefetch(reinterpret_cast<const char*>(blk) + 16 * kQ8BlockBytes, _MM_HINT_T0);
+      const __m256i wv = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(blk + 2));
+      const float dw = load_f16(blk);
+      for (int t = 0; t < T; ++t) {
+        const __m256i xv = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(xq[t] + b * kQ8Block));
+        const __m256i av = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(xa[t] + b * kQ8Block));
+        const __m256i p = _mm256_madd_epi16(_mm256_maddubs_epi16(av, _mm256_sign_epi8(wv, xv)), ones);
+        acc[r][t] = _mm256_fmadd_ps(_mm256_cvtepi32_ps(p), _mm256_set1_ps(dw * xd[t][b]), acc[r][t]);
+      }
+    }
+  }
+  for (int r = 0; r < R; ++r)
+    for (int t = 0; t < T; ++t) a.y[t * a.ldy + r] = hsum(acc[r][t]);
+}
+
+inline __m256 load8_f32(const std::uint8_t* row, std::int64_t c) {
+  return _mm256_loadu_ps(reinterpret_cast<const float*>(row) + c);
+}
+// bf16 -> fp32 is a 16-bit left shift of the zero-extended value.
+inline __m256 load8_bf16(const std::uint8_t* row, std::int64_t c) {
+  const __m128i h = _mm_loadu_si128(reinterpret_cast<const __m128i*>(row + 2 * c));
+  return _mm256_castsi256_ps(_mm256_slli_epi32(_mm256_cvtepu16_epi32(h), 16));
+}
+inline float load1_f32(const std::uint8_t* row, std::int64_t c) {
+  float v;
+  std::memcpy(&v, row + 4 * c, 4);
+  return v;
+}
+inline float load1_bf16(const std::uint8_t* row, std::int64_t c) {
+  std::uint16_t v;
+  std::memcpy(&v, row + 2 * c, 2);
+  return bf16_to_float(v);
+}
+
+// Float tile: per 8 columns, widen R weight vectors once and FMA each into T accumulators.
+template <int R, int T, bool kBf16>
+void float_tile(const TileArgs& a) {
+  __m256 acc[R][T];
+  for (int r = 0; r < R; ++r)
+    for (int t = 0; t < T; ++t) acc[r][t] = _mm256_setzero_ps();
+  const std::int64_t cols = a.cols;
+  const std::int64_t c8 = cols / 8 * 8;
+  for (std::int64_t c = 0; c < c8; c += 8) {
+    __m256 wv[R];
+    for (int r = 0; r < R; ++r) {
+      if (T == 1)
+        _mm_prefetch(reinterpret_cast<const char*>(a.w[r]) + (kBf16 ? 2 : 4) * c + 512, _MM_HINT_T0);
+      wv[r] = kBf16 ? load8_bf16(a.w[r], c) : load8_f32(a.w[r], c);
+    }
+    for (int t = 0; t < T; ++t) {
+      const __m256 xv = _mm256_loadu_ps(a.x + t * cols + c);
+      for (int r = 0; r < R; ++r) acc[r][t] = _mm256_fmadd_ps(wv[r], xv, acc[r][t]);
+    }
+  }
+  for (int r = 0; r < R; ++r)
+    for (int t = 0; t < T; ++t) {
+      float s = hsum(acc[r][t]);
+      for (std::int64_t c = c8; c < cols; ++c)
+        s += (kBf16 ? load1_bf16(a.w[r], c) : load1_f32(a.w[r], c)) * a.x[t * cols + c];
+      a.y[t * a.ldy + r] = s;
+    }
+}
+
+using TileFn = void (*)(const TileArgs&);
+
+void widen_bf16(const std::uint8_t* row, std::int64_t cols, float* out) {
+  std::int64_t c = 0;
+  for (; c + 8 <= cols; c += 8) _mm256_storeu_ps(out + c, load8_bf16(row, c));
+  for (; c < cols; ++c) out[c] = load1_bf16(row, c);
+}
+
+// Tile sizes: rows x tokens. Decode uses kDecodeRows x 1.
+constexpr int kQ8Rows = 2, kQ8Tokens = 4;
+constexpr int kFRows = 4, kFTokens = 3;
+constexpr int kDecodeRows = 4;
+
+template <int R, int T>
+TileFn pick_tile(WeightFormat f) {
+  switch (f) {
+    case WeightFormat::F32: return &float_tile<R, T, false>;
+    case WeightFormat::BF16: return &float_tile<R, T, true>;
+    case WeightFormat::Q8: return &q8_tile<R, T>;
+  }
+  return nullptr;
+}
+
+template <int R>
+TileFn pick_tokens(WeightFormat f, int tokens) {
+  switch (tokens) {
+    case 1: return pick_tile<R, 1>(f);
+    case 2: return pick_tile<R, 2>(f);
+    case 3: return pick_tile<R, 3>(f);
+    default: return pick_tile<R, 4>(f);
+  }
+}
+
+TileFn tile_fn(WeightFormat f, int rows, int tokens) {
+  switch (rows) {
+    case 1: return pick_tokens<1>(f, tokens);
+    case 2: return pick_tokens<2>(f, tokens);
+    case 3: return pick_tokens<3>(f, tokens);
+    default: return pick_tokens<4>(f, tokens);
+  }
+}
+
+// ---- AVX-512 VNNI path (run-time dispatch; the build itself targets AVX2).
+//
+// vpdpbusd multiplies unsigned by signed bytes and adds groups of 4 into int32 without
+// saturation. The weights are made unsigned (q + 128, an xor of the sign bit) and the
+// activations stay signed, so sum (q + 128) x = sum q x + 128 sum x: the second term is
+// taken off once per (row, token) at the end as -128 * sum_b dw_b dx_b sum_b(x)
+// (QuantizedActs::corr holds -128 dx_b sum_b(x)).
+//
+// A zmm holds the same weight block twice (a 256-bit broadcast) against one block of two
+// tokens (pair layout: 32 bytes of token 2p then 32 of token 2p + 1), so each instruction
+// does 64 multiply-adds and the scale vector is dw times [dx_2p x8, dx_2p+1 x8].
+// GCC 12's AVX-512 intrinsics start from _mm512_undefined_*(), which -Wmaybe-uninitialized
+// reports once inlined; the warning is a known false positive for this section only.
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
+#pragma GCC diagnostic ignored "-Wuninitialized"
+#define BLA_AVX512 __attribute__((target("avx512f,avx512bw,avx512dq,avx512vl,avx512vnni")))
+
+BLA_AVX512 void build_pair_layout(QuantizedActs& q, std::int64_t n, std::int64_t cols) {
+  const std::int64_t nb = cols / kQ8Block;
+  const std::int64_t pairs = (n + 1) / 2;
+  q.pairx.assign(static_cast<std::size_t>(pairs * nb * 64), 0);
+  q.pairdx.assign(static_cast<std::size_t>(pairs * nb * 16), 0.0f);
+  q.corr.resize(static_cast<std::size_t>(n * nb));
+  for (std::int64_t t = 0; t < n; ++t) {
+    const std::int64_t p = t / 2, half = t % 2;
+    for (std::int64_t b = 0; b < nb; ++b) {
+      const std::int8_t* src = q.values.data() + t * cols + b * kQ8Block;
+      std::memcpy(q.pairx.data() + (p * nb + b) * 64 + half * 32, src, 32);
+      const float dx = q.scale[static_cast<std::size_t>(t * nb + b)];
+      float* dv = q.pairdx.data() + (p * nb + b) * 16 + half * 8;
+      for (int i = 0; i < 8; ++i) dv[i] = dx;
+      int sum = 0;
+      for (int i = 0; i < kQ8Block; ++i) sum += src[i];
+      q.corr[static_cast<std::size_t>(t * nb + b)] = -128.0f * dx * static_cast<float>(sum);
+    }
+  }
+}
+
+template <int R, int P>
+BLA_AVX512 void q8_tile_512(const TileArgs& a) {
+  const std::int64_t nb = a.cols / kQ8Block;
+  const QuantizedActs& q = *a.q;
+  const std::int64_t p0 = a.t0 / 2;
+  const std::int8_t* xp = q.pairx.data() + p0 * nb * 64;
+  const float* dp = q.pairdx.data() + p0 * nb * 16;
+  thread_local std::vector<float> dw_buf;
+  if (dw_buf.size() < static_cast<std::size_t>(R * nb)) dw_buf.resize(static_cast<std::size_t>(R * nb));
+  float* dwf = dw_buf.data();
+  __m512 acc[R][P];
+  for (int r = 0; r < R; ++r)
+    for (int p = 0; p < P; ++p) acc[r][p] = _mm512_setzero_ps();
+  const __m512i flip = _mm512_set1_epi8(static_cast<char>(0x80));
+  for (std::int64_t b = 0; b < nb; ++b) {
+    __m512i wu[R];
+    __m512 dwv[R];
+    for (int r = 0; r < R; ++r) {
+      const std::uint8_t* blk = a.w[r] + b * kQ8BlockBytes;
+      if (P == 1) _mm_prefetch(reinterpret_cast<const char*>(blk) + 16 * kQ8BlockBytes, _MM_HINT_T0);
+      wu[r] = _mm512_xor_si512(
+          _mm512_broadcast_i64x4(_mm256_loadu_si256(reinterpret_cast<const __m256i*>(blk + 2))), flip);
+      const float dw = load_f16(blk);
+      dwf[r * nb + b] = dw;
+      dwv[r] = _mm512_set1_ps(dw);
+    }
+    for (int p = 0; p < P; ++p) {
+      const __m512i xv = _mm512_loadu_si512(xp + (p * nb + b) * 64);
+      const __m512 dxv = _mm512_loadu_ps(dp + (p * nb + b) * 16);
+      for (int r = 0; r < R; ++r) {
+        const __m512i d = _mm512_dpbusd_epi32(_mm512_setzero_si512(), wu[r], xv);
+        acc[r][p] = _mm512_fmadd_ps(_mm512_cvtepi32_ps(d), _mm512_mul_ps(dwv[r], dxv), acc[r][p]);
+      }
+    }
+  }
+  for (int r = 0; r < R; ++r)
+    for (int p = 0; p < P; ++p)
+      for (int h = 0; h < 2; ++h) {
+        const std::int64_t t = 2 * p + h;
+        if (t >= a.nt) break;
+        const __m256 v = h == 0 ? _mm512_castps512_ps256(acc[r][p]) : _mm512_extractf32x8_ps(acc[r][p], 1);
+        const float* cx = q.corr.data() + (a.t0 + t) * nb;
+        const float* dr = dwf + r * nb;
+        __m512 c = _mm512_setzero_ps();
+        std::int64_t b = 0;
+        for (; b + 16 <= nb; b += 16) c = _mm512_fmadd_ps(_mm512_loadu_ps(dr + b), _mm512_loadu_ps(cx + b), c);
+        float corr = _mm512_reduce_add_ps(c);
+        for (; b < nb; ++b) corr += dr[b] * cx[b];
+        a.y[t * a.ldy + r] = hsum(v) + corr;
+      }
+}
+
+
+BLA_AVX512 void build_decode_layout(QuantizedActs& q, std::int64_t cols) {
+  const std::int64_t nb = cols / kQ8Block;
+  q.bias.resize(static_cast<std::size_t>(nb * 8));
+  q.dx8.resize(static_cast<std::size_t>(nb * 8));
+  for (std::int64_t b = 0; b < nb; ++b) {
+    const std::int8_t* v = q.values.data() + b * kQ8Block;
+    for (int i = 0; i < 8; ++i) {
+      q.bias[static_cast<std::size_t>(b * 8 + i)] = -128 * (v[4 * i] + v[4 * i + 1] + v[4 * i + 2] + v[4 * i + 3]);
+      q.dx8[static_cast<std::size_t>(b * 8 + i)] = q.scale[static_cast<std::size_t>(b)];
+    }
+  }
+}
+
+// Decode (one token): a zmm covers two consecutive blocks of a row (their quants sit 34
+// bytes apart). The dot starts from `bias` so the + 128 of the unsigned weights cancels
+// inside the int32 lanes; the scale vector is [dw_b x8, dw_b+1 x8] * [dx_b x8, dx_b+1 x8].
+// (Gathering 16 strided scales at a time and converting them in one go measured about 50%
+// slower here than these scalar loads.)
+template <int R>
+BLA_AVX512 void q8_decode_512(const TileArgs& a) {
+  const std::int64_t nb = a.cols / kQ8Block;
+  const QuantizedActs& q = *a.q;
+  const std::int8_t* xq = q.values.data();
+  const std::int32_t* bias = q.bias.data();
+  const float* dx8 = q.dx8.data();
+  __m512 acc[R];
+  for (int r = 0; r < R; ++r) acc[r] = _mm512_setzero_ps();
+  const __m512i flip = _mm512_set1_epi8(static_cast<char>(0x80));
+  const __m512i spread = _mm512_setr_epi32(0, 0, 0, 0, 0, 0, 0, 0, 1, 1, 1, 1, 1, 1, 1, 1);
+  std::int64_t b = 0;
+  for (; b + 2 <= nb; b += 2) {
+    const __m512i xv = _mm512_loadu_si512(xq + b * kQ8Block);
+    const __m512i bv = _mm512_loadu_si512(bias + b * 8);
+    const __m512 dxv = _mm512_loadu_ps(dx8 + b * 8);
+    for (int r = 0; r < R; ++r) {
+      const std::uint8_t* blk = a.w[r] + b * kQ8BlockBytes;
+      // Prefetch about one 1024-column row ahead; the hardware prefetcher does most of it.
+      _mm_prefetch(reinterpret_cast<const char*>(blk) + 32 * kQ8BlockBytes, _MM_HINT_T0);
+      const __m512i wv = _mm512_xor_si512(
+          _mm512_inserti64x4(_mm512_castsi256_si512(_mm256_loadu_si256(reinterpret_cast<const __m256i*>(blk + 2))),
+                             _mm256_loadu_si256(reinterpret_cast<const __m256i*>(blk + 2 + kQ8BlockBytes)), 1),
+          flip);
+      std::uint16_t h0, h1;
+      std::memcpy(&h0, blk, 2);
+      std::memcpy(&h1, blk + kQ8BlockBytes, 2);
+      const __m128 dw2 = _mm_cvtph_ps(_mm_cvtsi32_si128(static_cast<int>(h0 | (static_cast<std::uint32_t>(h1) << 16))));
+      const __m512 dwv = _mm512_permutexvar_ps(spread, _mm512_castps128_ps512(dw2));
+      const __m512i d = _mm512_dpbusd_epi32(bv, wv, xv);
+      acc[r] = _mm512_fmadd_ps(_mm512_cvtepi32_ps(d), _mm512_mul_ps(dwv, dxv), acc[r]);
+    }
+  }
+  float tail[R] = {};
+  if (b < nb) {  // an odd last block: the same with ymm
+    const __m256i xv = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(xq + b * kQ8Block));
+    const __m256i bv = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(bias + b * 8));
+    const __m256 dxv = _mm256_loadu_ps(dx8 + b * 8);
+    for (int r = 0; r < R; ++r) {
+      const std::uint8_t* blk = a.w[r] + b * kQ8BlockBytes;
+      const __m256i wv = _mm256_xor_si256(_mm256_loadu_si256(reinterpret_cast<const __m256i*>(blk + 2)),
+                                          _mm256_set1_epi8(static_cast<char>(0x80)));
+      const __m256i d = _mm256_dpbusd_epi32(bv, wv, xv);
+      tail[r] = hsum(_mm256_mul_ps(_mm256_cvtepi32_ps(d), _mm256_mul_ps(_mm256_set1_ps(load_f16(blk)), dxv)));
+    }
+  }
+  for (int r = 0; r < R; ++r) a.y[r] = _mm512_reduce_add_ps(acc[r]) + tail[r];
+}
+
+TileFn tile_fn_dec512(WeightFormat, int rows, int) {
+  switch (rows) {
+    case 1: return &q8_decode_512<1>;
+    case 2: return &q8_decode_512<2>;
+    case 3: return &q8_decode_512<3>;
+    default: return &q8_decode_512<4>;
+  }
+}
+
+template <int R>
+TileFn pick_pairs_512(int tokens) {
+  switch ((tokens + 1) / 2) {
+    case 1: return &q8_tile_512<R, 1>;
+    case 2: return &q8_tile_512<R, 2>;
+    case 3: return &q8_tile_512<R, 3>;
+    default: return &q8_tile_512<R, 4>;
+  }
+}
+
+TileFn tile_fn_512(WeightFormat, int rows, int tokens) {
+  switch (rows) {
+    case 1: return pick_pairs_512<1>(tokens);
+    case 2: return pick_pairs_512<2>(tokens);
+    case 3: return pick_pairs_512<3>(tokens);
+    default: return pick_pairs_512<4>(tokens);
+  }
+}
+
+
+// Float tile with zmm registers: 4 rows x 6 tokens = 24 accumulators, 16 columns per step;
+// the last partial step uses masked loads. (bf16 weights reach it converted, see compute.)
+template <int R, int T>
+BLA_AVX512 void f32_tile_512(const TileArgs& a) {
+  __m512 acc[R][T];
+  for (int r = 0; r < R; ++r)
+    for (int t = 0; t < T; ++t) acc[r][t] = _mm512_setzero_ps();
+  const std::int64_t cols = a.cols;
+  const float* wr[R];
+  for (int r = 0; r < R; ++r) wr[r] = reinterpret_cast<const float*>(a.w[r]);
+  std::int64_t c = 0;
+  for (; c + 16 <= cols; c += 16) {
+    __m512 wv[R];
+    for (int r = 0; r < R; ++r) wv[r] = _mm512_loadu_ps(wr[r] + c);
+    for (int t = 0; t < T; ++t) {
+      const __m512 xv = _mm512_loadu_ps(a.x + t * cols + c);
+      for (int r = 0; r < R; ++r) acc[r][t] = _mm512_fmadd_ps(wv[r], xv, acc[r][t]);
+    }
+  }
+  if (c < cols) {
+    const __mmask16 m = static_cast<__mmask16>((1u << (cols - c)) - 1u);
+    __m512 wv[R];
+    for (int r = 0; r < R; ++r) wv[r] = _mm512_maskz_loadu_ps(m, wr[r] + c);
+    for (int t = 0; t < T; ++t) {
+      const __m512 xv = _mm512_maskz_loadu_ps(m, a.x + t * cols + c);
+      for (int r = 0; r < R; ++r) acc[r][t] = _mm512_fmadd_ps(wv[r], xv, acc[r][t]);
+    }
+  }
+  for (int r = 0; r < R; ++r)
+    for (int t = 0; t < T; ++t) a.y[t * a.ldy + r] = _mm512_reduce_add_ps(acc[r][t]);
+}
+
+template <int R>
+TileFn pick_f512_tokens(int tokens) {
+  switch (tokens) {
+    case 1: return &f32_tile_512<R, 1>;
+    case 2: return &f32_tile_512<R, 2>;
+    case 3: return &f32_tile_512<R, 3>;
+    case 4: return &f32_tile_512<R, 4>;
+    case 5: return &f32_tile_512<R, 5>;
+    default: return &f32_tile_512<R, 6>;
+  }
+}
+
+TileFn tile_fn_f512(WeightFormat, int rows, int tokens) {
+  switch (rows) {
+    case 1: return pick_f512_tokens<1>(tokens);
+    case 2: return pick_f512_tokens<2>(tokens);
+    case 3: return pick_f512_tokens<3>(tokens);
+    default: return pick_f512_tokens<4>(tokens);
+  }
+}
+
+#pragma GCC diagnostic pop
+
+// ---- instruction-set choice
+
+enum class Isa { Avx2, Avx512 };
+
+bool cpu_has_avx512() {
+  __builtin_cpu_init();
+  return __builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512bw") &&
+         __builtin_cpu_supports("avx512dq") && __builtin_cpu_supports("avx512vl") &&
+         __builtin_cpu_supports("avx512vnni");
+}
+
+Isa initial_isa() {
+  const char* env = std::getenv("BLA_KERNEL_ISA");
+  if (env && std::string(env) == "avx2") return Isa::Avx2;
+  return cpu_has_avx512() ? Isa::Avx512 : Isa::Avx2;
+}
+
+std::atomic<int>& isa_state() {
+  static std::atomic<int> isa{static_cast<int>(initial_isa())};
+  return isa;
+}
+
+Isa current_isa() { return static_cast<Isa>(isa_state().load(std::memory_order_relaxed)); }
+
+// How a product is cut: R rows x T tokens per tile and the kernel for a (possibly partial)
+// tile.
+struct Plan {
+  int R = 4;
+  int T = 1;
+  TileFn (*pick)(WeightFormat, int, int) = nullptr;
+  bool pairs = false;   // q8 AVX-512 token-pair layout
+  bool decode = false;  // q8 AVX-512 decode layout
+};
+
+Plan make_plan(WeightFormat f, std::int64_t n) {
+  Plan p;
+  if (f == WeightFormat::Q8 && current_isa() == Isa::Avx512 && n == 1) {
+    p.R = 4;
+    p.T = 1;
+    p.pick = &tile_fn_dec512;
+    p.decode = true;
+    return p;
+  }
+  if (f == WeightFormat::Q8 && current_isa() == Isa::Avx512) {
+    p.R = 4;
+    p.T = n == 1 ? 2 : 8;
+    p.pick = &tile_fn_512;
+    p.pairs = true;
+    return p;
+  }
+  if (f != WeightFormat::Q8 && n > 1 && current_isa() == Isa::Avx512) {
+    p.R = 4;
+    p.T = 6;
+    p.pick = &tile_fn_f512;
+    return p;
+  }
+  p.R = n == 1 ? kDecodeRows : (f == WeightFormat::Q8 ? kQ8Rows : kFRows);
+  p.T = f == WeightFormat::Q8 ? kQ8Tokens : kFTokens;
+  p.pick = &tile_fn;
+  return p;
+}
+
+WeightRef weight_ref(const PackedMatrix& w, const char* where) {
+  WeightRef ref;
+  ref.rows = w.rows();
+  ref.cols = w.cols();
+  ref.format = w.format();
+  if (ref.rows <= 0) throw LmError(std::string(where) + ": empty weight matrix");
+  switch (ref.format) {
+    case WeightFormat::F32:
+      ref.base = reinterpret_cast<const std::uint8_t*>(w.raw_f32());
+      ref.row_bytes = static_cast<std::size_t>(ref.cols) * 4;
+      break;
+    case WeightFormat::BF16:
+      ref.base = reinterpret_cast<const std::uint8_t*>(w.raw_bf16());
+      ref.row_bytes = static_cast<std::size_t>(ref.cols) * 2;
+      break;
+    case WeightFormat::Q8:
+      ref.base = w.raw_q8_row(0);
+      ref.row_bytes = static_cast<std::size_t>(ref.cols / kQ8Block) * kQ8BlockBytes;
+      break;
+  }
+  return ref;
+}
+
+// Output columns [j0, j1) for all n tokens; column j is weight row ids[j] (j when ids is
+// null). The rows go in blocks of about 256 KB (they stay in L2); for each tile of T tokens
+// (its activations stay in L1) every R-row tile of the block is computed, so weights come
+// from memory once and from L2 once per token tile.
+void compute(const WeightRef& w, const Plan& plan, const std::int32_t* ids, const float* x,
+             const QuantizedActs& q, std::int64_t n, float* y, std::int64_t ldy, std::int64_t j0,
+             std::int64_t j1) {
+  const int R = plan.R, T = plan.T;
+  // bf16 rows of a batched product are widened to fp32 once per row block (into a
+  // thread-local buffer) and then run through the fp32 tiles: the widening is exact, and
+  // doing it per 8 columns inside a tile would cost as much as the FMAs.
+  const bool widen = w.format == WeightFormat::BF16 && n > 1;
+  const WeightFormat kf = widen ? WeightFormat::F32 : w.format;
+  const std::int64_t row_bytes = widen ? 4 * w.cols : static_cast<std::int64_t>(w.row_bytes);
+  const std::int64_t row_block =
+      n == 1 ? (j1 - j0) : std::max<std::int64_t>(R, (std::int64_t{256} * 1024 / row_bytes) / R * R);
+  thread_local std::vector<float> wide;
+  thread_local std::vector<const std::uint8_t*> ptrs;
+  const TileFn full = plan.pick(kf, R, T);
+  for (std::int64_t rb = j0; rb < j1; rb += row_block) {
+    const std::int64_t re = std::min(j1, rb + row_block);
+    ptrs.resize(static_cast<std::size_t>(re - rb));
+    if (widen && wide.size() < static_cast<std::size_t>((re - rb) * w.cols))
+      wide.resize(static_cast<std::size_t>((re - rb) * w.cols));
+    for (std::int64_t j = rb; j < re; ++j) {
+      const std::uint8_t* src = w.row(ids ? ids[j] : j);
+      if (widen) {
+        float* dst = wide.data() + (j - rb) * w.cols;
+        widen_bf16(src, w.cols, dst);
+        src = reinterpret_cast<const std::uint8_t*>(dst);
+      }
+      ptrs[static_cast<std::size_t>(j - rb)] = src;
+    }
+    for (std::int64_t t = 0; t < n; t += T) {
+      const int tt = static_cast<int>(std::min<std::int64_t>(T, n - t));
+      TileArgs a{nullptr, w.cols, x + t * w.cols, &q, t, nullptr, ldy, tt};
+      for (std::int64_t j = rb; j < re; j += R) {
+        const int rr = static_cast<int>(std::min<std::int64_t>(R, re - j));
+        a.w = ptrs.data() + (j - rb);
+        a.y = y + t * ldy + j;
+        (rr == R && tt == T ? full : plan.pick(kf, rr, tt))(a);
+      }
+    }
+  }
+}
+
+void run(const WeightRef& w, const std::int32_t* ids, std::int64_t out_cols, const float* x,
+         std::int64_t n, float* y, ThreadPool& pool) {
+  if (n <= 0 || out_cols <= 0) return;
+  // Reused between calls on the calling thread (a decode step makes hundreds of calls).
+  // (A lambda does not capture a thread_local: the workers must get this thread's copy
+  // through a reference.)
+  thread_local QuantizedActs q_local;
+  QuantizedActs& q = q_local;
+  const Plan plan = make_plan(w.format, n);
+  if (w.format == WeightFormat::Q8) {
+    quantize_acts(x, n, w.cols, q);
+    if (plan.pairs) build_pair_layout(q, n, w.cols);
+    if (plan.decode) build_decode_layout(q, w.cols);
+  }
+  const std::int64_t R = plan.R;
+  // Split whole tiles of R rows so the tiles (and so the results) do not depend on the
+  // number of threads; each chunk should hold at least ~64 KB of weights x tokens of work.
+  const std::int64_t tiles = (out_cols + R - 1) / R;
+  const std::int64_t tile_work = R * static_cast<std::int64_t>(w.row_bytes) * std::min<std::int64_t>(n, 16);
+  const std::int64_t grain = std::max<std::int64_t>(1, (std::int64_t{64} * 1024) / tile_work);
+  pool.parallel_for(tiles, grain, [&](std::int64_t b, std::int64_t e) {
+    compute(w, plan, ids, x, q, n, y, out_cols, b * R, std::min(out_cols, e * R));
+  });
+}
+
+}  // namespace
+
+const char* kernel_isa() { return current_isa() == Isa::Avx512 ? "avx512-vnni" : "avx2"; }
+
+void set_kernel_isa(const std::string& name) {
+  if (name == "avx2") {
+    isa_state().store(static_cast<int>(Isa::Avx2));
+  } else if (name == "auto" || name == "avx512" || name == "avx512-vnni") {
+    if (name != "auto" && !cpu_has_avx512())
+      throw LmError("set_kernel_isa: this CPU has no AVX-512 VNNI");
+    isa_state().store(static_cast<int>(cpu_has_avx512() ? Isa::Avx512 : Isa::Avx2));
+  } else {
+    throw LmError("set_kernel_isa: unknown instruction set \"" + name + "\" (avx2, avx512, auto)");
+  }
+}
+
+void matmul(const PackedMatrix& w, const float* x, std::int64_t n, float* y, ThreadPool& pool) {
+  const WeightRef ref = weight_ref(w, "matmul");
+  run(ref, nullptr, ref.rows, x, n, y, pool);
+}
+
+void matmul_rows(const PackedMatrix& w, const std::vector<std::int32_t>& rows, const float* x,
+                 std::int64_t n, float* y, ThreadPool& pool) {
+  const WeightRef ref = weight_ref(w, "matmul_rows");
+  for (std::size_t j = 0; j < rows.size(); ++j)
+    if (rows[j] < 0 || rows[j] >= ref.rows)
+      throw LmError("matmul_rows: row id " + std::to_string(rows[j]) + " (entry " +
+                    std::to_string(j) + ") outside [0, " + std::to_string(ref.rows) + ")");
+  run(ref, rows.data(), static_cast<std::int64_t>(rows.size()), x, n, y, pool);
+}
+
+}  // namespace bla::lm

@@ -1,0 +1,491 @@
+// Runtime kernels: thread pool, packed weights (f32 / bf16 / GGML Q8_0 blocks) and the
+// linear-layer products, checked against double-precision naive products.
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <atomic>
+#include <chrono>
+#include <cstdio>
+#include <cmath>
+#include <cstring>
+#include <mutex>
+#include <random>
+#include <stdexcept>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "bla_drone/lm/kernels.h"
+#include "bla_drone/lm/safetensors.h"
+
+using namespace bla::lm;
+
+namespace {
+
+#define EXPECT_CONTAINS(haystack, needle) \
+  EXPECT_NE(std::string(haystack).find(needle), std::string::npos) << "message: " << (haystack)
+
+template <class F>
+std::string error_of(F&& f) {
+  try {
+    f();
+  } catch (const LmError& e) {
+    return e.what();
+  }
+  ADD_FAILURE() << "expected an LmError";
+  return "";
+}
+
+std::vector<float> random_values(std::size_t count, std::uint32_t seed, float scale = 1.0f) {
+  std::mt19937 rng(seed);
+  std::normal_distribution<float> dist(0.0f, scale);
+  std::vector<float> v(count);
+  for (float& x : v) x = dist(rng);
+  return v;
+}
+
+// The weights as the kernels see them (dequantized), [rows, cols].
+std::vector<float> dequantized(const PackedMatrix& m) {
+  std::vector<float> w(static_cast<std::size_t>(m.rows() * m.cols()));
+  for (std::int64_t r = 0; r < m.rows(); ++r) m.row_to_float(r, w.data() + r * m.cols());
+  return w;
+}
+
+struct Reference {
+  std::vector<double> y;      // [n, rows] exact product of x and the dequantized weights
+  std::vector<double> bound;  // [n, rows] allowed |error| for the format
+};
+
+// Double-precision product y = x w^T plus the error each output may carry.
+//   f32 / bf16: float accumulation over `cols` terms, in 8 or 16 lanes then a tree; its
+//     error is far below the worst case cols * 2^-24 * sum |w x| (1.8e-4 at 3072 columns).
+//     We allow 1e-6 * sum |w x|; the largest error seen is under 10% of that (printed).
+//   q8: the activations are rounded to int8 with a per-32 scale dx = max|x| / 127, so each
+//     x differs by at most dx / 2: |error| <= sum_blocks dx/2 * sum |w| (plus the float
+//     rounding allowance above, and 1e-6 * dx * sum |w| for the rounding of the scales).
+Reference reference(const std::vector<float>& w, const std::vector<float>& x, std::int64_t rows,
+                    std::int64_t cols, std::int64_t n, bool q8) {
+  Reference ref;
+  ref.y.assign(static_cast<std::size_t>(n * rows), 0.0);
+  ref.bound.assign(static_cast<std::size_t>(n * rows), 0.0);
+  for (std::int64_t t = 0; t < n; ++t) {
+    const float* xt = x.data() + t * cols;
+    for (std::int64_t r = 0; r < rows; ++r) {
+      const float* wr = w.data() + r * cols;
+      double s = 0.0, sabs = 0.0, qerr = 0.0;
+      for (std::int64_t b = 0; b < cols; b += 32) {
+        double amax = 0.0, wabs = 0.0;
+        for (std::int64_t c = b; c < std::min(cols, b + 32); ++c) {
+          s += static_cast<double>(wr[c]) * xt[c];
+          sabs += std::fabs(static_cast<double>(wr[c]) * xt[c]);
+          amax = std::max(amax, std::fabs(static_cast<double>(xt[c])));
+          wabs += std::fabs(static_cast<double>(wr[c]));
+        }
+        qerr += (amax / 127.0) * (0.5 + 1e-6) * wabs;
+      }
+      ref.y[static_cast<std::size_t>(t * rows + r)] = s;
+      ref.bound[static_cast<std::size_t>(t * rows + r)] = 1e-6 * sabs + 1e-30 + (q8 ? qerr : 0.0);
+    }
+  }
+  return ref;
+}
+
+const WeightFormat kFormats[] = {WeightFormat::F32, WeightFormat::BF16, WeightFormat::Q8};
+
+// Runs `body` once per kernel instruction set this CPU has (AVX2 always; AVX-512 VNNI
+// where present), restoring the default afterwards.
+template <class F>
+void for_each_isa(F&& body) {
+  std::vector<std::string> isas = {"avx2"};
+  set_kernel_isa("auto");
+  if (std::string(kernel_isa()) != "avx2") isas.push_back("auto");
+  for (const std::string& isa : isas) {
+    set_kernel_isa(isa);
+    SCOPED_TRACE(std::string("isa ") + kernel_isa());
+    body();
+  }
+  set_kernel_isa("auto");
+}
+
+}  // namespace
+
+// ------------------------------------------------------------------ thread pool
+
+TEST(ThreadPool, CoversEveryIndexExactlyOnce) {
+  for (int threads : {1, 2, 3, 5}) {
+    ThreadPool pool(threads);
+    EXPECT_EQ(pool.size(), threads);
+    for (std::int64_t n : {0, 1, 2, 7, 64, 100, 1000, 12345}) {
+      for (std::int64_t grain : {1, 3, 64, 5000}) {
+        std::vector<std::atomic<int>> hits(static_cast<std::size_t>(n));
+        for (auto& h : hits) h.store(0);
+        std::mutex m;
+        std::vector<std::pair<std::int64_t, std::int64_t>> ranges;
+        pool.parallel_for(n, grain, [&](std::int64_t b, std::int64_t e) {
+          for (std::int64_t i = b; i < e; ++i) hits[static_cast<std::size_t>(i)].fetch_add(1);
+          std::lock_guard<std::mutex> lock(m);
+          ranges.emplace_back(b, e);
+        });
+        for (std::int64_t i = 0; i < n; ++i)
+          ASSERT_EQ(hits[static_cast<std::size_t>(i)].load(), 1)
+              << "index " << i << " n " << n << " grain " << grain << " threads " << threads;
+        std::sort(ranges.begin(), ranges.end());
+        for (std::size_t k = 0; k < ranges.size(); ++k) {
+          EXPECT_LT(ranges[k].first, ranges[k].second);
+          // Every range holds at least `grain` items except possibly the last one.
+          if (k + 1 < ranges.size()) {
+            EXPECT_GE(ranges[k].second - ranges[k].first, grain);
+          }
+        }
+        if (n > 0 && n <= grain) {
+          EXPECT_EQ(ranges.size(), 1u);
+        }
+      }
+    }
+  }
+}
+
+TEST(ThreadPool, RepeatedCallsAndSums) {
+  // Many short calls in a row (a decode step makes hundreds), with sleeps between some so
+  // the workers also go through their blocking wait; 4 threads on this 2-core machine are
+  // oversubscribed, so workers are often descheduled in the middle of a job.
+  for (int threads : {2, 4}) {
+    ThreadPool pool(threads);
+    for (int rep = 0; rep < 3000; ++rep) {
+      const std::int64_t n = 1 + rep % 97;
+      std::atomic<std::int64_t> sum{0};
+      pool.parallel_for(n, 1, [&](std::int64_t b, std::int64_t e) {
+        std::int64_t s = 0;
+        for (std::int64_t i = b; i < e; ++i) s += i + 1;
+        sum.fetch_add(s);
+      });
+      ASSERT_EQ(sum.load(), n * (n + 1) / 2) << "rep " << rep << " threads " << threads;
+      if (rep % 500 == 0) std::this_thread::sleep_for(std::chrono::milliseconds(5));
+    }
+  }
+}
+
+TEST(ThreadPool, PropagatesExceptions) {
+  ThreadPool pool(3);
+  EXPECT_THROW(pool.parallel_for(100, 1,
+                                 [&](std::int64_t b, std::int64_t e) {
+                                   if (b <= 50 && 50 < e) throw std::runtime_error("chunk 50");
+                                 }),
+               std::runtime_error);
+  // The pool is usable afterwards.
+  std::atomic<int> count{0};
+  pool.parallel_for(10, 1, [&](std::int64_t b, std::int64_t e) { count += int(e - b); });
+  EXPECT_EQ(count.load(), 10);
+}
+
+TEST(KernelIsa, Selection) {
+  set_kernel_isa("avx2");
+  EXPECT_STREQ(kernel_isa(), "avx2");
+  set_kernel_isa("auto");
+  const std::string isa = kernel_isa();
+  EXPECT_TRUE(isa == "avx2" || isa == "avx512-vnni") << isa;
+  EXPECT_CONTAINS(error_of([] { set_kernel_isa("sse9"); }), "sse9");
+}
+
+TEST(ThreadPool, DefaultSizeIsHardwareConcurrency) {
+  ThreadPool pool;
+  EXPECT_GE(pool.size(), 1);
+}
+
+// ------------------------------------------------------------------ formats and packing
+
+TEST(WeightFormat, Names) {
+  EXPECT_STREQ(to_string(WeightFormat::F32), "f32");
+  EXPECT_STREQ(to_string(WeightFormat::BF16), "bf16");
+  EXPECT_STREQ(to_string(WeightFormat::Q8), "q8");
+  EXPECT_EQ(weight_format_from_string("FP32"), WeightFormat::F32);
+  EXPECT_EQ(weight_format_from_string("f32"), WeightFormat::F32);
+  EXPECT_EQ(weight_format_from_string("BF16"), WeightFormat::BF16);
+  EXPECT_EQ(weight_format_from_string("int8"), WeightFormat::Q8);
+  EXPECT_EQ(weight_format_from_string("Q8_0"), WeightFormat::Q8);
+  EXPECT_EQ(weight_format_from_string("q8"), WeightFormat::Q8);
+  EXPECT_CONTAINS(error_of([] { weight_format_from_string("q4"); }), "q4");
+}
+
+// Block bytes computed by hand from GGML's block_q8_0 definition.
+TEST(PackedMatrix, Q8BlocksMatchGgmlLayout) {
+  std::vector<float> w(3 * 32, 0.0f);
+  // Block 0: max |w| = 127, so d = 1 (fp16 0x3C00) and q = round(w), halves away from zero.
+  const float b0[8] = {127.0f, 1.4f, 1.5f, -2.5f, -0.49f, 0.5f, -127.0f, 3.0f};
+  for (int i = 0; i < 8; ++i) w[i] = b0[i];
+  // Block 1: w = (i - 10) / 10, max 2.1: d = 2.1 / 127 = 0.0165354 = 2^-6 * 1.058268, fp16
+  // exponent 9, mantissa round(0.058268 * 1024) = 60 -> 0x243C; q = round(w * 60.476).
+  for (int i = 0; i < 32; ++i) w[32 + i] = static_cast<float>(i - 10) / 10.0f;
+  // Block 2: all zero -> d = 0, q = 0.
+  PackedMatrix m = PackedMatrix::from_float(w.data(), 1, 96, WeightFormat::Q8);
+  EXPECT_EQ(m.bytes(), 3u * 34u);
+  const std::uint8_t* p = m.raw_q8_row(0);
+  ASSERT_NE(p, nullptr);
+  auto scale_bits = [&](int block) {
+    return static_cast<std::uint16_t>(p[34 * block] | (p[34 * block + 1] << 8));
+  };
+  auto q = [&](int block, int i) { return static_cast<int>(static_cast<std::int8_t>(p[34 * block + 2 + i])); };
+  EXPECT_EQ(scale_bits(0), 0x3C00);
+  const int q0[8] = {127, 1, 2, -3, 0, 1, -127, 3};
+  for (int i = 0; i < 8; ++i) EXPECT_EQ(q(0, i), q0[i]) << i;
+  for (int i = 8; i < 32; ++i) EXPECT_EQ(q(0, i), 0) << i;
+  EXPECT_EQ(scale_bits(1), 0x243C);
+  EXPECT_EQ(q(1, 0), -60);   // -1.0 * 60.476
+  EXPECT_EQ(q(1, 5), -30);   // -0.5 * 60.476
+  EXPECT_EQ(q(1, 10), 0);
+  EXPECT_EQ(q(1, 15), 30);
+  EXPECT_EQ(q(1, 25), 91);   // 1.5 * 60.476 = 90.71
+  EXPECT_EQ(q(1, 31), 127);
+  EXPECT_EQ(scale_bits(2), 0x0000);
+  for (int i = 0; i < 32; ++i) EXPECT_EQ(q(2, i), 0);
+  // Other formats have no Q8 rows.
+  PackedMatrix f = PackedMatrix::from_float(w.data(), 1, 96, WeightFormat::F32);
+  EXPECT_EQ(f.raw_q8_row(0), nullptr);
+  EXPECT_NE(f.raw_f32(), nullptr);
+  EXPECT_EQ(f.raw_bf16(), nullptr);
+}
+
+// The packing against a plain scalar transcription of GGML's quantize_row_q8_0_ref, on
+// random rows with a wide range of magnitudes (and exact halves, where rounding matters).
+TEST(PackedMatrix, Q8MatchesScalarGgmlReference) {
+  const std::int64_t rows = 64, cols = 256;
+  std::vector<float> w = random_values(static_cast<std::size_t>(rows * cols), 3);
+  std::mt19937 rng(4);
+  for (std::int64_t r = 0; r < rows; ++r) {
+    const float scale = std::ldexp(1.0f, static_cast<int>(rng() % 40) - 20);
+    for (std::int64_t c = 0; c < cols; ++c) w[r * cols + c] *= scale;
+  }
+  // Row 0: values on half steps of d = 1 (max 127), so w * id lands exactly on .5.
+  for (std::int64_t c = 0; c < cols; ++c) w[c] = static_cast<float>(static_cast<int>(c % 64) - 32) + 0.5f;
+  for (std::int64_t c = 0; c < cols; c += 32) w[c] = 127.0f;
+  PackedMatrix m = PackedMatrix::from_float(w.data(), rows, cols, WeightFormat::Q8);
+  for (std::int64_t r = 0; r < rows; ++r) {
+    const std::uint8_t* p = m.raw_q8_row(r);
+    for (std::int64_t b = 0; b < cols / 32; ++b) {
+      const float* v = w.data() + r * cols + b * 32;
+      float amax = 0.0f;
+      for (int i = 0; i < 32; ++i) amax = std::max(amax, std::fabs(v[i]));
+      const float d = amax / 127.0f;
+      const float id = d != 0.0f ? 1.0f / d : 0.0f;
+      const std::uint16_t h = float_to_f16(d);
+      ASSERT_EQ(p[b * 34] | (p[b * 34 + 1] << 8), h) << "row " << r << " block " << b;
+      for (int i = 0; i < 32; ++i)
+        ASSERT_EQ(static_cast<std::int8_t>(p[b * 34 + 2 + i]), static_cast<std::int8_t>(std::round(v[i] * id)))
+            << "row " << r << " block " << b << " i " << i << " w " << v[i];
+    }
+  }
+}
+
+TEST(PackedMatrix, RowToFloatPerFormat) {
+  const std::int64_t rows = 5, cols = 96;
+  const std::vector<float> w = random_values(static_cast<std::size_t>(rows * cols), 7);
+  for (WeightFormat fmt : kFormats) {
+    PackedMatrix m = PackedMatrix::from_float(w.data(), rows, cols, fmt);
+    EXPECT_EQ(m.rows(), rows);
+    EXPECT_EQ(m.cols(), cols);
+    EXPECT_EQ(m.format(), fmt);
+    std::vector<float> out(static_cast<std::size_t>(cols));
+    for (std::int64_t r = 0; r < rows; ++r) {
+      m.row_to_float(r, out.data());
+      for (std::int64_t c = 0; c < cols; ++c) {
+        const float v = w[static_cast<std::size_t>(r * cols + c)];
+        switch (fmt) {
+          case WeightFormat::F32: ASSERT_EQ(out[c], v); break;
+          case WeightFormat::BF16: ASSERT_EQ(out[c], bf16_to_float(float_to_bf16(v))); break;
+          case WeightFormat::Q8: {
+            // Exactly d * q from the stored block.
+            const std::uint8_t* blk = m.raw_q8_row(r) + (c / 32) * 34;
+            const float d = f16_to_float(static_cast<std::uint16_t>(blk[0] | (blk[1] << 8)));
+            ASSERT_EQ(out[c], d * static_cast<float>(static_cast<std::int8_t>(blk[2 + c % 32])));
+            // And within half a step (plus the fp16 rounding of d, 127 * 2^-11 * d) of w.
+            float amax = 0.0f;
+            for (int i = 0; i < 32; ++i)
+              amax = std::max(amax, std::fabs(w[static_cast<std::size_t>(r * cols + c / 32 * 32 + i)]));
+            ASSERT_LE(std::fabs(out[c] - v), amax / 127.0f * 0.57f);
+            break;
+          }
+        }
+      }
+    }
+    EXPECT_THROW(m.row_to_float(rows, out.data()), LmError);
+    EXPECT_THROW(m.row_to_float(-1, out.data()), LmError);
+  }
+  PackedMatrix bf = PackedMatrix::from_float(w.data(), rows, cols, WeightFormat::BF16);
+  ASSERT_NE(bf.raw_bf16(), nullptr);
+  EXPECT_EQ(bf.raw_bf16()[7], float_to_bf16(w[7]));
+  EXPECT_EQ(bf.bytes(), static_cast<std::size_t>(rows * cols * 2));
+}
+
+TEST(PackedMatrix, FromTensorConvertsAndRejects) {
+  const std::int64_t rows = 3, cols = 64;
+  const std::vector<float> w = random_values(static_cast<std::size_t>(rows * cols), 11);
+  for (DType dt : {DType::F32, DType::F16, DType::BF16}) {
+    TensorData td = TensorData::from_float("model.w", dt, {rows, cols}, w);
+    TensorView v;
+    v.name = "model.w";
+    v.dtype = dt;
+    v.shape = {rows, cols};
+    v.data = td.bytes.data();
+    v.bytes = td.bytes.size();
+    v.file = "x.safetensors";
+    const std::vector<float> as_float = to_float(v);
+    for (WeightFormat fmt : kFormats) {
+      PackedMatrix a = PackedMatrix::from_tensor(v, fmt);
+      PackedMatrix b = PackedMatrix::from_float(as_float.data(), rows, cols, fmt);
+      EXPECT_EQ(dequantized(a), dequantized(b));
+    }
+  }
+  TensorView one_d;
+  one_d.name = "model.norm.weight";
+  one_d.dtype = DType::F32;
+  one_d.shape = {64};
+  one_d.data = reinterpret_cast<const std::uint8_t*>(w.data());
+  one_d.bytes = 64 * 4;
+  one_d.file = "x.safetensors";
+  std::string msg = error_of([&] { PackedMatrix::from_tensor(one_d, WeightFormat::F32); });
+  EXPECT_CONTAINS(msg, "model.norm.weight");
+  EXPECT_CONTAINS(msg, "x.safetensors");
+  std::vector<std::uint8_t> i8(rows * cols, 1);
+  TensorView ints;
+  ints.name = "model.q.weight";
+  ints.dtype = DType::I8;
+  ints.shape = {rows, cols};
+  ints.data = i8.data();
+  ints.bytes = i8.size();
+  ints.file = "y.safetensors";
+  msg = error_of([&] { PackedMatrix::from_tensor(ints, WeightFormat::Q8); });
+  EXPECT_CONTAINS(msg, "model.q.weight");
+  EXPECT_CONTAINS(msg, "I8");
+  // Q8 needs whole blocks of 32 columns.
+  TensorView odd;
+  odd.name = "model.odd.weight";
+  odd.dtype = DType::F32;
+  odd.shape = {2, 48};
+  odd.data = reinterpret_cast<const std::uint8_t*>(w.data());
+  odd.bytes = 2 * 48 * 4;
+  odd.file = "z.safetensors";
+  msg = error_of([&] { PackedMatrix::from_tensor(odd, WeightFormat::Q8); });
+  EXPECT_CONTAINS(msg, "model.odd.weight");
+  EXPECT_CONTAINS(msg, "48");
+  EXPECT_NO_THROW(PackedMatrix::from_tensor(odd, WeightFormat::BF16));
+  EXPECT_THROW(PackedMatrix::from_float(w.data(), 2, 40, WeightFormat::Q8), LmError);
+}
+
+// ------------------------------------------------------------------ products
+
+struct Shape {
+  std::int64_t rows, cols;
+};
+
+// Rows deliberately not multiples of the kernels' tiles; n covers decode, small and big
+// prefill batches.
+TEST(Matmul, AllFormatsMatchDoubleReference) {
+  for_each_isa([&] {
+    // Rows are not multiples of the tiles (4 x 1 decode; 2 x 4 / 4 x 8 q8; 4 x 3 / 4 x 6
+    // float); 45 and 200 columns (float formats only) exercise the column tails.
+    const Shape shapes[] = {{1, 32}, {5, 64}, {37, 96}, {131, 256}, {67, 1024}, {19, 3072},
+                            {7, 45}, {9, 200}};
+    ThreadPool pool(2);
+    std::uint32_t seed = 100;
+    double worst[3] = {0, 0, 0};
+    for (const Shape& s : shapes) {
+      for (std::int64_t n : {1, 2, 7, 64}) {
+        const std::vector<float> w = random_values(static_cast<std::size_t>(s.rows * s.cols), seed++, 0.05f);
+        const std::vector<float> x = random_values(static_cast<std::size_t>(n * s.cols), seed++);
+        for (int f = 0; f < 3; ++f) {
+          const WeightFormat fmt = kFormats[f];
+          if (fmt == WeightFormat::Q8 && s.cols % 32 != 0) continue;
+          PackedMatrix m = PackedMatrix::from_float(w.data(), s.rows, s.cols, fmt);
+          const std::vector<float> wd = dequantized(m);
+          const Reference ref = reference(wd, x, s.rows, s.cols, n, fmt == WeightFormat::Q8);
+          std::vector<float> y(static_cast<std::size_t>(n * s.rows), -1e30f);
+          matmul(m, x.data(), n, y.data(), pool);
+          for (std::size_t i = 0; i < y.size(); ++i) {
+            const double err = std::fabs(y[i] - ref.y[i]);
+            ASSERT_LE(err, ref.bound[i]) << to_string(fmt) << " rows " << s.rows << " cols " << s.cols
+                                         << " n " << n << " index " << i << " y " << y[i]
+                                         << " ref " << ref.y[i];
+            worst[f] = std::max(worst[f], err / ref.bound[i]);
+          }
+        }
+      }
+    }
+    // Errors seen, as a fraction of the allowed bound (printed for the record).
+    std::printf("%s: worst error / bound: f32 %.3g  bf16 %.3g  q8 %.3g\n", kernel_isa(), worst[0], worst[1],
+              worst[2]);
+  });
+}
+
+// Exact GGML semantics for n == 1: with activations that are already exact int8 multiples
+// of a power-of-two scale, the q8 x q8 product has no activation rounding at all.
+TEST(Matmul, Q8ExactWhenActivationsAreOnTheGrid) {
+  for_each_isa([&] {
+    const std::int64_t rows = 45, cols = 512;
+    const std::vector<float> w = random_values(static_cast<std::size_t>(rows * cols), 5);
+    std::mt19937 rng(9);
+    std::vector<float> x(static_cast<std::size_t>(cols));
+    for (std::int64_t b = 0; b < cols; b += 32) {
+      // max |x| in each block is exactly 127 * 2^-5, so dx = 2^-5 and every x = k * 2^-5.
+      for (int i = 0; i < 32; ++i) x[b + i] = static_cast<float>(static_cast<int>(rng() % 255) - 127) / 32.0f;
+      x[b + rng() % 32] = 127.0f / 32.0f;
+    }
+    PackedMatrix m = PackedMatrix::from_float(w.data(), rows, cols, WeightFormat::Q8);
+    const std::vector<float> wd = dequantized(m);
+    ThreadPool pool(2);
+    std::vector<float> y(static_cast<std::size_t>(rows));
+    matmul(m, x.data(), 1, y.data(), pool);
+    const Reference ref = reference(wd, x, rows, cols, 1, false);
+    for (std::int64_t r = 0; r < rows; ++r) EXPECT_NEAR(y[r], ref.y[r], ref.bound[r]) << r;
+  });
+}
+
+TEST(Matmul, SameResultForAnyThreadCount) {
+  for_each_isa([&] {
+    const std::int64_t rows = 301, cols = 384;
+    const std::vector<float> w = random_values(static_cast<std::size_t>(rows * cols), 21);
+    for (std::int64_t n : {1, 9}) {
+      const std::vector<float> x = random_values(static_cast<std::size_t>(n * cols), 22);
+      for (WeightFormat fmt : kFormats) {
+        PackedMatrix m = PackedMatrix::from_float(w.data(), rows, cols, fmt);
+        std::vector<float> y1(static_cast<std::size_t>(n * rows)), y3(y1.size());
+        ThreadPool p1(1), p3(3);
+        matmul(m, x.data(), n, y1.data(), p1);
+        matmul(m, x.data(), n, y3.data(), p3);
+        // Each output is computed by the same code whichever thread runs it.
+        EXPECT_EQ(y1, y3) << to_string(fmt) << " n " << n;
+      }
+    }
+  });
+}
+
+TEST(MatmulRows, EqualsMatchingColumnsOfMatmul) {
+  for_each_isa([&] {
+    const std::int64_t rows = 517, cols = 256;
+    const std::vector<float> w = random_values(static_cast<std::size_t>(rows * cols), 31, 0.1f);
+    const std::vector<std::int32_t> ids = {516, 0, 3, 3, 100, 255, 256, 1, 400, 13, 77};
+    ThreadPool pool(2);
+    for (std::int64_t n : {1, 2, 7, 64}) {
+      const std::vector<float> x = random_values(static_cast<std::size_t>(n * cols), 32 + n);
+      for (WeightFormat fmt : kFormats) {
+        PackedMatrix m = PackedMatrix::from_float(w.data(), rows, cols, fmt);
+        std::vector<float> full(static_cast<std::size_t>(n * rows));
+        matmul(m, x.data(), n, full.data(), pool);
+        std::vector<float> part(static_cast<std::size_t>(n) * ids.size());
+        matmul_rows(m, ids, x.data(), n, part.data(), pool);
+        for (std::int64_t t = 0; t < n; ++t)
+          for (std::size_t j = 0; j < ids.size(); ++j) {
+            const float a = part[static_cast<std::size_t>(t) * ids.size() + j];
+            const float b = full[static_cast<std::size_t>(t * rows + ids[j])];
+            ASSERT_NEAR(a, b, 1e-5f * (1.0f + std::fabs(b)))
+                << to_string(fmt) << " n " << n << " t " << t << " j " << j;
+          }
+      }
+    }
+    PackedMatrix m = PackedMatrix::from_float(w.data(), rows, cols, WeightFormat::Q8);
+    std::vector<float> x(cols, 1.0f), y(4);
+    EXPECT_CONTAINS(error_of([&] { matmul_rows(m, {0, 517}, x.data(), 1, y.data(), pool); }), "517");
+    EXPECT_CONTAINS(error_of([&] { matmul_rows(m, {-1}, x.data(), 1, y.data(), pool); }), "-1");
+    // An empty row list writes nothing.
+    matmul_rows(m, {}, x.data(), 1, y.data(), pool);
+  });
+}
