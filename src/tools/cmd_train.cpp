@@ -1,0 +1,247 @@
+// `bla train-encoder`: stage 1 (brain encoders with the 4-class head), per subject, one
+// family or all nine, with the leak-free trial split of bla/evaluation.h.
+#ifdef BLA_HAVE_TORCH
+
+#include <torch/torch.h>
+
+#include <cstring>
+#include <filesystem>
+#include <unistd.h>
+#include <fstream>
+#include <iomanip>
+#include <iostream>
+#include <nlohmann/json.hpp>
+
+#include "bla_drone/eeg/csp_lda.h"
+#include "bla_drone/train/encoder_trainer.h"
+#include "cli.h"
+#include "plots.h"
+
+namespace fs = std::filesystem;
+using nlohmann::json;
+
+namespace {
+
+struct RunResult {
+  bla::train::EncoderArch arch;
+  int subject;
+  bla::train::EncoderTrainResult result;
+  std::string weights;
+};
+
+// CSP+LDA on exactly the same training and test trials (the baseline of the figures).
+double csp_lda_accuracy(const bla::train::SubjectData& data, const bla::eval::TrialSplit& split) {
+  const auto windows_of = [&](const std::vector<bla::eval::TrialId>& ids, std::vector<int>& labels) {
+    std::vector<bla::eeg::SampleMatrix> out;
+    for (const auto& t : ids) {
+      const auto row = data.row.at(t);
+      const auto w = data.windows[row].contiguous();
+      bla::eeg::SampleMatrix m(875, 22);
+      std::memcpy(m.data(), w.data_ptr<float>(), sizeof(float) * 875 * 22);
+      out.push_back(m);
+      labels.push_back(t.label);
+    }
+    return out;
+  };
+  std::vector<int> train_labels, test_labels;
+  auto train = windows_of(split.train, train_labels);
+  const auto validation = windows_of(split.validation, train_labels);
+  train.insert(train.end(), validation.begin(), validation.end());  // CSP needs no selection
+  const auto test = windows_of(split.test, test_labels);
+  bla::eeg::CspLda model;
+  model.fit(train, train_labels);
+  return model.accuracy(test, test_labels);
+}
+
+}  // namespace
+
+BLA_COMMAND(run_train_encoder, "train-encoder",
+            "stage 1: train brain encoders (9 families) per subject, leak-free split") {
+  bla::tools::ArgParser args(
+      "train-encoder",
+      "Trains a brain encoder with the 4-class head on each subject (AdamW, seeded), selects\n"
+      "the epoch on validation trials and reports the accuracy on held-out test trials.\n"
+      "Protocol 'session' trains on T and tests on E; 'pooled' is the paper's 90/10 split,\n"
+      "by trial. Writes per run DIR/<arch>/A0<s>/: the weights (EEG-Inception in the runtime's\n"
+      "folder format, others as safetensors), log.csv, metrics.json; and DIR/summary.json,\n"
+      "DIR/comparison.csv and figures (PNG) with the CSP+LDA baseline.");
+  args.option("data", "DIR", "folder with A0<s>T/E.gdf (or .mat) and true_labels/", "", true)
+      .option("subjects", "LIST", "subjects, e.g. 1-9 or 1,3,7,8", "1")
+      .option("arch", "NAME|all",
+              "mlp, rnn, lstm, gru, cnn, subcnn, transformer, subtransformer, inception, or all",
+              "inception")
+      .option("preset", "paper|compact", "EEG-Inception width (48 or 12 filters)", "paper")
+      .option("protocol", "session|pooled", "how trials are split", "session")
+      .option("epochs", "N", "training epochs", "30")
+      .option("batch", "N", "batch size", "16")
+      .option("lr", "X", "AdamW learning rate", "1e-3")
+      .option("seed", "N", "seed of the split, the initialisation and the shuffles", "2025")
+      .option("validation", "F", "fraction of training trials held out for model selection", "0.1")
+      .option("test-fraction", "F", "pooled protocol: fraction of trials for the test", "0.1")
+      .option("threads", "N", "LibTorch threads", "2")
+      .option("out", "DIR", "output folder", "", true)
+      .option("world-size", "N", "data-parallel processes in all (c10d / Gloo over TCP)", "1")
+      .option("rank", "R", "this process's rank, 0 .. N-1 (rank 0 writes the outputs)", "0")
+      .option("master-addr", "HOST", "address of rank 0 (its TCP store)", "127.0.0.1")
+      .option("master-port", "P", "port of rank 0's TCP store", "29500")
+      .option("json", "FILE", "also write the summary JSON here")
+      .flag("quiet", "no progress bar");
+  if (!args.parse(argc, argv)) return 0;
+
+  std::vector<bla::train::EncoderArch> archs;
+  try {
+    if (args.get("arch") == "all")
+      archs = bla::train::all_encoder_archs();
+    else
+      archs = {bla::train::encoder_arch_from_string(args.get("arch"))};
+  } catch (const std::invalid_argument& e) {
+    throw bla::tools::UsageError(e.what());
+  }
+  bla::eval::Protocol protocol;
+  try {
+    protocol = bla::eval::protocol_from_string(args.get("protocol"));
+  } catch (const std::invalid_argument& e) {
+    throw bla::tools::UsageError(e.what());
+  }
+  if (args.get("preset") != "paper" && args.get("preset") != "compact")
+    throw bla::tools::UsageError("--preset must be paper or compact");
+  const auto subjects = bla::tools::parse_range_list(args.get("subjects"), 1, 9);
+  bla::train::EncoderTrainOptions options;
+  options.epochs = static_cast<int>(args.get_int("epochs"));
+  options.batch = static_cast<int>(args.get_int("batch"));
+  options.lr = args.get_double("lr");
+  options.seed = static_cast<std::uint64_t>(args.get_int("seed"));
+  options.threads = static_cast<int>(args.get_int("threads"));
+  options.progress = !args.has("quiet");
+  if (options.epochs < 1 || options.batch < 1 || options.lr <= 0)
+    throw bla::tools::UsageError("--epochs, --batch and --lr must be positive");
+  bla::train::DistributedOptions dist;
+  dist.world_size = static_cast<int>(args.get_int("world-size"));
+  dist.rank = static_cast<int>(args.get_int("rank"));
+  dist.master_addr = args.get("master-addr");
+  dist.master_port = static_cast<int>(args.get_int("master-port"));
+  if (dist.world_size < 1 || dist.rank < 0 || dist.rank >= dist.world_size)
+    throw bla::tools::UsageError("--rank must be in 0 .. --world-size - 1");
+  bla::train::DataParallel parallel(dist);
+  const bool writer = dist.rank == 0;
+  options.parallel = parallel.active() ? &parallel : nullptr;
+  options.progress = options.progress && writer;
+  // Ranks other than 0 compute the same run and write nothing.
+  const fs::path out = writer ? fs::path(args.get("out")) : fs::temp_directory_path() /
+                                    ("bla_rank" + std::to_string(dist.rank) + "_" + std::to_string(::getpid()));
+  fs::create_directories(out);
+
+  std::vector<RunResult> runs;
+  std::map<int, double> baseline;
+  json summary = {{"protocol", bla::eval::to_string(protocol)}, {"seed", options.seed},
+                  {"epochs", options.epochs}, {"batch", options.batch}, {"lr", options.lr},
+                  {"runs", json::array()}};
+  for (int s : subjects) {
+    const auto data = bla::train::load_subject(args.get("data"), s);
+    // One split per subject, shared by every family and by the BLA stage after it.
+    const auto split = bla::eval::split_trials(data.trials, protocol, args.get_double("validation"),
+                                               args.get_double("test-fraction"), options.seed);
+    baseline[s] = csp_lda_accuracy(data, split);
+    std::cout << "A0" << s << ": " << split.train.size() << " train, " << split.validation.size()
+              << " validation, " << split.test.size() << " test trials; CSP+LDA " << std::fixed
+              << std::setprecision(3) << baseline[s] << std::endl;
+    for (auto arch : archs) {
+      const fs::path dir = out / bla::train::to_string(arch) / ("A0" + std::to_string(s));
+      fs::create_directories(dir);
+      torch::manual_seed(options.seed);
+      bla::train::EncoderOptions eo;
+      eo.inception_preset = args.get("preset");
+      auto model = bla::train::make_encoder(arch, eo);
+      std::ofstream log(dir / "log.csv");
+      log << "epoch,train_loss,train_accuracy,validation_accuracy\n";
+      auto epoch_options = options;
+      epoch_options.on_epoch = [&](int epoch, double loss, double train_acc, double val_acc) {
+        log << epoch << "," << loss << "," << train_acc << "," << val_acc << "\n" << std::flush;
+      };
+      std::cout << "  " << bla::train::display_name(arch) << std::endl;
+      RunResult run{arch, s, bla::train::train_encoder(*model, data, split, epoch_options), ""};
+      if (auto* inception = bla::train::inception_network(*model)) {
+        run.weights = (dir / "model").string();
+        bla::train::export_eeg_inception(*inception, run.weights);
+      } else {
+        run.weights = (dir / "encoder.safetensors").string();
+        bla::train::save_encoder_safetensors(*model, run.weights, {{"arch", bla::train::to_string(arch)}});
+      }
+      json metrics = {{"arch", bla::train::to_string(arch)}, {"subject", s},
+                      {"protocol", bla::eval::to_string(protocol)}, {"test_accuracy", run.result.test_accuracy},
+                      {"best_epoch", run.result.best_epoch}, {"test_confusion", run.result.test_confusion},
+                      {"train_windows_per_second", run.result.windows_per_second},
+                      {"csp_lda_accuracy", baseline[s]}, {"weights", run.weights},
+                      {"train_trials", split.train.size()}, {"test_trials", split.test.size()}};
+      bla::tools::write_json_file(metrics, (dir / "metrics.json").string());
+      summary["runs"].push_back(metrics);
+      std::cout << "    test accuracy " << std::setprecision(3) << run.result.test_accuracy
+                << " (epoch " << run.result.best_epoch << ", " << std::setprecision(0)
+                << run.result.windows_per_second << " windows/s)" << std::endl;
+      runs.push_back(std::move(run));
+    }
+  }
+
+  // Comparison table and figures.
+  std::ofstream csv(out / "comparison.csv");
+  csv << "arch";
+  for (int s : subjects) csv << ",A0" << s;
+  csv << ",mean\n";
+  std::vector<std::string> family_names;
+  std::vector<double> family_means;
+  std::vector<bla::tools::BarSeries> per_subject;
+  for (auto arch : archs) {
+    csv << bla::train::to_string(arch);
+    bla::tools::BarSeries series{bla::train::display_name(arch), {}};
+    double sum = 0;
+    for (int s : subjects) {
+      for (const auto& r : runs)
+        if (r.arch == arch && r.subject == s) {
+          csv << "," << r.result.test_accuracy;
+          series.values.push_back(r.result.test_accuracy);
+          sum += r.result.test_accuracy;
+        }
+    }
+    const double mean = sum / static_cast<double>(subjects.size());
+    csv << "," << mean << "\n";
+    family_names.push_back(bla::train::display_name(arch));
+    family_means.push_back(mean);
+    per_subject.push_back(series);
+  }
+  double baseline_mean = 0;
+  csv << "csp_lda";
+  bla::tools::BarSeries baseline_series{"CSP+LDA", {}};
+  for (int s : subjects) {
+    csv << "," << baseline[s];
+    baseline_series.values.push_back(baseline[s]);
+    baseline_mean += baseline[s];
+  }
+  baseline_mean /= static_cast<double>(subjects.size());
+  csv << "," << baseline_mean << "\n";
+  per_subject.push_back(baseline_series);
+  summary["csp_lda_mean"] = baseline_mean;
+  if (bla::tools::plots_available()) {
+    std::vector<std::string> subject_names;
+    for (int s : subjects) subject_names.push_back("A0" + std::to_string(s));
+    const std::string protocol_name = bla::eval::to_string(protocol);
+    bla::tools::write_bar_chart((out / "accuracy_by_family.png").string(),
+                                "Test accuracy by encoder family (mean over subjects, protocol " +
+                                    protocol_name + ")",
+                                "accuracy", family_names, {{"mean accuracy", family_means}},
+                                {{"chance", 0.25}, {"CSP+LDA", baseline_mean}});
+    bla::tools::write_bar_chart((out / "accuracy_by_subject.png").string(),
+                                "Test accuracy by subject (protocol " + protocol_name + ")", "accuracy",
+                                subject_names, per_subject, {{"chance", 0.25}});
+    summary["figures"] = {(out / "accuracy_by_family.png").string(), (out / "accuracy_by_subject.png").string()};
+  }
+  bla::tools::write_json_file(summary, (out / "summary.json").string());
+  if (args.has("json")) bla::tools::write_json_file(summary, args.get("json"));
+  if (writer) {
+    std::cout << "wrote " << (out / "comparison.csv").string() << std::endl;
+  } else {
+    fs::remove_all(out);
+  }
+  return 0;
+}
+
+#endif  // BLA_HAVE_TORCH
