@@ -1,6 +1,9 @@
 // The `bla` tool as a user runs it: exit codes, one-line errors, --help, JSON output, and
 // byte-identical output for the same seed.
 #include <gtest/gtest.h>
+
+#include <algorithm>
+#include <sstream>
 #include <sys/wait.h>
 #include <unistd.h>
 
@@ -61,15 +64,27 @@ class CliTest : public ::testing::Test {
 }  // namespace
 
 TEST_F(CliTest, EverySubcommandHasHelp) {
-  for (const char* cmd : {"synth", "inspect", "baseline", "bench"}) {
-    const RunResult r = run_bla(std::string(cmd) + " --help");
-    EXPECT_EQ(r.status, 0) << cmd;
-    EXPECT_NE(r.output.find("usage: bla " + std::string(cmd)), std::string::npos) << r.output;
-  }
   const RunResult top = run_bla("--help");
   EXPECT_EQ(top.status, 0);
-  EXPECT_NE(top.output.find("synth"), std::string::npos);
-  EXPECT_NE(top.output.find("baseline"), std::string::npos);
+  // Every command the tool lists (two-space indent, then the name) answers --help.
+  std::vector<std::string> commands;
+  std::istringstream lines(top.output);
+  for (std::string line; std::getline(lines, line);)
+    if (line.rfind("  ", 0) == 0 && line.size() > 2 && line[2] != ' ')
+      commands.push_back(line.substr(2, line.find(' ', 2) - 2));
+  for (const char* expected : {"synth", "inspect", "baseline", "bench", "validate-sim", "tokenize",
+                               "generate", "export-gguf", "encode"})
+    EXPECT_NE(std::find(commands.begin(), commands.end(), expected), commands.end()) << expected;
+  for (const std::string& cmd : commands) {
+    const RunResult r = run_bla(cmd + " --help");
+    EXPECT_EQ(r.status, 0) << cmd;
+    EXPECT_NE(r.output.find("usage: bla " + cmd), std::string::npos) << r.output;
+  }
+  for (const char* target : {"replay", "sim", "lm", "encoder"}) {
+    const RunResult r = run_bla(std::string("bench ") + target + " --help");
+    EXPECT_EQ(r.status, 0) << target;
+    EXPECT_NE(r.output.find(std::string("usage: bla bench ") + target), std::string::npos) << r.output;
+  }
 }
 
 TEST_F(CliTest, UsageErrorsAreOneLineAndExitTwo) {
