@@ -94,9 +94,11 @@ PromptText prompt_text(PromptLayout layout, const std::string& instruction) {
     return {"", "Control the drone according to the brain signal and the following instructions:\n" +
                     instruction + "\nDrone action:"};
   }
+  // Everything textual comes first, so that only the brain tokens (and the actions) are new
+  // in each decision: the runtime computes 5 positions instead of 9 per window.
   return {"Control the drone according to the following instructions:\n" + instruction +
-              "\nBrain signal:",
-          "\nDrone action:"};
+              "\nDrone action for this brain signal:",
+          ""};
 }
 
 const std::vector<Phrasing>& all_phrasings() {

@@ -369,11 +369,12 @@ std::vector<std::string> split(const std::string& s) {
 BLA_BENCH_TARGET(bench_lm, "lm", "Qwen3 runtime vs LibTorch eager vs llama.cpp on the same weights") {
   bla::tools::ArgParser args(
       "bench lm",
-      "Prefill tokens/s, decode ms/token and one BLA decision (60 instruction tokens, 5 brain-token\n"
-      "embeddings, 4 suffix tokens, 3 action tokens from 3 allowed ids) for the runtime, LibTorch\n"
-      "eager and llama.cpp (node-llama-cpp, on a GGUF export of the same weights), with ratios to\n"
-      "the runtime and the bandwidth floor of a decode step. Without --model, Qwen3-0.6B shapes with\n"
-      "random weights are written once to ~/.cache/bla_drone/bench/ (BF16).");
+      "Prefill tokens/s, decode ms/token and one BLA decision (60 instruction tokens, then 5\n"
+      "brain-token embeddings as in the instruction_first layout, then 3 action tokens from 3\n"
+      "allowed ids) for the runtime, LibTorch eager and llama.cpp (node-llama-cpp, on a GGUF\n"
+      "export of the same weights), with ratios to the runtime and the bandwidth floor of a\n"
+      "decode step. Without --model, Qwen3-0.6B shapes with random weights are written once to\n"
+      "~/.cache/bla_drone/bench/ (BF16).");
   args.option("model", "DIR", "model folder (config.json + safetensors); default: random Qwen3-0.6B")
       .option("tokenizer", "FILE", "tokenizer.json for the GGUF export (default DIR/tokenizer.json)")
       .option("tiny", "DIR", "also run a tiny model folder (reported on its own lines)")

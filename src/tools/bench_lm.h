@@ -16,11 +16,12 @@ struct LmBenchWorkload {
   int threads = 2;
   std::vector<int> prefill_lengths = {16, 64, 256};
   int decode_steps = 16;                      // decode ms/token = mean over these steps
-  // One BLA decision: instruction tokens, then brain tokens (embeddings), then the suffix
-  // tokens ("Drone action:"), then 3 greedy action tokens (2 decode steps after prefill).
+  // One BLA decision: instruction tokens, then brain tokens (embeddings), then suffix tokens,
+  // then 3 greedy action tokens (2 decode steps after prefill). The instruction_first layout
+  // (bla/prompt.h) has no text after the brain tokens: suffix 0 by default.
   int instruction_tokens = 60;
   int brain_tokens = 5;
-  int suffix_tokens = 4;
+  int suffix_tokens = 0;
   int action_tokens = 3;
   double min_seconds = 1.0;                   // per figure, repeated until this much time
 };

@@ -134,7 +134,7 @@ TEST(PromptLayout, InstructionFirstPutsTheInstructionInThePrefix) {
   const auto first = bla::actions::prompt_text(PromptLayout::InstructionFirst, "INSTR");
   EXPECT_NE(first.before_brain.find("INSTR"), std::string::npos);
   EXPECT_EQ(first.after_brain.find("INSTR"), std::string::npos);
-  EXPECT_EQ(first.after_brain, "\nDrone action:");
+  EXPECT_EQ(first.after_brain, "");  // nothing but the brain tokens is new per decision
   EXPECT_EQ(bla::actions::prompt_layout_from_string("instruction_first"), PromptLayout::InstructionFirst);
   EXPECT_THROW(bla::actions::prompt_layout_from_string("brain_last"), std::invalid_argument);
 }

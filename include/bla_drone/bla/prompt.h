@@ -17,8 +17,9 @@ namespace bla::actions {
 //                     following instructions:\n{instruction}\nDrone action:" [3 actions]
 //                     — the reference code's order.
 //   InstructionFirst: "Control the drone according to the following instructions:\n
-//                     {instruction}\nBrain signal:" [brain] "\nDrone action:" [3 actions]
-//                     — the instruction is a prefix, so the runtime caches it across windows.
+//                     {instruction}\nDrone action for this brain signal:" [brain] [3 actions]
+//                     — all the text is a prefix the runtime caches across windows, so a
+//                     decision computes only the 5 brain positions and 2 decode steps.
 enum class PromptLayout { Paper, InstructionFirst };
 
 const char* to_string(PromptLayout layout);  // "paper", "instruction_first"
