@@ -2,6 +2,8 @@
 // byte-identical output for the same seed.
 #include <gtest/gtest.h>
 
+#include "cli_runner.h"
+
 #include <algorithm>
 #include <sstream>
 #include <sys/wait.h>
@@ -19,34 +21,15 @@ namespace fs = std::filesystem;
 
 namespace {
 
-struct RunResult {
-  int status = -1;
-  std::string output;  // stdout and stderr together
-};
-
-RunResult run_bla(const std::string& arguments) {
-  const std::string command = std::string(BLA_TOOL) + " " + arguments + " 2>&1";
-  RunResult r;
-  FILE* pipe = popen(command.c_str(), "r");
-  if (!pipe) return r;
-  std::array<char, 4096> buffer{};
-  std::size_t n = 0;
-  while ((n = fread(buffer.data(), 1, buffer.size(), pipe)) > 0) r.output.append(buffer.data(), n);
-  const int raw = pclose(pipe);
-  r.status = WIFEXITED(raw) ? WEXITSTATUS(raw) : -1;
-  return r;
-}
+using bla::test::RunResult;
+using bla::test::run_bla;
 
 std::string read_bytes(const fs::path& p) {
   std::ifstream in(p, std::ios::binary);
   return {std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>()};
 }
 
-int count_lines(const std::string& s) {
-  int n = 0;
-  for (char c : s) n += c == '\n';
-  return n;
-}
+using bla::test::count_lines;
 
 class CliTest : public ::testing::Test {
  protected:
