@@ -1,5 +1,7 @@
 #include "bla_drone/bla/evaluation.h"
 
+#include "bla_drone/bla/splitmix.h"
+
 #include <algorithm>
 #include <cmath>
 #include <map>
@@ -11,24 +13,10 @@ namespace bla::eval {
 
 namespace {
 
-// splitmix64, fully specified so splits are identical on every machine.
-class Rng {
+// The split's generator: splitmix64 (bla/splitmix.h) from a scrambled seed.
+class Rng : public actions::SplitMix64 {
  public:
-  explicit Rng(std::uint64_t seed) : state_(seed ^ 0x5851f42d4c957f2dULL) {}
-  std::uint64_t next() {
-    std::uint64_t z = (state_ += 0x9e3779b97f4a7c15ULL);
-    z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ULL;
-    z = (z ^ (z >> 27)) * 0x94d049bb133111ebULL;
-    return z ^ (z >> 31);
-  }
-  std::size_t below(std::size_t n) { return static_cast<std::size_t>(next() % n); }
-  template <class T>
-  void shuffle(std::vector<T>& v) {
-    for (std::size_t i = v.size(); i > 1; --i) std::swap(v[i - 1], v[below(i)]);
-  }
-
- private:
-  std::uint64_t state_;
+  explicit Rng(std::uint64_t seed) : SplitMix64(seed ^ 0x5851f42d4c957f2dULL) {}
 };
 
 std::string describe(const TrialId& t) {

@@ -5,28 +5,13 @@
 #include <stdexcept>
 
 #include "bla_drone/bla/instruction.h"
+#include "bla_drone/bla/splitmix.h"
 
 namespace bla::actions {
 
 namespace {
 
-// splitmix64: a tiny, fully specified generator, so phrasings are identical everywhere.
-class SplitMix {
- public:
-  explicit SplitMix(std::uint64_t seed) : state_(seed) {}
-  std::uint64_t next() {
-    std::uint64_t z = (state_ += 0x9e3779b97f4a7c15ULL);
-    z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ULL;
-    z = (z ^ (z >> 27)) * 0x94d049bb133111ebULL;
-    return z ^ (z >> 31);
-  }
-  std::size_t below(std::size_t n) { return static_cast<std::size_t>(next() % n); }
-  template <class T>
-  const T& pick(const std::vector<T>& v) { return v[below(v.size())]; }
-
- private:
-  std::uint64_t state_;
-};
+using SplitMix = SplitMix64;
 
 // Synonyms used when rendering; every one is understood by parse_instruction.
 const std::vector<std::string>& class_synonyms(int c) {

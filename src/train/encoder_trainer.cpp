@@ -7,6 +7,7 @@
 #include <numeric>
 #include <stdexcept>
 
+#include "bla_drone/bla/splitmix.h"
 #include "bla_drone/eeg/dataset.h"
 #include "bla_drone/lm/safetensors.h"
 
@@ -15,14 +16,6 @@ namespace bla::train {
 namespace {
 
 using Clock = std::chrono::steady_clock;
-
-// splitmix64 for the epoch shuffles (independent of torch's generator, identical everywhere).
-std::uint64_t mix(std::uint64_t& state) {
-  std::uint64_t z = (state += 0x9e3779b97f4a7c15ULL);
-  z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ULL;
-  z = (z ^ (z >> 27)) * 0x94d049bb133111ebULL;
-  return z ^ (z >> 31);
-}
 
 void draw_progress(int epoch, int epochs, std::size_t done, std::size_t total, double loss) {
   const int width = 30;
@@ -119,14 +112,14 @@ EncoderTrainResult train_encoder(BrainEncoder& model, const SubjectData& data,
   EncoderTrainResult result;
   std::vector<torch::Tensor> best;
   double best_val = -1;
-  std::uint64_t shuffle_state = options.seed;
+  bla::actions::SplitMix64 shuffle_rng(options.seed);  // epoch shuffles, independent of torch
   double train_seconds = 0;
   std::int64_t trained_windows = 0;
   const auto n = static_cast<std::size_t>(x_train.size(0));
   std::vector<std::int64_t> order(n);
   for (int epoch = 1; epoch <= options.epochs; ++epoch) {
     std::iota(order.begin(), order.end(), 0);
-    for (std::size_t i = n; i > 1; --i) std::swap(order[i - 1], order[mix(shuffle_state) % i]);
+    shuffle_rng.shuffle(order);
     model.train();
     const auto t0 = Clock::now();
     double loss_sum = 0;
