@@ -2,6 +2,8 @@
 // (where node-llama-cpp is installed) llama.cpp's greedy tokens and probabilities against
 // the runtime's on the same random model.
 #include <gtest/gtest.h>
+
+#include "lm_test_util.h"
 #include <unistd.h>
 
 #include <algorithm>
@@ -28,19 +30,7 @@ using nlohmann::json;
 
 namespace {
 
-#define EXPECT_CONTAINS(haystack, needle) \
-  EXPECT_NE(std::string(haystack).find(needle), std::string::npos) << "message: " << (haystack)
-
-template <class F>
-std::string error_of(F&& f) {
-  try {
-    f();
-  } catch (const LmError& e) {
-    return e.what();
-  }
-  ADD_FAILURE() << "expected an LmError";
-  return "";
-}
+using bla::test::error_of;
 
 const std::string kTokenizer = std::string(BLA_TEST_DATA_DIR) + "/tokenizer/small_tokenizer.json";
 

@@ -2,6 +2,8 @@
 // linear-layer products, checked against double-precision naive products.
 #include <gtest/gtest.h>
 
+#include "lm_test_util.h"
+
 #include <algorithm>
 #include <atomic>
 #include <chrono>
@@ -22,19 +24,7 @@ using namespace bla::lm;
 
 namespace {
 
-#define EXPECT_CONTAINS(haystack, needle) \
-  EXPECT_NE(std::string(haystack).find(needle), std::string::npos) << "message: " << (haystack)
-
-template <class F>
-std::string error_of(F&& f) {
-  try {
-    f();
-  } catch (const LmError& e) {
-    return e.what();
-  }
-  ADD_FAILURE() << "expected an LmError";
-  return "";
-}
+using bla::test::error_of;
 
 std::vector<float> random_values(std::size_t count, std::uint32_t seed, float scale = 1.0f) {
   std::mt19937 rng(seed);

@@ -2,6 +2,8 @@
 // here (naive loops, full recomputation, no cache), plus KV cache, prefix reuse, embedding
 // splicing, bf16/q8 accuracy, allowed-token logits, file and prompt errors and threading.
 #include <gtest/gtest.h>
+
+#include "lm_test_util.h"
 #include <unistd.h>
 
 #include <algorithm>
@@ -23,19 +25,7 @@ using namespace bla::lm;
 
 namespace {
 
-#define EXPECT_CONTAINS(haystack, needle) \
-  EXPECT_NE(std::string(haystack).find(needle), std::string::npos) << "message: " << (haystack)
-
-template <class F>
-std::string error_of(F&& f) {
-  try {
-    f();
-  } catch (const LmError& e) {
-    return e.what();
-  }
-  ADD_FAILURE() << "expected an LmError";
-  return "";
-}
+using bla::test::error_of;
 
 Qwen3Config tiny_config(std::int64_t vocab, std::int64_t hidden, std::int64_t ff, std::int64_t layers,
                         std::int64_t heads, std::int64_t kv, std::int64_t head_dim, bool tied) {

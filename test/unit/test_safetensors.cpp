@@ -1,5 +1,7 @@
 // safetensors reader/writer, sharded checkpoints and Qwen3 config.json.
 #include <gtest/gtest.h>
+
+#include "lm_test_util.h"
 #include <unistd.h>
 
 #include <algorithm>
@@ -20,20 +22,7 @@ using namespace bla::lm;
 
 namespace {
 
-#define EXPECT_CONTAINS(haystack, needle) \
-  EXPECT_NE(std::string(haystack).find(needle), std::string::npos) << "message: " << (haystack)
-
-// The LmError message `f` throws; a test failure (and "") when it throws nothing.
-template <class F>
-std::string error_of(F&& f) {
-  try {
-    f();
-  } catch (const LmError& e) {
-    return e.what();
-  }
-  ADD_FAILURE() << "expected an LmError";
-  return "";
-}
+using bla::test::error_of;
 
 std::uint32_t bits(float f) {
   std::uint32_t u;
