@@ -13,19 +13,6 @@ namespace bla::eeg {
 
 namespace {
 
-constexpr double kPi = 3.14159265358979323846;
-
-// RBJ-cookbook biquads (bilinear transform with pre-warping); with the Butterworth Q values
-// the cascade is an exact digital Butterworth filter.
-void add_biquad(std::vector<double>& sos, bool highpass, double fc, double fs, double q) {
-  const double w0 = 2.0 * kPi * fc / fs;
-  const double cw = std::cos(w0), alpha = std::sin(w0) / (2.0 * q);
-  const double a0 = 1.0 + alpha;
-  const double b0 = highpass ? (1.0 + cw) / 2.0 : (1.0 - cw) / 2.0;
-  const double b1 = highpass ? -(1.0 + cw) : (1.0 - cw);
-  sos.insert(sos.end(), {b0 / a0, b1 / a0, b0 / a0, -2.0 * cw / a0, (1.0 - alpha) / a0});
-}
-
 // Shrinkage towards the scaled identity: (1 - a) C + a tr(C)/p I.
 Eigen::MatrixXd shrink(const Eigen::MatrixXd& c, double a) {
   const double mu = c.trace() / static_cast<double>(c.rows());
@@ -45,46 +32,14 @@ struct CspLda::Binary {
 CspLda::CspLda(CspLdaOptions options) : options_(options) {
   if (!(options_.sample_rate > 0)) throw std::invalid_argument("CspLda: sample_rate must be positive");
   if (options_.filters_per_side < 1) throw std::invalid_argument("CspLda: filters_per_side must be >= 1");
-  const double nyquist = options_.sample_rate / 2.0;
-  // 4th-order Butterworth high-pass and low-pass; a band edge outside (0, Nyquist) is skipped.
-  constexpr double kQ[2] = {1.3065629648763766, 0.5411961001461971};
-  if (options_.band_low_hz > 0 && options_.band_low_hz < nyquist)
-    for (double q : kQ) add_biquad(sos_, true, options_.band_low_hz, options_.sample_rate, q);
-  if (options_.band_high_hz > 0 && options_.band_high_hz < nyquist)
-    for (double q : kQ) add_biquad(sos_, false, options_.band_high_hz, options_.sample_rate, q);
+  band_ = BandPass(options_.band_low_hz, options_.band_high_hz, options_.sample_rate);
 }
 
 CspLda::~CspLda() = default;
 CspLda::CspLda(const CspLda&) = default;
 CspLda& CspLda::operator=(const CspLda&) = default;
 
-SampleMatrix CspLda::bandpass(const SampleMatrix& window) const {
-  const Eigen::Index n = window.rows(), ch = window.cols();
-  SampleMatrix out(n, ch);
-  // The causal filter starts from rest; a mirrored lead-in of up to 0.5 s lets its transient
-  // die out before the first real sample, so the whole window can be used.
-  const Eigen::Index pad = std::min<Eigen::Index>(n - 1, static_cast<Eigen::Index>(0.5 * options_.sample_rate));
-  const std::size_t n_sec = sos_.size() / 5;
-  std::vector<double> z(2 * n_sec);
-  for (Eigen::Index c = 0; c < ch; ++c) {
-    std::fill(z.begin(), z.end(), 0.0);
-    // Offset so the filter does not see a DC step at the start.
-    const double x0 = window(0, c);
-    auto run = [&](double x) {
-      for (std::size_t s = 0; s < n_sec; ++s) {  // direct form II transposed
-        const double* k = &sos_[5 * s];
-        const double y = k[0] * x + z[2 * s];
-        z[2 * s] = k[1] * x - k[3] * y + z[2 * s + 1];
-        z[2 * s + 1] = k[2] * x - k[4] * y;
-        x = y;
-      }
-      return x;
-    };
-    for (Eigen::Index i = pad; i >= 1; --i) run(x0 - window(i, c));  // odd reflection about the first sample
-    for (Eigen::Index i = 0; i < n; ++i) out(i, c) = static_cast<float>(run(window(i, c) - x0));
-  }
-  return out;
-}
+SampleMatrix CspLda::bandpass(const SampleMatrix& window) const { return band_.apply(window); }
 
 namespace {
 

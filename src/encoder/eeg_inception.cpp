@@ -589,9 +589,16 @@ void EegInceptionEncoder::encode_batch(const float* windows, std::int64_t n, flo
   std::lock_guard<std::mutex> lock(impl_->mu);
   const std::int64_t in_stride = static_cast<std::int64_t>(c.window_samples()) * c.in_channels;
   const std::int64_t tok_stride = static_cast<std::int64_t>(c.patches) * c.token_dim;
+  std::vector<float> filtered;  // the windows band-passed, when the config asks for it
   for (std::int64_t w = 0; w < n; w += kMaxWindowsPerChunk) {
     const int nw = static_cast<int>(std::min<std::int64_t>(kMaxWindowsPerChunk, n - w));
-    impl_->encode_chunk(windows + w * in_stride, nw, tokens ? tokens + w * tok_stride : nullptr,
+    const float* input = windows + w * in_stride;
+    if (c.has_input_band()) {
+      filtered.assign(input, input + nw * in_stride);
+      for (int k = 0; k < nw; ++k) c.filter_window(filtered.data() + k * in_stride);
+      input = filtered.data();
+    }
+    impl_->encode_chunk(input, nw, tokens ? tokens + w * tok_stride : nullptr,
                         probabilities ? probabilities + w * c.num_classes : nullptr,
                         logits ? logits + w * c.num_classes : nullptr);
   }

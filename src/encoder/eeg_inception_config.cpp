@@ -10,8 +10,13 @@
 
 #include "bla_drone/eeg/bci_iv_2a.h"
 #include "bla_drone/encoder/eeg_inception.h"
+#include "bla_drone/eeg/filters.h"
 
 namespace bla::encoder {
+
+namespace {
+constexpr double kInputRateHz = 250.0;  // the encoder's input rate (BCI IV 2a)
+}  // namespace
 
 namespace fs = std::filesystem;
 using nlohmann::json;
@@ -48,13 +53,24 @@ void EegInceptionConfig::validate(const std::string& where) const {
   if (head_hidden < 1 || head_hidden > 65536) fail("head_hidden", "must be in 1..65536");
   if (num_classes < 2 || num_classes > 1000) fail("num_classes", "must be in 2..1000");
   if (!(bn_eps > 0) || !std::isfinite(bn_eps)) fail("bn_eps", "must be > 0");
+  if (input_band_low_hz < 0 || input_band_high_hz < 0 || input_band_low_hz >= kInputRateHz / 2 ||
+      input_band_high_hz >= kInputRateHz / 2 || (input_band_low_hz > 0 && input_band_high_hz > 0 && input_band_low_hz >= input_band_high_hz))
+    fail("input_band_hz", "must be 0 <= low < high < 125 Hz (0 = that edge off)");
 }
 
 bool operator==(const EegInceptionConfig& a, const EegInceptionConfig& b) {
   return a.in_channels == b.in_channels && a.filters == b.filters && a.kernel_sizes == b.kernel_sizes &&
          a.pool_size == b.pool_size && a.patch_samples == b.patch_samples && a.patches == b.patches &&
          a.token_dim == b.token_dim && a.modules_per_block == b.modules_per_block && a.blocks == b.blocks &&
-         a.head_hidden == b.head_hidden && a.num_classes == b.num_classes && a.bn_eps == b.bn_eps;
+         a.head_hidden == b.head_hidden && a.num_classes == b.num_classes && a.bn_eps == b.bn_eps &&
+         a.input_band_low_hz == b.input_band_low_hz && a.input_band_high_hz == b.input_band_high_hz;
+}
+
+void EegInceptionConfig::filter_window(float* window) const {
+  if (!has_input_band()) return;
+  // Built per call: a handful of coefficients, negligible beside the network.
+  const bla::eeg::BandPass band(input_band_low_hz, input_band_high_hz, kInputRateHz);
+  band.apply_inplace(window, window_samples(), in_channels);
 }
 
 namespace {
@@ -108,6 +124,13 @@ EegInceptionConfig parse_eeg_inception_config(const std::string& json_text, cons
     if (!j["bn_eps"].is_number()) throw LmError(where + ": field \"bn_eps\" must be a number");
     c.bn_eps = j["bn_eps"].get<double>();
   }
+  if (j.contains("input_band_hz") && !j["input_band_hz"].is_null()) {
+    const json& b = j["input_band_hz"];
+    if (!b.is_array() || b.size() != 2 || !b[0].is_number() || !b[1].is_number())
+      throw LmError(where + ": field \"input_band_hz\" must be [low, high] in Hz (or null)");
+    c.input_band_low_hz = b[0].get<double>();
+    c.input_band_high_hz = b[1].get<double>();
+  }
   c.validate(where);
   return c;
 }
@@ -136,6 +159,7 @@ std::string eeg_inception_config_json(const EegInceptionConfig& c) {
   j["head_hidden"] = c.head_hidden;
   j["num_classes"] = c.num_classes;
   j["bn_eps"] = c.bn_eps;
+  if (c.has_input_band()) j["input_band_hz"] = {c.input_band_low_hz, c.input_band_high_hz};
   if (c.in_channels == bla::eeg::bci2a::kNumEegChannels) {
     std::vector<std::string> names(bla::eeg::bci2a::kEegChannels.begin(), bla::eeg::bci2a::kEegChannels.end());
     j["channels"] = names;

@@ -71,6 +71,8 @@ BLA_COMMAND(run_train_encoder, "train-encoder",
               "mlp, rnn, lstm, gru, cnn, subcnn, transformer, subtransformer, inception, or all",
               "inception")
       .option("preset", "paper|compact", "EEG-Inception width (48 or 12 filters)", "paper")
+      .option("band", "LOW,HIGH", "band-pass the windows (Hz; recorded in the EEG-Inception config, which the\n"
+              "runtime then applies too); default none: raw microvolts as in the paper")
       .option("protocol", "session|pooled", "how trials are split", "session")
       .option("epochs", "N", "training epochs", "30")
       .option("batch", "N", "batch size", "16")
@@ -106,6 +108,20 @@ BLA_COMMAND(run_train_encoder, "train-encoder",
   if (args.get("preset") != "paper" && args.get("preset") != "compact")
     throw bla::tools::UsageError("--preset must be paper or compact");
   const auto subjects = bla::tools::parse_range_list(args.get("subjects"), 1, 9);
+  double band_low = 0, band_high = 0;
+  if (args.has("band")) {
+    const std::string b = args.get("band");
+    const auto comma = b.find(',');
+    try {
+      if (comma == std::string::npos) throw std::invalid_argument(b);
+      band_low = std::stod(b.substr(0, comma));
+      band_high = std::stod(b.substr(comma + 1));
+    } catch (const std::exception&) {
+      throw bla::tools::UsageError("--band must be LOW,HIGH in Hz, e.g. 8,30 (got '" + b + "')");
+    }
+    if (band_low < 0 || band_high < 0 || band_high >= 125 || (band_low > 0 && band_high > 0 && band_low >= band_high))
+      throw bla::tools::UsageError("--band: need 0 <= LOW < HIGH < 125 Hz");
+  }
   bla::train::EncoderTrainOptions options;
   options.epochs = static_cast<int>(args.get_int("epochs"));
   options.batch = static_cast<int>(args.get_int("batch"));
@@ -135,13 +151,16 @@ BLA_COMMAND(run_train_encoder, "train-encoder",
   std::map<int, double> baseline;
   json summary = {{"protocol", bla::eval::to_string(protocol)}, {"seed", options.seed},
                   {"epochs", options.epochs}, {"batch", options.batch}, {"lr", options.lr},
+                  {"band_hz", {band_low, band_high}},
                   {"runs", json::array()}};
   for (int s : subjects) {
-    const auto data = bla::train::load_subject(args.get("data"), s);
+    auto data = bla::train::load_subject(args.get("data"), s);
     // One split per subject, shared by every family and by the BLA stage after it.
     const auto split = bla::eval::split_trials(data.trials, protocol, args.get_double("validation"),
                                                args.get_double("test-fraction"), options.seed);
-    baseline[s] = csp_lda_accuracy(data, split);
+    baseline[s] = csp_lda_accuracy(data, split);  // on the raw windows (it filters 8-30 Hz itself)
+    // Every family sees the same (filtered) windows.
+    bla::train::band_pass_windows(data, band_low, band_high);
     std::cout << "A0" << s << ": " << split.train.size() << " train, " << split.validation.size()
               << " validation, " << split.test.size() << " test trials; CSP+LDA " << std::fixed
               << std::setprecision(3) << baseline[s] << std::endl;
@@ -151,6 +170,8 @@ BLA_COMMAND(run_train_encoder, "train-encoder",
       torch::manual_seed(options.seed);
       bla::train::EncoderOptions eo;
       eo.inception_preset = args.get("preset");
+      eo.input_band_low_hz = band_low;
+      eo.input_band_high_hz = band_high;
       auto model = bla::train::make_encoder(arch, eo);
       std::ofstream log(dir / "log.csv");
       log << "epoch,train_loss,train_accuracy,validation_accuracy\n";

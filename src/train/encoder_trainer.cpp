@@ -8,39 +8,23 @@
 #include <stdexcept>
 
 #include "bla_drone/bla/splitmix.h"
+#include "bla_drone/eeg/filters.h"
 #include "bla_drone/eeg/dataset.h"
 #include "bla_drone/lm/safetensors.h"
+#include "train_util.h"
 
 namespace bla::train {
+
+using detail::draw_progress;
+using detail::restore;
+using detail::snapshot;
 
 namespace {
 
 using Clock = std::chrono::steady_clock;
 
-void draw_progress(int epoch, int epochs, std::size_t done, std::size_t total, double loss) {
-  const int width = 30;
-  const int filled = total ? static_cast<int>(width * done / total) : width;
-  std::string bar(static_cast<std::size_t>(filled), '#');
-  bar.resize(width, '.');
-  std::fprintf(stderr, "\r  epoch %3d/%d [%s] %4zu/%zu  loss %.4f", epoch, epochs, bar.c_str(), done,
-               total, loss);
-  std::fflush(stderr);
-}
 
-// State to copy between the model and a snapshot (the best epoch).
-std::vector<torch::Tensor> snapshot(torch::nn::Module& m) {
-  std::vector<torch::Tensor> out;
-  for (const auto& p : m.parameters()) out.push_back(p.detach().clone());
-  for (const auto& b : m.buffers()) out.push_back(b.detach().clone());
-  return out;
-}
 
-void restore(torch::nn::Module& m, const std::vector<torch::Tensor>& state) {
-  torch::NoGradGuard no_grad;
-  std::size_t i = 0;
-  for (auto& p : m.parameters()) p.copy_(state[i++]);
-  for (auto& b : m.buffers()) b.copy_(state[i++]);
-}
 
 }  // namespace
 
@@ -79,6 +63,17 @@ SubjectData load_subject(const std::string& dir, int subject) {
   }
   data.windows = torch::stack(windows, 0);  // (N, 875, 22)
   return data;
+}
+
+void band_pass_windows(SubjectData& data, double low_hz, double high_hz) {
+  if (low_hz <= 0 && high_hz <= 0) return;
+  const bla::eeg::BandPass band(low_hz, high_hz, 250.0);
+  auto w = data.windows.contiguous();  // (N, 875, 22) float32
+  float* p = w.data_ptr<float>();
+  const long n = static_cast<long>(w.size(0)), samples = static_cast<long>(w.size(1)),
+             channels = static_cast<long>(w.size(2));
+  for (long i = 0; i < n; ++i) band.apply_inplace(p + i * samples * channels, samples, channels);
+  data.windows = w;
 }
 
 double encoder_accuracy(BrainEncoder& model, const SubjectData& data,

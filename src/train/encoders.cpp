@@ -197,6 +197,9 @@ class InceptionEncoder : public BrainEncoder {
  public:
   InceptionEncoder(const EncoderOptions& o) : BrainEncoder(EncoderArch::Inception, o.shape) {
     auto config = bla::encoder::EegInceptionConfig::preset_config(o.inception_preset);
+    config.input_band_low_hz = o.input_band_low_hz;
+    config.input_band_high_hz = o.input_band_high_hz;
+    config.validate("EEG-Inception options");
     if (config.in_channels != o.shape.channels || config.patch_samples != o.shape.patch_samples() ||
         config.patches != o.shape.patches || config.token_dim != o.shape.token_dim)
       throw std::invalid_argument("EEG-Inception preset '" + o.inception_preset +

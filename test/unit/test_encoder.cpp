@@ -10,6 +10,7 @@
 #include <set>
 
 #include "bla_drone/eeg/bci_iv_2a.h"
+#include "bla_drone/eeg/filters.h"
 #include "bla_drone/encoder/eeg_inception.h"
 
 namespace fs = std::filesystem;
@@ -416,4 +417,39 @@ TEST_F(EncoderTest, BadFilesNameFileAndTensor) {
   const auto enc = EegInceptionEncoder::load(good);
   e = error_of([&] { enc.encode(bla::encoder::RowMatrix::Zero(875, 21)); });
   EXPECT_NE(e.find("875 x 22"), std::string::npos) << e;
+}
+
+TEST(EncoderRuntime, InputBandFiltersEachWindowBeforeTheNetwork) {
+  auto cfg = EegInceptionConfig::preset_config("compact");
+  const auto weights = bla::encoder::random_eeg_inception_weights(cfg, 5);
+  auto banded = cfg;
+  banded.input_band_low_hz = 8;
+  banded.input_band_high_hz = 30;
+  // The band is part of the config file.
+  const auto back = bla::encoder::parse_eeg_inception_config(bla::encoder::eeg_inception_config_json(banded), "t");
+  EXPECT_EQ(back.input_band_low_hz, 8);
+  EXPECT_EQ(back.input_band_high_hz, 30);
+  EXPECT_FALSE(back == cfg);
+  const auto raw = EegInceptionEncoder::from_tensors(cfg, weights);
+  const auto filtering = EegInceptionEncoder::from_tensors(banded, weights);
+  std::mt19937 gen(3);
+  std::normal_distribution<float> g(0.f, 20.f);
+  std::vector<float> window(875 * 22);
+  for (std::size_t i = 0; i < window.size(); ++i) window[i] = g(gen) + 50.0f * std::sin(0.01f * static_cast<float>(i / 22));
+  // Encoding with the band == encoding the band-passed window without it.
+  std::vector<float> filtered = window;
+  bla::eeg::BandPass(8, 30, 250).apply_inplace(filtered.data(), 875, 22);
+  const auto a = filtering.encode(window.data());
+  const auto b = raw.encode(filtered.data());
+  const auto c = raw.encode(window.data());
+  EXPECT_LT((a.tokens - b.tokens).cwiseAbs().maxCoeff(), 1e-5f);
+  EXPECT_GT((a.tokens - c.tokens).cwiseAbs().maxCoeff(), 1e-2f);  // the filter did something
+  // A band the filter cannot make is refused with the field named.
+  banded.input_band_low_hz = 40;
+  try {
+    banded.validate("cfg");
+    ADD_FAILURE() << "validate accepted low >= high";
+  } catch (const bla::lm::LmError& e) {
+    EXPECT_NE(std::string(e.what()).find("input_band_hz"), std::string::npos) << e.what();
+  }
 }

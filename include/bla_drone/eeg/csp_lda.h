@@ -5,6 +5,7 @@
 #include <Eigen/Core>
 #include <vector>
 
+#include "bla_drone/eeg/filters.h"
 #include "bla_drone/eeg/recording.h"
 
 namespace bla::eeg {
@@ -40,7 +41,7 @@ class CspLda {
   int n_classes_ = 0;
   std::vector<Binary> models_;
   std::vector<std::pair<int, int>> pairs_;  // (a, b) for pairwise, (c, -1) for one-vs-rest
-  std::vector<double> sos_;                 // band-pass biquads (b0 b1 b2 a1 a2 per section)
+  BandPass band_;                           // applied before CSP
  public:
   ~CspLda();
   CspLda(const CspLda&);

@@ -60,6 +60,14 @@ struct EegInceptionConfig {
   int head_hidden = 16;
   int num_classes = 4;
   double bn_eps = 1e-5;
+  // Band-pass applied to each window before the network (bla::eeg::BandPass at 250 Hz), as
+  // "input_band_hz": [low, high] in config.json; 0/0 (absent, the paper's setting): raw
+  // microvolts. The runtime applies it in encode(); the trainers apply it to their data
+  // (filter_window), so both see the same signal. The LibTorch module itself does not filter.
+  double input_band_low_hz = 0, input_band_high_hz = 0;
+  bool has_input_band() const { return input_band_low_hz > 0 || input_band_high_hz > 0; }
+  // Filters one (window_samples, in_channels) row-major window in place (no-op without a band).
+  void filter_window(float* window) const;
 
   // 6F: channels of a module's output.
   int module_channels() const { return filters * (static_cast<int>(kernel_sizes.size()) + 1); }

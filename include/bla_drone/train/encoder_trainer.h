@@ -31,6 +31,10 @@ struct SubjectData {
 // naming the file; std::invalid_argument when the windows are not 875 x 22.
 SubjectData load_subject(const std::string& dir, int subject);
 
+// Band-passes every window of `data` in place with bla::eeg::BandPass (the filter the runtime
+// encoder applies when its config names an input band); low = high = 0 does nothing.
+void band_pass_windows(SubjectData& data, double low_hz, double high_hz);
+
 struct EncoderTrainOptions {
   int epochs = 30;
   int batch = 16;

@@ -70,6 +70,9 @@ class BrainEncoder : public torch::nn::Module {
 struct EncoderOptions {
   EncoderShape shape;
   std::string inception_preset = "paper";  // "paper" (F = 48) or "compact"
+  // The input band-pass recorded in the EEG-Inception config (0/0: raw microvolts, as the
+  // paper); the trainer filters the data with it (band_pass_windows).
+  double input_band_low_hz = 0, input_band_high_hz = 0;
   int hidden = 128;                        // RNN state, MLP hidden
   int cnn_channels = 32;
   int transformer_dim = 64;
