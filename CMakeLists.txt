@@ -43,11 +43,13 @@ pkg_check_modules(PCRE2 REQUIRED IMPORTED_TARGET libpcre2-8)
 pkg_check_modules(UTF8PROC REQUIRED IMPORTED_TARGET libutf8proc)
 
 if(BLA_WITH_ROS)
-  add_message_files(DIRECTORY msg FILES EegChunk.msg EegEvent.msg DroneAction.msg)
+  add_message_files(DIRECTORY msg FILES EegChunk.msg EegEvent.msg DroneAction.msg BrainTokens.msg
+    Mapping.msg)
+  add_service_files(DIRECTORY srv FILES SetMapping.srv GetMapping.srv)
   generate_messages(DEPENDENCIES std_msgs geometry_msgs)
   catkin_package(
     INCLUDE_DIRS include
-    LIBRARIES bla_eeg bla_actions bla_sim bla_lm bla_encoder
+    LIBRARIES bla_eeg bla_actions bla_sim bla_lm bla_encoder bla_policy
     CATKIN_DEPENDS roscpp std_msgs message_runtime geometry_msgs nav_msgs sensor_msgs
       visualization_msgs std_srvs tf2_ros)
   set(BLA_RUNTIME_DIR ${CATKIN_DEVEL_PREFIX}/${CATKIN_PACKAGE_BIN_DESTINATION})
@@ -99,6 +101,27 @@ target_link_libraries(bla_encoder PUBLIC bla_eeg bla_lm Eigen3::Eigen PRIVATE nl
   Threads::Threads)
 target_compile_options(bla_encoder PRIVATE ${BLA_WARNINGS} PUBLIC ${BLA_ARCH})
 
+# ---------------------------------------------------------------- core: policy (projector + LM + constrained decoding)
+add_library(bla_policy src/bla/policy.cpp src/bla/policy_eval.cpp src/bla/live_policy.cpp)
+target_include_directories(bla_policy PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>)
+target_link_libraries(bla_policy PUBLIC bla_actions bla_encoder bla_lm PRIVATE nlohmann_json::nlohmann_json)
+target_compile_options(bla_policy PRIVATE ${BLA_WARNINGS} PUBLIC ${BLA_ARCH})
+# Where the bundled models and the tiny preset's tokenizer live (defaults of the tools and nodes).
+target_compile_definitions(bla_policy PUBLIC BLA_MODELS_DIR="${CMAKE_CURRENT_SOURCE_DIR}/models")
+
+# ---------------------------------------------------------------- dashboard rendering (OpenCV)
+find_package(OpenCV QUIET COMPONENTS core imgproc imgcodecs)
+if(OpenCV_FOUND)
+  file(GLOB BLA_DASHBOARD_SOURCES CONFIGURE_DEPENDS src/dashboard/*.cpp)
+  add_library(bla_dashboard ${BLA_DASHBOARD_SOURCES})
+  target_include_directories(bla_dashboard PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>)
+  target_include_directories(bla_dashboard SYSTEM PUBLIC ${OpenCV_INCLUDE_DIRS})
+  target_link_libraries(bla_dashboard PUBLIC bla_actions Eigen3::Eigen ${OpenCV_LIBS})
+  target_compile_options(bla_dashboard PRIVATE ${BLA_WARNINGS} PUBLIC ${BLA_ARCH})
+elseif(BLA_WITH_ROS)
+  message(FATAL_ERROR "OpenCV (libopencv-dev) is needed for the dashboard node")
+endif()
+
 # ---------------------------------------------------------------- training (LibTorch, optional)
 # Models for training and the independent reference implementations the runtime is tested
 # against. Inference never links it.
@@ -116,7 +139,7 @@ if(BLA_HAVE_TORCH)
   add_library(bla_train ${BLA_TRAIN_SOURCES})
   target_include_directories(bla_train PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>)
   target_include_directories(bla_train SYSTEM PUBLIC ${TORCH_INCLUDE_DIRS})
-  target_link_libraries(bla_train PUBLIC ${TORCH_LIBRARIES} bla_encoder bla_lm bla_eeg bla_actions
+  target_link_libraries(bla_train PUBLIC ${TORCH_LIBRARIES} bla_policy bla_encoder bla_lm bla_eeg bla_actions
     PRIVATE nlohmann_json::nlohmann_json)
   target_compile_options(bla_train PRIVATE ${BLA_WARNINGS} PUBLIC ${BLA_ARCH})
   target_compile_definitions(bla_train PUBLIC BLA_HAVE_TORCH=1)
@@ -125,12 +148,11 @@ endif()
 # ---------------------------------------------------------------- the `bla` tool
 file(GLOB BLA_TOOL_SOURCES CONFIGURE_DEPENDS src/tools/*.cpp)
 add_executable(bla ${BLA_TOOL_SOURCES})
-target_link_libraries(bla PRIVATE bla_eeg bla_actions bla_sim bla_lm bla_encoder nlohmann_json::nlohmann_json Threads::Threads)
+target_link_libraries(bla PRIVATE bla_eeg bla_actions bla_sim bla_lm bla_encoder bla_policy nlohmann_json::nlohmann_json Threads::Threads)
 if(BLA_HAVE_TORCH)
   target_link_libraries(bla PRIVATE bla_train)
 endif()
 # Figures of the training reports (PNG); without OpenCV the tool says so instead.
-find_package(OpenCV QUIET COMPONENTS core imgproc imgcodecs)
 if(OpenCV_FOUND)
   target_include_directories(bla SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
   target_link_libraries(bla PRIVATE ${OpenCV_LIBS})
@@ -146,18 +168,25 @@ set_target_properties(bla PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${BLA_RUNTIME_DIR}
 
 # ---------------------------------------------------------------- ROS nodes
 if(BLA_WITH_ROS)
-  add_library(bla_ros src/nodes/ros_conversions.cpp src/nodes/ros_params.cpp)
+  # Message <-> core conversions and parameter helpers (src/nodes/ros_*.cpp).
+  file(GLOB BLA_ROS_SOURCES CONFIGURE_DEPENDS src/nodes/ros_*.cpp)
+  add_library(bla_ros ${BLA_ROS_SOURCES})
   target_include_directories(bla_ros PUBLIC include ${catkin_INCLUDE_DIRS})
-  target_link_libraries(bla_ros PUBLIC bla_eeg bla_actions bla_sim ${catkin_LIBRARIES})
+  target_link_libraries(bla_ros PUBLIC bla_eeg bla_actions bla_sim bla_policy ${catkin_LIBRARIES})
   add_dependencies(bla_ros ${PROJECT_NAME}_generate_messages_cpp)
   target_compile_options(bla_ros PRIVATE ${BLA_WARNINGS})
 
-  foreach(node eeg_replay quadrotor_sim)
-    add_executable(${node} src/nodes/${node}.cpp)
-    target_link_libraries(${node} bla_ros)
-    target_compile_options(${node} PRIVATE ${BLA_WARNINGS})
-    add_dependencies(${node} ${PROJECT_NAME}_generate_messages_cpp)
+  # Targets are node_<name> (the library bla_policy and the node bla_policy share a name);
+  # the executables keep the interface names.
+  set(BLA_NODES eeg_replay quadrotor_sim eeg_encoder mapping_server bla_policy dashboard)
+  foreach(node ${BLA_NODES})
+    add_executable(node_${node} src/nodes/${node}.cpp)
+    set_target_properties(node_${node} PROPERTIES OUTPUT_NAME ${node})
+    target_link_libraries(node_${node} bla_ros bla_policy)
+    target_compile_options(node_${node} PRIVATE ${BLA_WARNINGS})
+    add_dependencies(node_${node} ${PROJECT_NAME}_generate_messages_cpp)
   endforeach()
+  target_link_libraries(node_dashboard bla_dashboard)
 endif()
 
 # ---------------------------------------------------------------- tests
@@ -166,7 +195,12 @@ endif()
 set(BLA_TEST_DATA_DIR ${CMAKE_CURRENT_SOURCE_DIR}/test/data)
 file(GLOB BLA_UNIT_TESTS CONFIGURE_DEPENDS test/unit/test_*.cpp)
 # test_torch_*.cpp compare the runtime with LibTorch; they exist only where LibTorch does.
-set(BLA_UNIT_TEST_LIBS bla_eeg bla_actions bla_sim bla_lm bla_encoder)
+set(BLA_UNIT_TEST_LIBS bla_eeg bla_actions bla_sim bla_lm bla_encoder bla_policy)
+if(OpenCV_FOUND)
+  list(APPEND BLA_UNIT_TEST_LIBS bla_dashboard)
+else()
+  list(FILTER BLA_UNIT_TESTS EXCLUDE REGEX "/test_dashboard[^/]*\\.cpp$")
+endif()
 if(BLA_HAVE_TORCH)
   list(APPEND BLA_UNIT_TEST_LIBS bla_train)
 else()
@@ -190,9 +224,12 @@ if(BLA_WITH_ROS)
       get_filename_component(name ${t} NAME_WE)
       add_rostest_gtest(${name}_node ${t} test/ros/${name}.cpp)
       target_link_libraries(${name}_node bla_ros)
-      add_dependencies(${name}_node ${PROJECT_NAME}_generate_messages_cpp bla eeg_replay quadrotor_sim)
+      add_dependencies(${name}_node ${PROJECT_NAME}_generate_messages_cpp bla)
+      foreach(node ${BLA_NODES})
+        add_dependencies(${name}_node node_${node})
+      endforeach()
       target_compile_definitions(${name}_node PRIVATE BLA_TOOL="$<TARGET_FILE:bla>"
-        BLA_EEG_REPLAY="$<TARGET_FILE:eeg_replay>" BLA_SOURCE_DIR="${CMAKE_CURRENT_SOURCE_DIR}")
+        BLA_EEG_REPLAY="$<TARGET_FILE:node_eeg_replay>" BLA_SOURCE_DIR="${CMAKE_CURRENT_SOURCE_DIR}")
     endforeach()
   endif()
 else()
@@ -211,7 +248,7 @@ else()
 endif()
 
 if(BLA_WITH_ROS)
-  install(TARGETS bla_eeg bla_actions bla_sim bla_lm bla_encoder bla ARCHIVE DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
+  install(TARGETS bla_eeg bla_actions bla_sim bla_lm bla_encoder bla_policy bla ARCHIVE DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
     LIBRARY DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION} RUNTIME DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
   install(DIRECTORY include/ DESTINATION ${CATKIN_GLOBAL_INCLUDE_DESTINATION})
   install(DIRECTORY launch config urdf DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION})

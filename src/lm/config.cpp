@@ -234,6 +234,23 @@ Qwen3Config qwen3_0_6b() {
   return c;
 }
 
+Qwen3Config qwen3_tiny(std::int64_t vocab_size) {
+  Qwen3Config c = qwen3_0_6b();
+  c.vocab_size = vocab_size;
+  c.hidden_size = 128;
+  c.intermediate_size = 256;
+  c.num_hidden_layers = 2;
+  c.num_attention_heads = 4;
+  c.num_key_value_heads = 2;
+  c.head_dim = 32;
+  c.max_position_embeddings = 1024;
+  c.bos_token_id = -1;
+  c.eos_token_ids = {};
+  c.torch_dtype = "float32";
+  c.validate("qwen3_tiny");
+  return c;
+}
+
 std::vector<std::pair<std::string, std::vector<std::int64_t>>> expected_tensor_shapes(const Qwen3Config& c) {
   const std::int64_t h = c.hidden_size, q = c.num_attention_heads * c.head_dim,
                      kv = c.num_key_value_heads * c.head_dim, ff = c.intermediate_size;

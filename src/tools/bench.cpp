@@ -1,6 +1,7 @@
 // `bla bench TARGET`: benchmarks, kept apart from the tests. Targets register themselves
 // with BLA_BENCH_TARGET (bench.h); replay and sim are here, the others in their own files.
 #include <algorithm>
+#include <fstream>
 #include <chrono>
 #include <cmath>
 #include <iomanip>
@@ -382,6 +383,13 @@ std::string target_list() {
 }  // namespace
 
 namespace bla::tools {
+
+double load_average() {
+  std::ifstream in("/proc/loadavg");
+  double v = -1;
+  in >> v;
+  return v;
+}
 
 double percentile(std::vector<double> v, double p) {
   if (v.empty()) return 0;

@@ -16,6 +16,11 @@ namespace bla::tools {
 // Linear-interpolated percentile (p in 0..100) of v; 0 for an empty vector.
 double percentile(std::vector<double> v, double p);
 
+// The 1-minute load average (-1 when unknown): figures are only comparable on an otherwise
+// idle machine, so every report records it (llama.cpp's and OpenMP's spinning threads suffer
+// most when the cores are shared).
+double load_average();
+
 // Writes a bench report ("-" = stdout), adding whether Google Benchmark made the figures.
 void write_bench_json(nlohmann::json j, const std::string& path);
 

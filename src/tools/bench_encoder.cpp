@@ -75,14 +75,6 @@ void measure(std::vector<TimedCase>& cases, double min_time) {
 #endif
 }
 
-std::vector<std::string> split_list(const std::string& s) {
-  std::vector<std::string> out;
-  std::stringstream ss(s);
-  std::string item;
-  while (std::getline(ss, item, ','))
-    if (!item.empty()) out.push_back(item);
-  return out;
-}
 
 }  // namespace
 
@@ -100,9 +92,9 @@ BLA_BENCH_TARGET(bench_encoder, "encoder", "EEG-Inception runtime: ms per window
   if (!args.parse(argc, argv)) return 0;
   const double min_time = args.get_double("min-time");
   if (!(min_time > 0)) throw bla::tools::UsageError("--min-time must be > 0");
-  const auto presets = split_list(args.get("presets"));
+  const auto presets = bla::tools::split_list(args.get("presets"));
   std::vector<int> thread_counts;
-  for (const auto& t : split_list(args.get("threads"))) {
+  for (const auto& t : bla::tools::split_list(args.get("threads"))) {
     int v = 0;
     try {
       v = std::stoi(t);

@@ -346,23 +346,6 @@ std::string ratio(double engine_ms, double bla_ms) {
   return fmt(r, r < 100 ? 2 : 0) + "x";
 }
 
-// The 1-minute load average: these figures are only comparable on an otherwise idle machine
-// (llama.cpp's spinning thread barrier suffers most when the cores are shared).
-double load_average() {
-  std::ifstream in("/proc/loadavg");
-  double v = -1;
-  in >> v;
-  return v;
-}
-
-std::vector<std::string> split(const std::string& s) {
-  std::vector<std::string> out;
-  std::stringstream in(s);
-  std::string item;
-  while (std::getline(in, item, ','))
-    if (!item.empty()) out.push_back(item);
-  return out;
-}
 
 }  // namespace
 
@@ -395,16 +378,16 @@ BLA_BENCH_TARGET(bench_lm, "lm", "Qwen3 runtime vs LibTorch eager vs llama.cpp o
   const double min_time = args.get_double("min-time");
   const double bandwidth = args.get_double("bandwidth");
   if (!(bandwidth > 0)) throw bla::tools::UsageError("--bandwidth must be > 0");
-  const auto formats = split(args.get("formats"));
+  const auto formats = bla::tools::split_list(args.get("formats"));
   for (const auto& f : formats) gguf_type_for(f);
-  const auto engines = split(args.get("engines"));
+  const auto engines = bla::tools::split_list(args.get("engines"));
   for (const auto& e : engines)
     if (e != "bla" && e != "libtorch" && e != "llama.cpp")
       throw bla::tools::UsageError("--engines: unknown engine '" + e + "' (bla, libtorch, llama.cpp)");
   const int layers = args.has("layers") ? static_cast<int>(args.get_int("layers")) : 0;
   if (args.has("layers") && layers < 1) throw bla::tools::UsageError("--layers must be >= 1");
   std::vector<int> lengths;
-  for (const auto& s : split(args.get("prefill"))) lengths.push_back(std::stoi(s));
+  for (const auto& s : bla::tools::split_list(args.get("prefill"))) lengths.push_back(std::stoi(s));
 
   // Models: the main one (given, or the cached random 0.6B), then optionally the tiny one.
   std::vector<std::pair<std::string, std::string>> models;  // label, folder
@@ -423,7 +406,7 @@ BLA_BENCH_TARGET(bench_lm, "lm", "Qwen3 runtime vs LibTorch eager vs llama.cpp o
   std::string harness = args.has("harness") ? args.get("harness") : (llama_dir.empty() ? "" : llama_dir + "/llama_bench.mjs");
   if (!llama_dir.empty() && !fs::exists(harness)) llama_why = "harness " + harness + " not found (run scripts/install_llama_cpp)";
 
-  json report = {{"load_average_start", load_average()}, {"threads", threads}, {"min_time_s", min_time}, {"bandwidth_gb_s", bandwidth},
+  json report = {{"load_average_start", bla::tools::load_average()}, {"threads", threads}, {"min_time_s", min_time}, {"bandwidth_gb_s", bandwidth},
                  {"prefill_lengths", lengths}, {"results", json::array()}};
   struct Row {
     std::string model, format;
@@ -489,7 +472,7 @@ BLA_BENCH_TARGET(bench_lm, "lm", "Qwen3 runtime vs LibTorch eager vs llama.cpp o
   }
 
   // ---- table
-  std::cout << "\nbench lm: " << threads << " thread(s), load average " << load_average()
+  std::cout << "\nbench lm: " << threads << " thread(s), load average " << bla::tools::load_average()
             << "; ratios = engine time / runtime time (> 1: runtime faster)\n";
   std::ostringstream head;
   head << std::left << std::setw(18) << "model" << std::setw(6) << "fmt" << std::setw(10) << "engine";
@@ -533,7 +516,7 @@ BLA_BENCH_TARGET(bench_lm, "lm", "Qwen3 runtime vs LibTorch eager vs llama.cpp o
                 << "  (decode: weight bytes / bandwidth)\n";
   }
   std::cout << std::flush;
-  report["load_average_end"] = load_average();
+  report["load_average_end"] = bla::tools::load_average();
   // Plain timing loops, not Google Benchmark (write_bench_json would say otherwise).
   report["google_benchmark"] = false;
   report["timing"] = "median of plain timing loops after one warm-up run";

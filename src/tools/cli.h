@@ -54,6 +54,9 @@ class ArgParser {
 // "1-9", "1,3,7-8" -> {1..9}, {1,3,7,8}; throws UsageError naming the bad part.
 std::vector<int> parse_range_list(const std::string& text, int min_value, int max_value);
 
+// "a,b,,c" -> {"a", "b", "c"} (empty items dropped).
+std::vector<std::string> split_list(const std::string& text);
+
 // Writes pretty JSON to `path` ("-" = stdout). Throws std::runtime_error naming the file.
 void write_json_file(const nlohmann::json& j, const std::string& path);
 

@@ -50,6 +50,12 @@ std::string qwen3_config_to_json(const Qwen3Config& config);
 // The published Qwen3-0.6B config (see shared/reference/qwen3.md).
 Qwen3Config qwen3_0_6b();
 
+// The "tiny" preset the bundled BLA model uses (trainable on a CPU in minutes): Qwen3's
+// architecture at hidden 128, 2 layers, 4 query / 2 key-value heads of 32, MLP 256, tied
+// embeddings, rope_theta 1e6; 0.68 M parameters with the 3,008-row vocabulary `bla
+// train-bla` gives models/tiny_tokenizer (3,006 tokens rounded up to 64).
+Qwen3Config qwen3_tiny(std::int64_t vocab_size = 3072);
+
 // Every tensor a checkpoint of this config holds, in HF names and [out, in] shapes, in
 // model order: embed_tokens, the layers, model.norm, then lm_head unless tied.
 std::vector<std::pair<std::string, std::vector<std::int64_t>>> expected_tensor_shapes(

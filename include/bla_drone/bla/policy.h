@@ -1,0 +1,141 @@
+// The BLA policy at run time: brain tokens (5 x 128, from the encoder) -> projector -> the
+// Qwen3 runtime with the instruction prompt -> three constrained ACT tokens. No LibTorch.
+//
+// An exported BLA model is a folder (written by `bla train-bla`, read here):
+//   bla.json               the manifest below
+//   encoder/               EEG-Inception runtime folder (config.json + model.safetensors)
+//   lm/                    Qwen3 folder: config.json, model.safetensors, tokenizer.json
+//   projector.safetensors  norm.{weight,bias} [token_dim], fc1.weight [hidden, token_dim],
+//                          fc1.bias [hidden], fc2.weight [hidden, hidden], fc2.bias [hidden]
+//   README.md              the model card
+// bla.json: {"model_type": "bla", "format_version": 1, "layout": "instruction_first",
+//   "phrasing": "paper", "act_tokens": ["<ACT_0>", "<ACT_1>", "<ACT_2>"],
+//   "brain_tokens": 5, "token_dim": 128, "encoder": "encoder", "lm": "lm",
+//   "projector": "projector.safetensors", "training": {...}}   ("training" is free-form:
+//   data, subject, protocol, seed, the split, the held-out mappings and phrasings).
+#pragma once
+
+#include <array>
+#include <cstdint>
+#include <memory>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "bla_drone/bla/actions.h"
+#include "bla_drone/bla/prompt.h"
+#include "bla_drone/encoder/eeg_inception.h"
+#include "bla_drone/lm/qwen3.h"
+#include "bla_drone/lm/tokenizer.h"
+
+namespace bla::policy {
+
+using bla::lm::LmError;
+
+struct BlaManifest {
+  int format_version = 1;
+  actions::PromptLayout layout = actions::PromptLayout::InstructionFirst;
+  // The phrasing the live policy renders a mapping in (one the model was trained on).
+  actions::Phrasing phrasing = actions::Phrasing::Paper;
+  std::array<std::string, actions::kTokenValues> act_tokens{"<ACT_0>", "<ACT_1>", "<ACT_2>"};
+  int brain_tokens = 5;
+  int token_dim = 128;
+  std::string encoder = "encoder";                    // relative to the folder
+  std::string lm = "lm";
+  std::string projector = "projector.safetensors";
+  std::string training_json = "{}";                   // the "training" object, as JSON text
+};
+
+// Throws LmError naming the file and field (missing file, wrong model_type, unknown layout
+// or phrasing, a field of the wrong type).
+BlaManifest read_manifest(const std::string& dir);
+void write_manifest(const std::string& dir, const BlaManifest& manifest);
+std::string manifest_json(const BlaManifest& manifest);
+
+// The projector's tensor names and shapes, defined once (the LibTorch Projector has the same).
+std::vector<std::pair<std::string, std::vector<std::int64_t>>> projector_tensors(int token_dim,
+                                                                                int hidden);
+
+// LayerNorm(token_dim) -> Linear(token_dim, hidden) -> GELU (exact erf) -> Linear(hidden, hidden).
+class Projector {
+ public:
+  // `path`: projector.safetensors (F32/F16/BF16). Throws LmError naming file and tensor.
+  static Projector load(const std::string& path, int token_dim, int hidden);
+  int token_dim() const { return token_dim_; }
+  int hidden() const { return hidden_; }
+  // tokens (n, token_dim) row-major -> out (n, hidden) row-major.
+  void apply(const float* tokens, int n, float* out) const;
+  double layer_norm_eps = 1e-5;  // torch's LayerNorm default
+
+ private:
+  int token_dim_ = 0, hidden_ = 0;
+  std::vector<float> norm_weight_, norm_bias_, fc1_weight_, fc1_bias_, fc2_weight_, fc2_bias_;
+};
+
+struct PolicyOptions {
+  bla::lm::WeightFormat format = bla::lm::WeightFormat::F32;
+  int threads = 1;
+  // Restrict decoding to the four token sequences of the active mapping (a trie over their
+  // prefixes); otherwise any of the 27 ACT triples can come out.
+  bool restrict_to_mapping = false;
+  // Keep the KV cache of the prompt prefix shared by consecutive decisions (the instruction
+  // in the instruction_first layout). Off: every decision computes its whole prompt.
+  bool prefix_cache = true;
+};
+
+struct PolicyDecision {
+  actions::Tokens tokens{};
+  std::optional<actions::Action> action;  // nothing: an unlisted triple
+  int matched_class = -1;                 // the class whose mapped action equals `action`
+  std::uint16_t mapping_index = 0;        // the mapping active for this decision
+  // Logits of <ACT_0..2> at each of the three steps (restricted values are -inf).
+  std::array<std::array<float, actions::kTokenValues>, actions::kNumTokens> step_logits{};
+  std::int64_t reused_positions = 0;      // prompt positions taken from the cache
+  double policy_ms = 0;                   // projector + LM
+};
+
+class BlaPolicy {
+ public:
+  // Loads DIR (the folder above); the encoder is not loaded (see load_encoder).
+  static BlaPolicy load(const std::string& dir, const PolicyOptions& options = {});
+  BlaPolicy(BlaPolicy&&) noexcept;
+  BlaPolicy& operator=(BlaPolicy&&) noexcept;
+  ~BlaPolicy();
+
+  const BlaManifest& manifest() const;
+  const bla::lm::Tokenizer& tokenizer() const;
+  const bla::lm::Qwen3Model& lm() const;
+  const Projector& projector() const;
+  // The ids of <ACT_0>, <ACT_1>, <ACT_2> in the tokenizer.
+  const std::array<std::int32_t, actions::kTokenValues>& act_ids() const;
+
+  // Sets the active mapping, rendered in the manifest's phrasing (or in `instruction` text
+  // exactly, when given: evaluation of other phrasings). The text part of the prompt is
+  // tokenized once here; with the instruction_first layout it is a cached prefix.
+  void set_mapping(const actions::Mapping& mapping);
+  void set_mapping(const actions::Mapping& mapping, const std::string& instruction);
+  const actions::Mapping& mapping() const;
+  const std::string& instruction() const;
+
+  void set_restrict_to_mapping(bool restrict);
+  bool restrict_to_mapping() const;
+
+  // brain_tokens: (brain_tokens, token_dim) row-major, the encoder's output. Throws
+  // LmError when no mapping is set. Greedy over the ACT ids (or the mapping's trie).
+  PolicyDecision decide(const float* brain_tokens);
+
+  // The prompt for these brain tokens (for tests and the LibTorch comparison): token ids and
+  // projected embedding rows in order, as the LM reads them.
+  bla::lm::Prompt build_prompt(const float* brain_tokens) const;
+
+  struct Impl;
+
+ private:
+  explicit BlaPolicy(std::unique_ptr<Impl> impl);
+  std::unique_ptr<Impl> impl_;
+};
+
+// DIR/<manifest.encoder>, the encoder the BLA model was fine-tuned with.
+bla::encoder::EegInceptionEncoder load_encoder(const std::string& bla_dir, int threads = 1);
+
+}  // namespace bla::policy

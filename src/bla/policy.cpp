@@ -1,0 +1,294 @@
+#include "bla_drone/bla/policy.h"
+
+#include <Eigen/Core>
+#include <chrono>
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <limits>
+#include <nlohmann/json.hpp>
+#include <sstream>
+
+#include "bla_drone/lm/safetensors.h"
+
+namespace bla::policy {
+
+namespace fs = std::filesystem;
+using json = nlohmann::json;
+using actions::kNumClasses;
+using actions::kNumTokens;
+using actions::kTokenValues;
+
+namespace {
+
+std::string read_text(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  if (!in) throw LmError(path + ": cannot open (is this a BLA model folder?)");
+  std::ostringstream s;
+  s << in.rdbuf();
+  return s.str();
+}
+
+template <class T>
+T field(const json& j, const char* name, const T& fallback, const std::string& where) {
+  if (!j.contains(name)) return fallback;
+  try {
+    return j.at(name).get<T>();
+  } catch (const json::exception&) {
+    throw LmError(where + ": field " + name + " has the wrong type");
+  }
+}
+
+}  // namespace
+
+// ---------------------------------------------------------------------------- manifest
+
+std::string manifest_json(const BlaManifest& m) {
+  json j;
+  j["model_type"] = "bla";
+  j["format_version"] = m.format_version;
+  j["layout"] = actions::to_string(m.layout);
+  j["phrasing"] = actions::to_string(m.phrasing);
+  j["act_tokens"] = m.act_tokens;
+  j["brain_tokens"] = m.brain_tokens;
+  j["token_dim"] = m.token_dim;
+  j["encoder"] = m.encoder;
+  j["lm"] = m.lm;
+  j["projector"] = m.projector;
+  j["training"] = json::parse(m.training_json.empty() ? std::string("{}") : m.training_json);
+  return j.dump(2) + "\n";
+}
+
+void write_manifest(const std::string& dir, const BlaManifest& manifest) {
+  fs::create_directories(dir);
+  const std::string path = (fs::path(dir) / "bla.json").string();
+  std::ofstream out(path, std::ios::binary);
+  out << manifest_json(manifest);
+  if (!out) throw LmError(path + ": cannot write");
+}
+
+BlaManifest read_manifest(const std::string& dir) {
+  const std::string path = (fs::path(dir) / "bla.json").string();
+  json j;
+  try {
+    j = json::parse(read_text(path));
+  } catch (const json::parse_error& e) {
+    throw LmError(path + ": not valid JSON (" + e.what() + ")");
+  }
+  if (!j.is_object()) throw LmError(path + ": expected a JSON object");
+  BlaManifest m;
+  const auto type = field<std::string>(j, "model_type", "", path);
+  if (type != "bla") throw LmError(path + ": model_type is '" + type + "', expected 'bla'");
+  m.format_version = field<int>(j, "format_version", 1, path);
+  if (m.format_version != 1)
+    throw LmError(path + ": format_version " + std::to_string(m.format_version) + " is not supported (1)");
+  try {
+    m.layout = actions::prompt_layout_from_string(field<std::string>(j, "layout", "instruction_first", path));
+    m.phrasing = actions::phrasing_from_string(field<std::string>(j, "phrasing", "paper", path));
+  } catch (const std::invalid_argument& e) {
+    throw LmError(path + ": " + e.what());
+  }
+  const auto acts = field<std::vector<std::string>>(j, "act_tokens",
+                                                    {m.act_tokens.begin(), m.act_tokens.end()}, path);
+  if (acts.size() != static_cast<std::size_t>(kTokenValues))
+    throw LmError(path + ": act_tokens must list 3 tokens, got " + std::to_string(acts.size()));
+  for (int k = 0; k < kTokenValues; ++k) m.act_tokens[static_cast<std::size_t>(k)] = acts[static_cast<std::size_t>(k)];
+  m.brain_tokens = field<int>(j, "brain_tokens", 5, path);
+  m.token_dim = field<int>(j, "token_dim", 128, path);
+  if (m.brain_tokens < 1 || m.token_dim < 1) throw LmError(path + ": brain_tokens and token_dim must be positive");
+  m.encoder = field<std::string>(j, "encoder", m.encoder, path);
+  m.lm = field<std::string>(j, "lm", m.lm, path);
+  m.projector = field<std::string>(j, "projector", m.projector, path);
+  m.training_json = j.contains("training") ? j["training"].dump() : "{}";
+  return m;
+}
+
+// ---------------------------------------------------------------------------- projector
+
+std::vector<std::pair<std::string, std::vector<std::int64_t>>> projector_tensors(int token_dim, int hidden) {
+  const std::int64_t d = token_dim, h = hidden;
+  return {{"norm.weight", {d}}, {"norm.bias", {d}}, {"fc1.weight", {h, d}},
+          {"fc1.bias", {h}},    {"fc2.weight", {h, h}}, {"fc2.bias", {h}}};
+}
+
+Projector Projector::load(const std::string& path, int token_dim, int hidden) {
+  const auto weights = lm::ModelWeights::open(path);
+  Projector p;
+  p.token_dim_ = token_dim;
+  p.hidden_ = hidden;
+  std::vector<float>* targets[] = {&p.norm_weight_, &p.norm_bias_, &p.fc1_weight_,
+                                   &p.fc1_bias_, &p.fc2_weight_, &p.fc2_bias_};
+  const auto specs = projector_tensors(token_dim, hidden);
+  for (std::size_t i = 0; i < specs.size(); ++i)
+    *targets[i] = lm::to_float(weights.require(specs[i].first, specs[i].second));
+  return p;
+}
+
+void Projector::apply(const float* tokens, int n, float* out) const {
+  using Mat = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+  using Vec = Eigen::Map<const Eigen::VectorXf>;
+  const Eigen::Map<const Mat> w1(fc1_weight_.data(), hidden_, token_dim_);
+  const Eigen::Map<const Mat> w2(fc2_weight_.data(), hidden_, hidden_);
+  Eigen::VectorXf normed(token_dim_), mid(hidden_);
+  for (int t = 0; t < n; ++t) {
+    const Vec x(tokens + static_cast<std::ptrdiff_t>(t) * token_dim_, token_dim_);
+    // LayerNorm in double for the statistics (128 values: cheap, and matches torch closely).
+    double mean = 0, var = 0;
+    for (int i = 0; i < token_dim_; ++i) mean += x[i];
+    mean /= token_dim_;
+    for (int i = 0; i < token_dim_; ++i) var += (x[i] - mean) * (x[i] - mean);
+    var /= token_dim_;
+    const double inv = 1.0 / std::sqrt(var + layer_norm_eps);
+    for (int i = 0; i < token_dim_; ++i)
+      normed[i] = static_cast<float>((x[i] - mean) * inv) * norm_weight_[static_cast<std::size_t>(i)] +
+                  norm_bias_[static_cast<std::size_t>(i)];
+    mid.noalias() = w1 * normed;
+    for (int i = 0; i < hidden_; ++i) {
+      const float v = mid[i] + fc1_bias_[static_cast<std::size_t>(i)];
+      mid[i] = 0.5f * v * (1.0f + std::erf(v * 0.70710678118654752f));  // exact GELU
+    }
+    Eigen::Map<Eigen::VectorXf> y(out + static_cast<std::ptrdiff_t>(t) * hidden_, hidden_);
+    y.noalias() = w2 * mid;
+    y += Vec(fc2_bias_.data(), hidden_);
+  }
+}
+
+// ---------------------------------------------------------------------------- policy
+
+struct BlaPolicy::Impl {
+  std::string dir;
+  BlaManifest manifest;
+  PolicyOptions options;
+  std::optional<lm::Tokenizer> tokenizer;
+  std::shared_ptr<const lm::Qwen3Model> model;
+  std::unique_ptr<lm::Session> session;
+  Projector projector;
+  std::array<std::int32_t, kTokenValues> act_ids{};
+
+  bool has_mapping = false;
+  actions::Mapping mapping{};
+  std::uint16_t mapping_index = 0;
+  std::string instruction;
+  std::vector<std::int32_t> before_ids, after_ids;
+  std::vector<float> projected;  // (brain_tokens, hidden)
+};
+
+BlaPolicy::BlaPolicy(std::unique_ptr<Impl> impl) : impl_(std::move(impl)) {}
+BlaPolicy::BlaPolicy(BlaPolicy&&) noexcept = default;
+BlaPolicy& BlaPolicy::operator=(BlaPolicy&&) noexcept = default;
+BlaPolicy::~BlaPolicy() = default;
+
+BlaPolicy BlaPolicy::load(const std::string& dir, const PolicyOptions& options) {
+  auto impl = std::make_unique<Impl>();
+  impl->dir = dir;
+  impl->manifest = read_manifest(dir);
+  impl->options = options;
+  const auto& m = impl->manifest;
+  const fs::path lm_dir = fs::path(dir) / m.lm;
+  const std::string tokenizer_path = (lm_dir / "tokenizer.json").string();
+  if (!fs::exists(tokenizer_path)) throw LmError(tokenizer_path + ": missing (the LM folder needs its tokenizer)");
+  impl->tokenizer = lm::Tokenizer::from_file(tokenizer_path);
+  lm::RuntimeOptions ro;
+  ro.format = options.format;
+  ro.threads = std::max(1, options.threads);
+  impl->model = lm::Qwen3Model::load(lm_dir.string(), ro);
+  const auto& config = impl->model->config();
+  for (int k = 0; k < kTokenValues; ++k) {
+    const auto& name = m.act_tokens[static_cast<std::size_t>(k)];
+    const auto id = impl->tokenizer->token_id(name);
+    if (!id) throw LmError(tokenizer_path + ": has no token " + name);
+    if (*id < 0 || *id >= config.vocab_size)
+      throw LmError(tokenizer_path + ": token " + name + " has id " + std::to_string(*id) +
+                    ", outside the model's vocabulary of " + std::to_string(config.vocab_size));
+    impl->act_ids[static_cast<std::size_t>(k)] = *id;
+  }
+  impl->projector = Projector::load((fs::path(dir) / m.projector).string(), m.token_dim,
+                                    static_cast<int>(config.hidden_size));
+  impl->session = std::make_unique<lm::Session>(impl->model);
+  impl->session->set_prefix_reuse(options.prefix_cache);
+  impl->projected.resize(static_cast<std::size_t>(m.brain_tokens) * static_cast<std::size_t>(config.hidden_size));
+  return BlaPolicy(std::move(impl));
+}
+
+const BlaManifest& BlaPolicy::manifest() const { return impl_->manifest; }
+const lm::Tokenizer& BlaPolicy::tokenizer() const { return *impl_->tokenizer; }
+const lm::Qwen3Model& BlaPolicy::lm() const { return *impl_->model; }
+const Projector& BlaPolicy::projector() const { return impl_->projector; }
+const std::array<std::int32_t, kTokenValues>& BlaPolicy::act_ids() const { return impl_->act_ids; }
+
+void BlaPolicy::set_mapping(const actions::Mapping& mapping) {
+  set_mapping(mapping, actions::render_instruction(mapping, impl_->manifest.phrasing, 0));
+}
+
+void BlaPolicy::set_mapping(const actions::Mapping& mapping, const std::string& instruction) {
+  const auto index = actions::mapping_index(mapping);  // validates: four distinct actions
+  const auto text = actions::prompt_text(impl_->manifest.layout, instruction);
+  impl_->before_ids = impl_->tokenizer->encode(text.before_brain, /*parse_special=*/false);
+  impl_->after_ids = impl_->tokenizer->encode(text.after_brain, /*parse_special=*/false);
+  impl_->mapping = mapping;
+  impl_->mapping_index = index;
+  impl_->instruction = instruction;
+  impl_->has_mapping = true;
+}
+
+const actions::Mapping& BlaPolicy::mapping() const { return impl_->mapping; }
+const std::string& BlaPolicy::instruction() const { return impl_->instruction; }
+void BlaPolicy::set_restrict_to_mapping(bool restrict) { impl_->options.restrict_to_mapping = restrict; }
+bool BlaPolicy::restrict_to_mapping() const { return impl_->options.restrict_to_mapping; }
+
+lm::Prompt BlaPolicy::build_prompt(const float* brain_tokens) const {
+  if (!impl_->has_mapping) throw LmError(impl_->dir + ": no mapping set (call set_mapping first)");
+  const auto hidden = impl_->model->config().hidden_size;
+  impl_->projector.apply(brain_tokens, impl_->manifest.brain_tokens, impl_->projected.data());
+  lm::Prompt prompt(hidden);
+  prompt.add_tokens(impl_->before_ids);
+  prompt.add_embeddings(impl_->projected.data(), impl_->manifest.brain_tokens);
+  prompt.add_tokens(impl_->after_ids);
+  return prompt;
+}
+
+PolicyDecision BlaPolicy::decide(const float* brain_tokens) {
+  const auto start = std::chrono::steady_clock::now();
+  auto& s = *impl_->session;
+  PolicyDecision d;
+  d.mapping_index = impl_->mapping_index;
+  d.reused_positions = s.prefill(build_prompt(brain_tokens));
+  const std::vector<std::int32_t> allowed(impl_->act_ids.begin(), impl_->act_ids.end());
+  // Token triples the decoder may still reach: all 27, or the four of the active mapping.
+  std::vector<actions::Tokens> reachable;
+  if (impl_->options.restrict_to_mapping)
+    for (auto a : impl_->mapping) reachable.push_back(actions::action_tokens(a));
+  constexpr float kMasked = -std::numeric_limits<float>::infinity();
+  for (int step = 0; step < kNumTokens; ++step) {
+    const auto logits = s.logits(allowed);  // (3): <ACT_0>, <ACT_1>, <ACT_2>
+    auto& row = d.step_logits[static_cast<std::size_t>(step)];
+    int best = -1;
+    for (int v = 0; v < kTokenValues; ++v) {
+      bool ok = reachable.empty();
+      for (const auto& t : reachable) {
+        bool prefix = t[static_cast<std::size_t>(step)] == v;
+        for (int k = 0; k < step && prefix; ++k) prefix = t[static_cast<std::size_t>(k)] == d.tokens[static_cast<std::size_t>(k)];
+        ok = ok || prefix;
+      }
+      row[static_cast<std::size_t>(v)] = ok ? logits[static_cast<std::size_t>(v)] : kMasked;
+      if (ok && (best < 0 || row[static_cast<std::size_t>(v)] > row[static_cast<std::size_t>(best)])) best = v;
+    }
+    d.tokens[static_cast<std::size_t>(step)] = static_cast<std::uint8_t>(best);
+    // The last choice is not appended: nothing reads its keys, and the next decision's
+    // prefill reuses the instruction prefix either way.
+    if (step + 1 < kNumTokens) s.append_token(impl_->act_ids[static_cast<std::size_t>(best)]);
+  }
+  d.action = actions::action_from_tokens(d.tokens);
+  if (d.action)
+    for (int c = 0; c < kNumClasses; ++c)
+      if (impl_->mapping[static_cast<std::size_t>(c)] == *d.action) d.matched_class = c;
+  d.policy_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
+  return d;
+}
+
+encoder::EegInceptionEncoder load_encoder(const std::string& bla_dir, int threads) {
+  const auto m = read_manifest(bla_dir);
+  return encoder::EegInceptionEncoder::load((fs::path(bla_dir) / m.encoder).string(), threads);
+}
+
+}  // namespace bla::policy

@@ -1,0 +1,212 @@
+// The runtime BLA policy: folder format, projector, prompt assembly, constrained decoding,
+// the cached instruction prefix. (LibTorch agreement is in test_torch_bla_export.cpp.)
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <random>
+
+#include "bla_drone/bla/instruction.h"
+#include "bla_drone/bla/policy.h"
+#include "bla_fixture.h"
+#include "lm_test_util.h"
+
+namespace fs = std::filesystem;
+using namespace bla;
+
+namespace {
+
+std::string scratch(const std::string& name) {
+  const auto dir = fs::temp_directory_path() / ("bla_policy_test_" + std::to_string(::getpid())) / name;
+  fs::remove_all(dir);
+  fs::create_directories(dir.parent_path());
+  return dir.string();
+}
+
+std::vector<float> random_tokens(std::uint64_t seed, float scale = 1.0f) {
+  std::mt19937_64 rng(seed);
+  std::normal_distribution<float> n(0.0f, scale);
+  std::vector<float> t(5 * 128);
+  for (auto& x : t) x = n(rng);
+  return t;
+}
+
+const actions::Mapping kMapping = {actions::Action::Forward, actions::Action::Ascend,
+                                   actions::Action::Hover, actions::Action::TurnLeft};
+
+}  // namespace
+
+TEST(Manifest, RoundTripsAndRejectsBadFields) {
+  const auto dir = scratch("manifest");
+  policy::BlaManifest m;
+  m.layout = actions::PromptLayout::Paper;
+  m.phrasing = actions::Phrasing::Canonical;
+  m.training_json = R"({"seed": 5, "held_out_mappings": [1, 2]})";
+  policy::write_manifest(dir, m);
+  const auto back = policy::read_manifest(dir);
+  EXPECT_EQ(back.layout, actions::PromptLayout::Paper);
+  EXPECT_EQ(back.phrasing, actions::Phrasing::Canonical);
+  EXPECT_EQ(back.act_tokens[2], "<ACT_2>");
+  EXPECT_NE(back.training_json.find("held_out_mappings"), std::string::npos);
+
+  std::ofstream(dir + "/bla.json") << R"({"model_type": "bla", "layout": "sideways"})";
+  auto e = bla::test::error_of([&] { policy::read_manifest(dir); });
+  EXPECT_CONTAINS(e, "bla.json");
+  EXPECT_CONTAINS(e, "sideways");
+  std::ofstream(dir + "/bla.json") << R"({"model_type": "qwen3"})";
+  e = bla::test::error_of([&] { policy::read_manifest(dir); });
+  EXPECT_CONTAINS(e, "model_type is 'qwen3'");
+  e = bla::test::error_of([&] { policy::read_manifest(dir + "/nowhere"); });
+  EXPECT_CONTAINS(e, "nowhere/bla.json");
+}
+
+TEST(Projector, MatchesADoublePrecisionReference) {
+  const auto dir = bla::test::write_random_bla(scratch("projector"));
+  const auto p = policy::Projector::load(dir + "/projector.safetensors", 128, 64);
+  const auto w = lm::ModelWeights::open(dir + "/projector.safetensors");
+  auto get = [&](const char* n) { return lm::to_float(w.at(n)); };
+  const auto g = get("norm.weight"), b = get("norm.bias"), w1 = get("fc1.weight"), b1 = get("fc1.bias"),
+             w2 = get("fc2.weight"), b2 = get("fc2.bias");
+  const auto tokens = random_tokens(3, 20.0f);  // microvolt-scale inputs
+  std::vector<float> out(5 * 64);
+  p.apply(tokens.data(), 5, out.data());
+  double max_diff = 0;
+  for (int t = 0; t < 5; ++t) {
+    const float* x = tokens.data() + t * 128;
+    double mean = 0, var = 0;
+    for (int i = 0; i < 128; ++i) mean += x[i];
+    mean /= 128;
+    for (int i = 0; i < 128; ++i) var += (x[i] - mean) * (x[i] - mean);
+    var /= 128;
+    std::vector<double> n(128), h(64);
+    for (int i = 0; i < 128; ++i) n[i] = (x[i] - mean) / std::sqrt(var + 1e-5) * g[i] + b[i];
+    for (int o = 0; o < 64; ++o) {
+      double s = b1[o];
+      for (int i = 0; i < 128; ++i) s += w1[o * 128 + i] * n[i];
+      h[o] = 0.5 * s * (1 + std::erf(s / std::sqrt(2.0)));
+    }
+    for (int o = 0; o < 64; ++o) {
+      double s = b2[o];
+      for (int i = 0; i < 64; ++i) s += w2[o * 64 + i] * h[i];
+      max_diff = std::max(max_diff, std::abs(s - out[t * 64 + o]));
+    }
+  }
+  EXPECT_LT(max_diff, 1e-5);
+  // A projector whose hidden size is not the LM's is named.
+  auto e = bla::test::error_of([&] { policy::Projector::load(dir + "/projector.safetensors", 128, 96); });
+  EXPECT_CONTAINS(e, "fc1.weight");
+}
+
+TEST(BlaPolicy, DecisionIsTheGreedyChoiceOfTheLmOverTheActTokens) {
+  const auto dir = bla::test::write_random_bla(scratch("greedy"));
+  auto policy = policy::BlaPolicy::load(dir);
+  EXPECT_EQ(policy.act_ids()[0], 3003);
+  EXPECT_EQ(policy.act_ids()[2], 3005);
+  policy.set_mapping(kMapping);
+  EXPECT_NE(policy.instruction().find("Left-hand imagery: fly forward"), std::string::npos);
+  const auto tokens = random_tokens(11);
+  const auto d = policy.decide(tokens.data());
+
+  // The same prompt through a fresh Session, choosing by hand.
+  auto session = lm::Session(lm::Qwen3Model::load(dir + "/lm"));
+  session.prefill(policy.build_prompt(tokens.data()));
+  const std::vector<std::int32_t> acts(policy.act_ids().begin(), policy.act_ids().end());
+  for (int step = 0; step < 3; ++step) {
+    const auto l = session.logits(acts);
+    const int best = static_cast<int>(std::max_element(l.begin(), l.end()) - l.begin());
+    EXPECT_EQ(d.tokens[step], best) << "step " << step;
+    for (int v = 0; v < 3; ++v) EXPECT_NEAR(d.step_logits[step][v], l[v], 1e-4f);
+    session.append_token(acts[best]);
+  }
+  EXPECT_EQ(d.mapping_index, actions::mapping_index(kMapping));
+  EXPECT_GT(d.policy_ms, 0.0);
+  if (d.action) {
+    EXPECT_EQ(actions::action_tokens(*d.action), d.tokens);
+  } else {
+    EXPECT_EQ(d.matched_class, -1);
+  }
+}
+
+TEST(BlaPolicy, InstructionFirstReusesTheTextPrefixAndGivesTheSameDecisions) {
+  const auto dir = bla::test::write_random_bla(scratch("prefix"));
+  auto cached = policy::BlaPolicy::load(dir);
+  cached.set_mapping(kMapping);
+  const auto prompt_size = cached.build_prompt(random_tokens(1).data()).size();
+  std::int64_t text_prefix = 0;
+  {
+    const auto p = cached.build_prompt(random_tokens(1).data());
+    while (!p.is_embedding(text_prefix)) ++text_prefix;
+  }
+  EXPECT_GT(text_prefix, 40);          // the whole instruction sits before the brain tokens
+  EXPECT_EQ(prompt_size, text_prefix + 5);  // nothing after them in this layout
+  for (int w = 0; w < 4; ++w) {
+    const auto t = random_tokens(100 + w);
+    const auto d = cached.decide(t.data());
+    if (w > 0) {
+      EXPECT_EQ(d.reused_positions, text_prefix);
+    }
+    auto fresh = policy::BlaPolicy::load(dir);
+    fresh.set_mapping(kMapping);
+    const auto ref = fresh.decide(t.data());
+    EXPECT_EQ(ref.reused_positions, 0);
+    EXPECT_EQ(d.tokens, ref.tokens);
+    for (int s = 0; s < 3; ++s)
+      for (int v = 0; v < 3; ++v) EXPECT_NEAR(d.step_logits[s][v], ref.step_logits[s][v], 1e-4f);
+  }
+  // A new mapping changes the text, so nothing of the old prefix past the header is reused.
+  cached.set_mapping(actions::mapping_at(17));
+  const auto d = cached.decide(random_tokens(5).data());
+  EXPECT_LT(d.reused_positions, text_prefix);
+}
+
+TEST(BlaPolicy, RestrictedDecodingOnlyEmitsTheMappingsFourActions) {
+  // Large weights make the unrestricted choice spread over many triples.
+  bla::test::BlaFixtureOptions o;
+  o.weight_scale = 0.5f;
+  const auto dir = bla::test::write_random_bla(scratch("restrict"), o);
+  auto policy = policy::BlaPolicy::load(dir);
+  policy.set_mapping(kMapping);
+  int unrestricted_outside = 0;
+  for (int w = 0; w < 24; ++w) {
+    const auto t = random_tokens(200 + w, 3.0f);
+    policy.set_restrict_to_mapping(false);
+    const auto free = policy.decide(t.data());
+    if (free.matched_class < 0) ++unrestricted_outside;
+    policy.set_restrict_to_mapping(true);
+    const auto d = policy.decide(t.data());
+    ASSERT_TRUE(d.action.has_value());
+    ASSERT_GE(d.matched_class, 0);
+    EXPECT_EQ(kMapping[d.matched_class], *d.action);
+    if (free.matched_class >= 0) {
+      EXPECT_EQ(free.tokens, d.tokens);  // the trie keeps the greedy path
+    }
+  }
+  EXPECT_GT(unrestricted_outside, 0) << "the check above would not have seen a difference";
+}
+
+TEST(BlaPolicy, ErrorsNameTheFileAtFault) {
+  const auto dir = bla::test::write_random_bla(scratch("errors"));
+  auto policy = policy::BlaPolicy::load(dir);
+  auto e = bla::test::error_of([&] { policy.decide(random_tokens(1).data()); });
+  EXPECT_CONTAINS(e, "no mapping set");
+
+  fs::remove(dir + "/projector.safetensors");
+  e = bla::test::error_of([&] { policy::BlaPolicy::load(dir); });
+  EXPECT_CONTAINS(e, "projector.safetensors");
+
+  const auto dir2 = bla::test::write_random_bla(scratch("errors2"));
+  // A tokenizer without the ACT tokens.
+  fs::copy_file(std::string(BLA_TEST_DATA_DIR) + "/tokenizer/small_tokenizer.json", dir2 + "/lm/tokenizer.json",
+                fs::copy_options::overwrite_existing);
+  std::ifstream in(dir2 + "/lm/tokenizer.json");
+  std::string text((std::istreambuf_iterator<char>(in)), {});
+  for (auto pos = text.find("<ACT_1>"); pos != std::string::npos; pos = text.find("<ACT_1>"))
+    text.replace(pos, 7, "<ACT_X>");
+  std::ofstream(dir2 + "/lm/tokenizer.json") << text;
+  e = bla::test::error_of([&] { policy::BlaPolicy::load(dir2); });
+  EXPECT_CONTAINS(e, "has no token <ACT_1>");
+
+  const auto enc = policy::load_encoder(dir);
+  EXPECT_EQ(enc.config().preset, "compact");
+}
