@@ -1,0 +1,170 @@
+// `bla bench train`: training throughput of the LibTorch layer — windows per second of each of
+// the nine encoder families (forward + backward + AdamW step on a batch of random windows,
+// after warm-up steps) and the seconds per epoch of BLA fine-tuning with the tiny LM on a
+// stated workload (random windows, real prompts of the tiny tokenizer).
+#ifdef BLA_HAVE_TORCH
+
+#include <torch/torch.h>
+
+#include <chrono>
+#include <fstream>
+#include <iomanip>
+#include <iostream>
+#include <sstream>
+#include <string>
+#include <vector>
+
+#include "bench.h"
+#include "bla_drone/lm/config.h"
+#include "bla_drone/train/bla_trainer.h"
+#include "cli.h"
+
+using nlohmann::json;
+
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+
+// Windows per second of `steps` training steps after `warmup` ones, on one fixed batch.
+double encoder_windows_per_second(bla::train::BrainEncoder& model, int batch, int warmup, int steps) {
+  torch::manual_seed(2025);
+  const auto x = torch::randn({batch, 875, 22}) * 20.0;         // (B, 875, 22) microvolts
+  const auto y = torch::randint(0, 4, {batch}, torch::kInt64);  // (B)
+  model.train();
+  torch::optim::AdamW optimizer(model.parameters(), torch::optim::AdamWOptions(1e-3));
+  const auto step = [&] {
+    optimizer.zero_grad();
+    torch::nn::functional::cross_entropy(model.forward(x).logits, y).backward();
+    optimizer.step();
+  };
+  for (int i = 0; i < warmup; ++i) step();
+  const auto t0 = Clock::now();
+  for (int i = 0; i < steps; ++i) step();
+  const double s = std::chrono::duration<double>(Clock::now() - t0).count();
+  return static_cast<double>(batch) * steps / s;
+}
+
+std::int64_t count_parameters(torch::nn::Module& m) {
+  std::int64_t n = 0;
+  for (const auto& p : m.parameters()) n += p.numel();
+  return n;
+}
+
+}  // namespace
+
+BLA_BENCH_TARGET(bench_train, "train", "LibTorch training: windows/s per encoder family, BLA tiny s/epoch") {
+  bla::tools::ArgParser args(
+      "bench train",
+      "Training throughput of the LibTorch layer on random 875 x 22 windows (seed 2025):\n"
+      "  encoders: windows per second of each family (forward + backward + AdamW step on a\n"
+      "            batch of --batch windows, --steps timed steps after --warmup ones);\n"
+      "  BLA:      seconds per epoch of train-bla's loop with the tiny LM and the compact\n"
+      "            EEG-Inception on --bla-trials trials x --bla-per-trial (mapping, phrasing)\n"
+      "            pairs with the tiny tokenizer's prompts (instruction_first layout).\n"
+      "The 1-minute load average is recorded before and after: compare figures of idle runs.");
+  args.option("archs", "LIST", "families (mlp, rnn, ..., inception) or all", "all")
+      .option("preset", "paper|compact", "EEG-Inception width in the encoder rows", "paper")
+      .option("batch", "N", "batch size", "16")
+      .option("warmup", "N", "untimed steps first", "2")
+      .option("steps", "N", "timed steps", "5")
+      .option("threads", "N", "LibTorch threads", "2")
+      .option("bla-trials", "N", "BLA workload: trials", "64")
+      .option("bla-per-trial", "N", "BLA workload: pairs per trial", "4")
+      .option("bla-epochs", "N", "BLA epochs timed (the mean is reported)", "2")
+      .flag("no-bla", "skip the BLA epoch")
+      .option("json", "FILE", "write the results as JSON");
+  if (!args.parse(argc, argv)) return 0;
+  const int batch = static_cast<int>(args.get_int("batch"));
+  const int warmup = static_cast<int>(args.get_int("warmup"));
+  const int steps = static_cast<int>(args.get_int("steps"));
+  const int threads = static_cast<int>(args.get_int("threads"));
+  const int bla_trials = static_cast<int>(args.get_int("bla-trials"));
+  const int bla_per_trial = static_cast<int>(args.get_int("bla-per-trial"));
+  const int bla_epochs = static_cast<int>(args.get_int("bla-epochs"));
+  if (batch < 1 || warmup < 0 || steps < 1 || threads < 1 || bla_trials < 4 || bla_per_trial < 1 || bla_epochs < 1)
+    throw bla::tools::UsageError("--batch, --steps, --threads, --bla-per-trial, --bla-epochs must be >= 1, "
+                                 "--warmup >= 0, --bla-trials >= 4");
+  const std::string preset = args.get("preset");
+  if (preset != "paper" && preset != "compact") throw bla::tools::UsageError("--preset must be paper or compact");
+  std::vector<bla::train::EncoderArch> archs;
+  try {
+    if (args.get("archs") == "all")
+      archs = bla::train::all_encoder_archs();
+    else
+      for (const auto& a : bla::tools::split_list(args.get("archs"))) archs.push_back(bla::train::encoder_arch_from_string(a));
+  } catch (const std::invalid_argument& e) {
+    throw bla::tools::UsageError(std::string("--archs: ") + e.what());
+  }
+  at::set_num_threads(threads);
+
+  json report = {{"load_average_start", bla::tools::load_average()}, {"threads", threads}, {"batch", batch},
+                 {"warmup_steps", warmup}, {"timed_steps", steps}, {"inception_preset", preset},
+                 {"encoders", json::array()}};
+  std::cout << "bla bench train: " << threads << " thread(s), batch " << batch << ", load average "
+            << bla::tools::load_average() << "\n\n  " << std::left << std::setw(18) << "family" << std::right << std::setw(12)
+            << "parameters" << std::setw(14) << "windows/s\n";
+  for (auto arch : archs) {
+    torch::manual_seed(2025);
+    bla::train::EncoderOptions eo;
+    eo.inception_preset = preset;
+    auto model = bla::train::make_encoder(arch, eo);
+    const double wps = encoder_windows_per_second(*model, batch, warmup, steps);
+    const auto params = count_parameters(*model);
+    std::cout << "  " << std::left << std::setw(18) << bla::train::display_name(arch) << std::right << std::setw(12)
+              << params << std::setw(13) << std::fixed << std::setprecision(1) << wps << std::endl;
+    report["encoders"].push_back({{"arch", bla::train::to_string(arch)}, {"name", bla::train::display_name(arch)},
+                                  {"parameters", params}, {"windows_per_second", wps}});
+  }
+
+  if (!args.has("no-bla")) {
+    // A stand-in subject: random windows, labels cycling through the four classes.
+    bla::train::SubjectData data;
+    data.subject = 1;
+    torch::manual_seed(2025);
+    data.windows = torch::randn({bla_trials, 875, 22}) * 20.0;  // (N, 875, 22)
+    bla::eval::TrialSplit split;
+    for (int i = 0; i < bla_trials; ++i) {
+      const bla::eval::TrialId id{1, 'T', i, i % 4};
+      data.row[id] = i;
+      data.trials.push_back(id);
+      split.train.push_back(id);
+    }
+    const auto mappings = bla::eval::split_mappings(0.1, {bla::actions::Phrasing::Verbose}, 2025);
+    const std::string tok_path = std::string(BLA_MODELS_DIR) + "/tiny_tokenizer/tokenizer.json";
+    const auto tokenizer = bla::lm::Tokenizer::from_file(tok_path);
+    const auto act_ids = bla::train::act_token_ids(tokenizer, tok_path);
+    bla::train::EncoderOptions eo;
+    eo.inception_preset = "compact";
+    torch::manual_seed(2025);
+    auto encoder = bla::train::make_encoder(bla::train::EncoderArch::Inception, eo);
+    bla::train::BlaModel model(encoder, bla::train::make_bla_lm("tiny", tokenizer, act_ids, 2025));
+    bla::train::BlaTrainOptions opt;
+    opt.epochs = bla_epochs;
+    opt.batch = batch;
+    opt.per_trial = bla_per_trial;
+    opt.threads = threads;
+    opt.progress = false;
+    const auto r = bla::train::train_bla(model, data, split, mappings, tokenizer, act_ids,
+                                         bla::actions::PromptLayout::InstructionFirst, opt);
+    const auto params = count_parameters(*model);
+    std::cout << "\n  BLA tiny (compact EEG-Inception + qwen3_tiny, " << params << " parameters): "
+              << bla_trials << " trials x " << bla_per_trial << " = " << r.samples_per_epoch << " examples, "
+              << std::setprecision(2) << r.seconds_per_epoch << " s/epoch (" << std::setprecision(1)
+              << r.windows_per_second << " examples/s)\n";
+    report["bla_tiny"] = {{"workload", std::to_string(bla_trials) + " trials x " + std::to_string(bla_per_trial) +
+                                           " pairs, batch " + std::to_string(batch) + ", instruction_first, " +
+                                           "compact EEG-Inception + qwen3_tiny"},
+                          {"parameters", params},
+                          {"examples_per_epoch", r.samples_per_epoch},
+                          {"epochs", bla_epochs},
+                          {"seconds_per_epoch", r.seconds_per_epoch},
+                          {"examples_per_second", r.windows_per_second}};
+  }
+  report["load_average_end"] = bla::tools::load_average();
+  std::cout << "\nload average at the end " << bla::tools::load_average() << std::endl;
+  if (args.has("json")) bla::tools::write_bench_json(report, args.get("json"));
+  return 0;
+}
+
+#endif  // BLA_HAVE_TORCH
