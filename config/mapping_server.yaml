@@ -1,0 +1,7 @@
+# Defaults of the mapping_server node (private parameters; pipeline.launch loads this inside
+# the <node>).
+
+# The mapping active at start, in the instruction language (bla/instruction.h): free text
+# naming an action for each of the four motor-imagery classes. One that does not parse stops
+# the node with the reason.
+default_instruction: "left hand: fly forward; right hand: ascend; feet: hover; tongue: turn left"
