@@ -46,13 +46,6 @@ std::string node_path(const std::string& name) {
   return replay.substr(0, replay.rfind('/') + 1) + name;
 }
 
-std::vector<float> random_tokens(std::uint64_t seed) {
-  std::mt19937_64 rng(seed);
-  std::normal_distribution<float> n(0.0f, 1.0f);
-  std::vector<float> t(5 * 128);  // (5, 128)
-  for (auto& x : t) x = n(rng);
-  return t;
-}
 
 bla_drone::BrainTokens tokens_msg(std::uint64_t seed, std::uint64_t end_sample, const ros::Time& stamp) {
   bla_drone::BrainTokens m;
@@ -60,7 +53,7 @@ bla_drone::BrainTokens tokens_msg(std::uint64_t seed, std::uint64_t end_sample, 
   m.window_end_sample = end_sample;
   m.n_tokens = 5;
   m.dim = 128;
-  m.embeddings = random_tokens(seed);
+  m.embeddings = bla::test::random_tokens(seed);
   m.class_probabilities = {0.25f, 0.25f, 0.25f, 0.25f};
   m.predicted_class = 0;
   m.true_class = -1;

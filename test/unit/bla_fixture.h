@@ -34,6 +34,15 @@ inline lm::Qwen3Config fixture_lm_config(const BlaFixtureOptions& o) {
   return c;
 }
 
+// Seeded N(0, scale) brain tokens, (5, 128) row-major, as the encoder would give them.
+inline std::vector<float> random_tokens(std::uint64_t seed, float scale = 1.0f) {
+  std::mt19937_64 rng(seed);
+  std::normal_distribution<float> n(0.0f, scale);
+  std::vector<float> t(5 * 128);
+  for (auto& x : t) x = n(rng);
+  return t;
+}
+
 // Writes the folder and returns its path.
 inline std::string write_random_bla(const std::string& dir, const BlaFixtureOptions& o = {}) {
   namespace fs = std::filesystem;

@@ -33,13 +33,6 @@ std::string scratch(const std::string& name) {
   return dir.string();
 }
 
-std::vector<float> random_tokens(std::uint64_t seed) {
-  std::mt19937_64 rng(seed);
-  std::normal_distribution<float> n(0.0f, 1.0f);
-  std::vector<float> t(5 * 128);  // (5, 128)
-  for (auto& x : t) x = n(rng);
-  return t;
-}
 
 live::BrainInput input_of(const std::vector<float>& t, double stamp, std::uint64_t end_sample = 875) {
   live::BrainInput in;
@@ -319,11 +312,11 @@ TEST(LivePolicy, WithTheBlaPolicyItDecidesAsThePolicyDoes) {
   EXPECT_EQ(decider->token_dim(), 128);
   live::LivePolicy loop(std::move(decider), live::LiveConfig{});
   // No mapping yet: the policy itself would throw; the loop hovers.
-  const auto t0 = random_tokens(1);
+  const auto t0 = bla::test::random_tokens(1);
   EXPECT_EQ(loop.on_input(input_of(t0, 0.0), 0.0).outcome, Outcome::HoverNoMapping);
   loop.set_mapping(kDefaultMapping);
   for (std::uint64_t seed = 1; seed <= 6; ++seed) {
-    const auto t = random_tokens(seed);
+    const auto t = bla::test::random_tokens(seed);
     const auto want = reference.decide(t.data());
     const auto r = loop.on_input(input_of(t, 5.0, 875 * seed), 5.1);
     ASSERT_EQ(r.outcome, Outcome::Decided) << r.reason;
@@ -336,7 +329,7 @@ TEST(LivePolicy, WithTheBlaPolicyItDecidesAsThePolicyDoes) {
   auto& bla_decider = static_cast<live::BlaDecider&>(loop.decider());
   bla_decider.policy().set_restrict_to_mapping(true);
   for (std::uint64_t seed = 10; seed < 16; ++seed) {
-    const auto t = random_tokens(seed);
+    const auto t = bla::test::random_tokens(seed);
     const auto r = loop.on_input(input_of(t, 5.0), 5.0);
     ASSERT_EQ(r.outcome, Outcome::Decided) << r.reason;
     ASSERT_TRUE(r.decision.action.has_value());
@@ -351,7 +344,7 @@ TEST(LivePolicy, TheBundledModelLoadsAndDecides) {
   if (!fs::exists(fs::path(dir) / "bla.json")) GTEST_SKIP() << dir << " is not there";
   live::LivePolicy loop(std::make_unique<live::BlaDecider>(policy::BlaPolicy::load(dir)), live::LiveConfig{});
   loop.set_mapping(kDefaultMapping);
-  const auto t = random_tokens(3);
+  const auto t = bla::test::random_tokens(3);
   const auto r = loop.on_input(input_of(t, 1.0), 1.0);
   ASSERT_EQ(r.outcome, Outcome::Decided) << r.reason;
   for (auto v : r.decision.tokens) EXPECT_LE(v, 2);

@@ -24,13 +24,6 @@ std::string scratch(const std::string& name) {
   return dir.string();
 }
 
-std::vector<float> random_tokens(std::uint64_t seed, float scale = 1.0f) {
-  std::mt19937_64 rng(seed);
-  std::normal_distribution<float> n(0.0f, scale);
-  std::vector<float> t(5 * 128);
-  for (auto& x : t) x = n(rng);
-  return t;
-}
 
 const actions::Mapping kMapping = {actions::Action::Forward, actions::Action::Ascend,
                                    actions::Action::Hover, actions::Action::TurnLeft};
@@ -68,7 +61,7 @@ TEST(Projector, MatchesADoublePrecisionReference) {
   auto get = [&](const char* n) { return lm::to_float(w.at(n)); };
   const auto g = get("norm.weight"), b = get("norm.bias"), w1 = get("fc1.weight"), b1 = get("fc1.bias"),
              w2 = get("fc2.weight"), b2 = get("fc2.bias");
-  const auto tokens = random_tokens(3, 20.0f);  // microvolt-scale inputs
+  const auto tokens = bla::test::random_tokens(3, 20.0f);  // microvolt-scale inputs
   std::vector<float> out(5 * 64);
   p.apply(tokens.data(), 5, out.data());
   double max_diff = 0;
@@ -105,7 +98,7 @@ TEST(BlaPolicy, DecisionIsTheGreedyChoiceOfTheLmOverTheActTokens) {
   EXPECT_EQ(policy.act_ids()[2], 3005);
   policy.set_mapping(kMapping);
   EXPECT_NE(policy.instruction().find("Left-hand imagery: fly forward"), std::string::npos);
-  const auto tokens = random_tokens(11);
+  const auto tokens = bla::test::random_tokens(11);
   const auto d = policy.decide(tokens.data());
 
   // The same prompt through a fresh Session, choosing by hand.
@@ -132,16 +125,16 @@ TEST(BlaPolicy, InstructionFirstReusesTheTextPrefixAndGivesTheSameDecisions) {
   const auto dir = bla::test::write_random_bla(scratch("prefix"));
   auto cached = policy::BlaPolicy::load(dir);
   cached.set_mapping(kMapping);
-  const auto prompt_size = cached.build_prompt(random_tokens(1).data()).size();
+  const auto prompt_size = cached.build_prompt(bla::test::random_tokens(1).data()).size();
   std::int64_t text_prefix = 0;
   {
-    const auto p = cached.build_prompt(random_tokens(1).data());
+    const auto p = cached.build_prompt(bla::test::random_tokens(1).data());
     while (!p.is_embedding(text_prefix)) ++text_prefix;
   }
   EXPECT_GT(text_prefix, 40);          // the whole instruction sits before the brain tokens
   EXPECT_EQ(prompt_size, text_prefix + 5);  // nothing after them in this layout
   for (int w = 0; w < 4; ++w) {
-    const auto t = random_tokens(100 + w);
+    const auto t = bla::test::random_tokens(100 + w);
     const auto d = cached.decide(t.data());
     if (w > 0) {
       EXPECT_EQ(d.reused_positions, text_prefix);
@@ -156,7 +149,7 @@ TEST(BlaPolicy, InstructionFirstReusesTheTextPrefixAndGivesTheSameDecisions) {
   }
   // A new mapping changes the text, so nothing of the old prefix past the header is reused.
   cached.set_mapping(actions::mapping_at(17));
-  const auto d = cached.decide(random_tokens(5).data());
+  const auto d = cached.decide(bla::test::random_tokens(5).data());
   EXPECT_LT(d.reused_positions, text_prefix);
 }
 
@@ -169,7 +162,7 @@ TEST(BlaPolicy, RestrictedDecodingOnlyEmitsTheMappingsFourActions) {
   policy.set_mapping(kMapping);
   int unrestricted_outside = 0;
   for (int w = 0; w < 24; ++w) {
-    const auto t = random_tokens(200 + w, 3.0f);
+    const auto t = bla::test::random_tokens(200 + w, 3.0f);
     policy.set_restrict_to_mapping(false);
     const auto free = policy.decide(t.data());
     if (free.matched_class < 0) ++unrestricted_outside;
@@ -188,7 +181,7 @@ TEST(BlaPolicy, RestrictedDecodingOnlyEmitsTheMappingsFourActions) {
 TEST(BlaPolicy, ErrorsNameTheFileAtFault) {
   const auto dir = bla::test::write_random_bla(scratch("errors"));
   auto policy = policy::BlaPolicy::load(dir);
-  auto e = bla::test::error_of([&] { policy.decide(random_tokens(1).data()); });
+  auto e = bla::test::error_of([&] { policy.decide(bla::test::random_tokens(1).data()); });
   EXPECT_CONTAINS(e, "no mapping set");
 
   fs::remove(dir + "/projector.safetensors");
