@@ -332,7 +332,7 @@ TEST(BlaTrainerCli, TrainsAndExportsTheRuntimeFolder) {
   const auto lm_weights = bla::lm::SafetensorsFile::open((out / "lm/model.safetensors").string());
   EXPECT_EQ(lm_weights.at("model.embed_tokens.weight").dtype, bla::lm::DType::BF16);
   const auto projector = bla::lm::SafetensorsFile::open((out / "projector.safetensors").string());
-  EXPECT_EQ(projector.at("fc1.weight").shape, (std::vector<std::int64_t>{256, 128}));
+  EXPECT_EQ(projector.at("fc1.weight").shape, (std::vector<std::int64_t>{bla::lm::qwen3_tiny().hidden_size, 128}));
   std::ifstream log(out / "log.csv");
   std::string header, line;
   std::getline(log, header);
