@@ -15,6 +15,7 @@
 #include "bla_drone/eeg/csp_lda.h"
 #include "bla_drone/train/encoder_trainer.h"
 #include "cli.h"
+#include "train_cli.h"
 #include "plots.h"
 
 namespace fs = std::filesystem;
@@ -82,12 +83,9 @@ BLA_COMMAND(run_train_encoder, "train-encoder",
       .option("test-fraction", "F", "pooled protocol: fraction of trials for the test", "0.1")
       .option("threads", "N", "LibTorch threads", "2")
       .option("out", "DIR", "output folder", "", true)
-      .option("world-size", "N", "data-parallel processes in all (c10d / Gloo over TCP)", "1")
-      .option("rank", "R", "this process's rank, 0 .. N-1 (rank 0 writes the outputs)", "0")
-      .option("master-addr", "HOST", "address of rank 0 (its TCP store)", "127.0.0.1")
-      .option("master-port", "P", "port of rank 0's TCP store", "29500")
       .option("json", "FILE", "also write the summary JSON here")
       .flag("quiet", "no progress bar");
+  bla::tools::add_distributed_options(args);
   if (!args.parse(argc, argv)) return 0;
 
   std::vector<bla::train::EncoderArch> archs;
@@ -131,13 +129,7 @@ BLA_COMMAND(run_train_encoder, "train-encoder",
   options.progress = !args.has("quiet");
   if (options.epochs < 1 || options.batch < 1 || options.lr <= 0)
     throw bla::tools::UsageError("--epochs, --batch and --lr must be positive");
-  bla::train::DistributedOptions dist;
-  dist.world_size = static_cast<int>(args.get_int("world-size"));
-  dist.rank = static_cast<int>(args.get_int("rank"));
-  dist.master_addr = args.get("master-addr");
-  dist.master_port = static_cast<int>(args.get_int("master-port"));
-  if (dist.world_size < 1 || dist.rank < 0 || dist.rank >= dist.world_size)
-    throw bla::tools::UsageError("--rank must be in 0 .. --world-size - 1");
+  const bla::train::DistributedOptions dist = bla::tools::distributed_options(args);
   bla::train::DataParallel parallel(dist);
   const bool writer = dist.rank == 0;
   options.parallel = parallel.active() ? &parallel : nullptr;

@@ -18,6 +18,7 @@
 #include "bla_drone/lm/safetensors.h"
 #include "bla_drone/train/bla_trainer.h"
 #include "cli.h"
+#include "train_cli.h"
 #include "eval_report.h"
 #include "plots.h"
 
@@ -110,11 +111,8 @@ BLA_COMMAND(run_train_bla, "train-bla",
       .option("lm-dtype", "bf16|f32", "dtype of the exported LM weights", "bf16")
       .option("out", "DIR", "output folder (becomes the runtime folder)", "", true)
       .option("json", "FILE", "also write metrics.json here")
-      .option("world-size", "N", "data-parallel processes in all (c10d / Gloo over TCP)", "1")
-      .option("rank", "R", "this process's rank, 0 .. N-1 (rank 0 writes the outputs)", "0")
-      .option("master-addr", "HOST", "address of rank 0 (its TCP store)", "127.0.0.1")
-      .option("master-port", "P", "port of rank 0's TCP store", "29500")
       .flag("quiet", "no progress bar");
+  bla::tools::add_distributed_options(args);
   if (!args.parse(argc, argv)) return 0;
 
   const int subject = static_cast<int>(args.get_int("subject"));
@@ -158,13 +156,7 @@ BLA_COMMAND(run_train_bla, "train-bla",
                                                            : (fs::path(lm_name) / "tokenizer.json").string();
   const std::string encoder_path = args.get("encoder");
 
-  bla::train::DistributedOptions dist;
-  dist.world_size = static_cast<int>(args.get_int("world-size"));
-  dist.rank = static_cast<int>(args.get_int("rank"));
-  dist.master_addr = args.get("master-addr");
-  dist.master_port = static_cast<int>(args.get_int("master-port"));
-  if (dist.world_size < 1 || dist.rank < 0 || dist.rank >= dist.world_size)
-    throw bla::tools::UsageError("--rank must be in 0 .. --world-size - 1");
+  const bla::train::DistributedOptions dist = bla::tools::distributed_options(args);
 
   // Everything that can be wrong with the inputs is checked before the (long) training.
   if (!fs::is_regular_file(tokenizer_path)) throw std::invalid_argument(tokenizer_path + ": no such tokenizer file");

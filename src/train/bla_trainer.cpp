@@ -35,9 +35,6 @@ using Clock = std::chrono::steady_clock;
 constexpr std::uint64_t kValidationSeedOffset = 0x5eed0000ULL;
 constexpr std::int64_t kDecodeBatch = 64;
 
-
-
-
 nlohmann::json read_json(const fs::path& path) {
   std::ifstream in(path);
   if (!in) throw std::invalid_argument(path.string() + ": cannot be read");

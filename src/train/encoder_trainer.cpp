@@ -23,9 +23,6 @@ namespace {
 
 using Clock = std::chrono::steady_clock;
 
-
-
-
 }  // namespace
 
 std::pair<torch::Tensor, torch::Tensor> SubjectData::gather(const std::vector<eval::TrialId>& ids) const {
