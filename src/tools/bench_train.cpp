@@ -64,7 +64,10 @@ BLA_BENCH_TARGET(bench_train, "train", "LibTorch training: windows/s per encoder
       "            pairs with the tiny tokenizer's prompts (instruction_first layout).\n"
       "The 1-minute load average is recorded before and after: compare figures of idle runs.");
   args.option("archs", "LIST", "families (mlp, rnn, ..., inception) or all", "all")
-      .option("preset", "paper|compact", "EEG-Inception width in the encoder rows", "paper")
+      .option("preset", "LIST", "EEG-Inception widths in the encoder rows (paper: 48 filters, compact: 12)",
+              "compact,paper")
+      .option("inception-conv", "LIST", "EEG-Inception temporal convolutions: fft (the trainer's), direct\n"
+              "(LibTorch Conv1d, the previous implementation)", "fft,direct")
       .option("batch", "N", "batch size", "16")
       .option("warmup", "N", "untimed steps first", "2")
       .option("steps", "N", "timed steps", "5")
@@ -85,8 +88,17 @@ BLA_BENCH_TARGET(bench_train, "train", "LibTorch training: windows/s per encoder
   if (batch < 1 || warmup < 0 || steps < 1 || threads < 1 || bla_trials < 4 || bla_per_trial < 1 || bla_epochs < 1)
     throw bla::tools::UsageError("--batch, --steps, --threads, --bla-per-trial, --bla-epochs must be >= 1, "
                                  "--warmup >= 0, --bla-trials >= 4");
-  const std::string preset = args.get("preset");
-  if (preset != "paper" && preset != "compact") throw bla::tools::UsageError("--preset must be paper or compact");
+  const std::vector<std::string> presets = bla::tools::split_list(args.get("preset"));
+  if (presets.empty()) throw bla::tools::UsageError("--preset: name at least one of paper, compact");
+  for (const auto& p : presets)
+    if (p != "paper" && p != "compact") throw bla::tools::UsageError("--preset: '" + p + "' is not paper or compact");
+  std::vector<bla::train::TemporalConv> temporals;
+  for (const auto& c : bla::tools::split_list(args.get("inception-conv"))) {
+    if (c == "fft") temporals.push_back(bla::train::TemporalConv::Fft);
+    else if (c == "direct") temporals.push_back(bla::train::TemporalConv::Direct);
+    else throw bla::tools::UsageError("--inception-conv: '" + c + "' is not fft or direct");
+  }
+  if (temporals.empty()) throw bla::tools::UsageError("--inception-conv: name fft, direct or both");
   std::vector<bla::train::EncoderArch> archs;
   try {
     if (args.get("archs") == "all")
@@ -99,22 +111,46 @@ BLA_BENCH_TARGET(bench_train, "train", "LibTorch training: windows/s per encoder
   at::set_num_threads(threads);
 
   json report = {{"load_average_start", bla::tools::load_average()}, {"threads", threads}, {"batch", batch},
-                 {"warmup_steps", warmup}, {"timed_steps", steps}, {"inception_preset", preset},
+                 {"warmup_steps", warmup}, {"timed_steps", steps}, {"inception_presets", presets},
                  {"encoders", json::array()}};
   std::cout << "bla bench train: " << threads << " thread(s), batch " << batch << ", load average "
-            << bla::tools::load_average() << "\n\n  " << std::left << std::setw(18) << "family" << std::right << std::setw(12)
+            << bla::tools::load_average() << "\n\n  " << std::left << std::setw(30) << "family" << std::right << std::setw(12)
             << "parameters" << std::setw(14) << "windows/s\n";
   for (auto arch : archs) {
-    torch::manual_seed(2025);
-    bla::train::EncoderOptions eo;
-    eo.inception_preset = preset;
-    auto model = bla::train::make_encoder(arch, eo);
-    const double wps = encoder_windows_per_second(*model, batch, warmup, steps);
-    const auto params = count_parameters(*model);
-    std::cout << "  " << std::left << std::setw(18) << bla::train::display_name(arch) << std::right << std::setw(12)
-              << params << std::setw(13) << std::fixed << std::setprecision(1) << wps << std::endl;
-    report["encoders"].push_back({{"arch", bla::train::to_string(arch)}, {"name", bla::train::display_name(arch)},
-                                  {"parameters", params}, {"windows_per_second", wps}});
+    // EEG-Inception: one row per width and temporal-convolution implementation, so the FFT
+    // path is measured beside the direct Conv1d it replaces, in the same run.
+    struct Variant {
+      std::string preset;
+      bla::train::TemporalConv temporal;
+    };
+    std::vector<Variant> variants{{presets.front(), bla::train::TemporalConv::Fft}};
+    if (arch == bla::train::EncoderArch::Inception) {
+      variants.clear();
+      for (const auto& p : presets)
+        for (auto t : temporals) variants.push_back({p, t});
+    }
+    for (const auto& v : variants) {
+      torch::manual_seed(2025);
+      bla::train::EncoderOptions eo;
+      eo.inception_preset = v.preset;
+      eo.inception_temporal = v.temporal;
+      auto model = bla::train::make_encoder(arch, eo);
+      const double wps = encoder_windows_per_second(*model, batch, warmup, steps);
+      const auto params = count_parameters(*model);
+      std::string name = bla::train::display_name(arch);
+      json row = {{"arch", bla::train::to_string(arch)}, {"name", name}, {"parameters", params},
+                  {"windows_per_second", wps}};
+      if (arch == bla::train::EncoderArch::Inception) {
+        const char* conv = v.temporal == bla::train::TemporalConv::Fft ? "fft" : "direct";
+        name += " " + v.preset + " " + conv;
+        row["preset"] = v.preset;
+        row["temporal_conv"] = conv;
+        row["name"] = name;
+      }
+      std::cout << "  " << std::left << std::setw(30) << name << std::right << std::setw(12) << params
+                << std::setw(13) << std::fixed << std::setprecision(1) << wps << std::endl;
+      report["encoders"].push_back(row);
+    }
   }
 
   if (!args.has("no-bla")) {

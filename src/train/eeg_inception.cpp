@@ -4,13 +4,16 @@
 #include <filesystem>
 #include <set>
 
+#include "bla_drone/train/fft_conv.h"
+
 namespace bla::train {
 
 namespace fs = std::filesystem;
 using bla::encoder::EegInceptionConfig;
 using bla::lm::LmError;
 
-InceptionModuleImpl::InceptionModuleImpl(const EegInceptionConfig& c, int in_channels) {
+InceptionModuleImpl::InceptionModuleImpl(const EegInceptionConfig& c, int in_channels, TemporalConv t)
+    : temporal(t) {
   const int F = c.filters;
   bottleneck = register_module("bottleneck", torch::nn::Conv1d(torch::nn::Conv1dOptions(in_channels, F, 1)));
   convs = register_module("convs", torch::nn::ModuleList());
@@ -24,8 +27,20 @@ InceptionModuleImpl::InceptionModuleImpl(const EegInceptionConfig& c, int in_cha
 torch::Tensor InceptionModuleImpl::forward(const torch::Tensor& x) {
   const torch::Tensor b = bottleneck->forward(x);  // (B, F, T)
   std::vector<torch::Tensor> parts;
-  for (std::size_t j = 0; j < convs->size(); ++j) parts.push_back(convs->at<torch::nn::Conv1dImpl>(j).forward(b));
-  parts.push_back(pool_conv->forward(pool->forward(x)));  // (B, F, T)
+  if (temporal == TemporalConv::Fft) {
+    std::vector<torch::Tensor> weights, biases;
+    for (std::size_t j = 0; j < convs->size(); ++j) {
+      auto& conv = convs->at<torch::nn::Conv1dImpl>(j);
+      weights.push_back(conv.weight);
+      biases.push_back(conv.bias);
+    }
+    parts.push_back(same_conv_bank_spectral(b, weights, biases));  // (B, 5F, T)
+  } else {
+    for (std::size_t j = 0; j < convs->size(); ++j) parts.push_back(convs->at<torch::nn::Conv1dImpl>(j).forward(b));
+  }
+  const torch::Tensor pooled =
+      temporal == TemporalConv::Fft ? sliding_max_same(x, pool->options.kernel_size()->front()) : pool->forward(x);
+  parts.push_back(pool_conv->forward(pooled));  // (B, F, T)
   return torch::relu(bn->forward(torch::cat(parts, 1)));  // (B, 6F, T)
 }
 
@@ -46,12 +61,12 @@ torch::Tensor PatchHeadImpl::forward(const torch::Tensor& tokens) {
   return fc2->forward(h.flatten(1));                          // (B, classes)
 }
 
-EegInceptionImpl::EegInceptionImpl(const EegInceptionConfig& config) : config_(config) {
+EegInceptionImpl::EegInceptionImpl(const EegInceptionConfig& config, TemporalConv temporal) : config_(config) {
   config_.validate("EegInception");
   inception = register_module("inception", torch::nn::ModuleList());
   residual = register_module("residual", torch::nn::ModuleList());
   const int M = config_.module_channels();
-  for (int i = 0; i < config_.num_modules(); ++i) inception->push_back(InceptionModule(config_, i == 0 ? config_.in_channels : M));
+  for (int i = 0; i < config_.num_modules(); ++i) inception->push_back(InceptionModule(config_, i == 0 ? config_.in_channels : M, temporal));
   for (int r = 0; r < config_.blocks; ++r) residual->push_back(InceptionResidual(config_, r == 0 ? config_.in_channels : M));
   proj = register_module("proj", torch::nn::Linear(M, config_.token_dim));
   head = register_module("head", PatchHead(config_.patches, config_.token_dim, config_.head_hidden, config_.num_classes));
@@ -61,8 +76,11 @@ torch::Tensor EegInceptionImpl::encode_patches(const torch::Tensor& patches) {
   torch::Tensor x = patches;  // (N, Cin, T)
   for (int r = 0; r < config_.blocks; ++r) {
     torch::Tensor y = x;
-    for (int m = 0; m < config_.modules_per_block; ++m)
+    for (int m = 0; m < config_.modules_per_block; ++m) {
       y = inception->at<InceptionModuleImpl>(r * config_.modules_per_block + m).forward(y);  // (N, 6F, T)
+      // Training only (eval mode and the runtime: identity), as in the original EEG-Inception.
+      if (dropout > 0) y = torch::dropout(y, dropout, is_training());
+    }
     x = y + residual->at<InceptionResidualImpl>(r).forward(x);
   }
   return proj->forward(x.mean(2));  // (N, token_dim)

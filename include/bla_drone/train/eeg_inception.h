@@ -13,10 +13,20 @@
 
 namespace bla::train {
 
+// How the long temporal operations are computed in training: Fft (the default) runs each
+// module's five 'same' convolutions as one frequency-domain product and its 25-wide max-pool
+// as a log-step sliding maximum (fft_conv.h): the same function, several times faster on
+// CPU. Direct uses LibTorch's Conv1d and MaxPool1d (the reference, kept for tests and
+// benchmarks). The parameters and their names are the same either way.
+enum class TemporalConv { Fft, Direct };
+
 // One inception module: bottleneck 1x1 -> five 'same' convs, max-pool -> 1x1, concat, BN, ReLU.
 struct InceptionModuleImpl : torch::nn::Module {
-  InceptionModuleImpl(const bla::encoder::EegInceptionConfig& config, int in_channels);
+  InceptionModuleImpl(const bla::encoder::EegInceptionConfig& config, int in_channels,
+                      TemporalConv temporal = TemporalConv::Fft);
   torch::Tensor forward(const torch::Tensor& x);  // (B, Cin, T) -> (B, 6F, T)
+
+  TemporalConv temporal = TemporalConv::Fft;
 
   torch::nn::Conv1d bottleneck{nullptr};
   torch::nn::ModuleList convs;
@@ -51,7 +61,8 @@ struct EegInceptionOutput {
 };
 
 struct EegInceptionImpl : torch::nn::Module {
-  explicit EegInceptionImpl(const bla::encoder::EegInceptionConfig& config);
+  explicit EegInceptionImpl(const bla::encoder::EegInceptionConfig& config,
+                            TemporalConv temporal = TemporalConv::Fft);
 
   // windows (B, window_samples, in_channels), samples x channels as the runtime takes them.
   EegInceptionOutput forward(const torch::Tensor& windows);
@@ -59,6 +70,10 @@ struct EegInceptionImpl : torch::nn::Module {
   torch::Tensor encode_patches(const torch::Tensor& patches);
 
   const bla::encoder::EegInceptionConfig& config() const { return config_; }
+
+  // Dropout after every inception module while training (0: none); not part of the
+  // exported model, which is the same function in eval mode.
+  double dropout = 0;
 
   torch::nn::ModuleList inception;
   torch::nn::ModuleList residual;
