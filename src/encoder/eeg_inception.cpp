@@ -29,6 +29,8 @@
 
 #include "bla_drone/encoder/eeg_inception.h"
 
+#include "bla_drone/eeg/alignment.h"
+
 namespace bla::encoder {
 
 namespace fs = std::filesystem;
@@ -207,6 +209,11 @@ float gelu(float x) { return 0.5f * x * (1.f + std::erf(x * static_cast<float>(M
 
 struct EegInceptionEncoder::Impl {
   EegInceptionConfig cfg;
+  // (C, C) spatial input transform, row-major as float, empty when the config has none.
+  RowMatrix input_transform;
+  void set_input_transform(const Eigen::MatrixXd& a) {
+    input_transform = cfg.has_input_transform() ? RowMatrix(a.cast<float>()) : RowMatrix();
+  }
   int T = 0, N = 0, K = 0, Kp = 0, F = 0, M = 0, nk = 0;
   RowMatrix dft;     // (T, 2Kp)
   RowMatrix idft;    // (2Kp, T), 1/N and the Hermitian factor 2 folded
@@ -524,6 +531,7 @@ EegInceptionEncoder EegInceptionEncoder::from_weights(const EegInceptionConfig& 
   }
   auto impl = std::make_unique<Impl>();
   impl->cfg = config;
+  impl->set_input_transform(config.input_transform());
   impl->build([&](const TensorSpec& spec) {
     const bla::lm::TensorView& t = weights.require(spec.name, spec.shape);
     if (t.dtype != bla::lm::DType::F32 && t.dtype != bla::lm::DType::F16 && t.dtype != bla::lm::DType::BF16)
@@ -540,6 +548,7 @@ EegInceptionEncoder EegInceptionEncoder::from_tensors(const EegInceptionConfig& 
   config.validate(where);
   auto impl = std::make_unique<Impl>();
   impl->cfg = config;
+  impl->set_input_transform(config.input_transform());
   impl->build([&](const TensorSpec& spec) {
     const auto it = tensors.find(spec.name);
     if (it == tensors.end()) throw LmError(where + ": missing tensor " + spec.name);
@@ -583,6 +592,44 @@ EncodeResult EegInceptionEncoder::encode(const RowMatrix& window) const {
   return encode(window.data());
 }
 
+Eigen::MatrixXd session_reference(const EegInceptionConfig& config, const std::vector<RowMatrix>& windows) {
+  std::vector<RowMatrix> filtered;
+  filtered.reserve(windows.size());
+  for (const auto& w : windows) {
+    if (w.rows() != config.window_samples() || w.cols() != config.in_channels)
+      throw LmError("EEG-Inception session reference: window is " + std::to_string(w.rows()) + " x " +
+                    std::to_string(w.cols()) + ", expected " + std::to_string(config.window_samples()) + " x " +
+                    std::to_string(config.in_channels));
+    filtered.push_back(w);
+    config.filter_window(filtered.back().data());
+  }
+  try {
+    return bla::eeg::session_reference(filtered);
+  } catch (const bla::eeg::EegError& e) {
+    throw LmError(std::string("EEG-Inception session reference: ") + e.what());
+  }
+}
+
+OnlineAlignment::OnlineAlignment(const EegInceptionConfig& config, int min_windows)
+    : config_(config), min_windows_(std::max(1, min_windows)),
+      sum_(Eigen::MatrixXd::Zero(config.in_channels, config.in_channels)) {}
+
+bool OnlineAlignment::observe(const RowMatrix& window) {
+  sum_ += session_reference(config_, {window});  // this window's covariance, band-passed
+  ++count_;
+  return count_ >= min_windows_;
+}
+
+Eigen::MatrixXd OnlineAlignment::reference() const {
+  if (count_ == 0) throw LmError("EEG-Inception online alignment: no window seen yet");
+  return sum_ / static_cast<double>(count_);
+}
+
+void EegInceptionEncoder::set_session_reference(const Eigen::MatrixXd& reference) {
+  std::lock_guard<std::mutex> lock(impl_->mu);
+  impl_->set_input_transform(impl_->cfg.input_transform(&reference));
+}
+
 void EegInceptionEncoder::encode_batch(const float* windows, std::int64_t n, float* tokens, float* probabilities,
                                        float* logits) const {
   const auto& c = impl_->cfg;
@@ -593,9 +640,16 @@ void EegInceptionEncoder::encode_batch(const float* windows, std::int64_t n, flo
   for (std::int64_t w = 0; w < n; w += kMaxWindowsPerChunk) {
     const int nw = static_cast<int>(std::min<std::int64_t>(kMaxWindowsPerChunk, n - w));
     const float* input = windows + w * in_stride;
-    if (c.has_input_band()) {
+    if (c.has_input_band() || impl_->input_transform.size() > 0) {
       filtered.assign(input, input + nw * in_stride);
-      for (int k = 0; k < nw; ++k) c.filter_window(filtered.data() + k * in_stride);
+      for (int k = 0; k < nw; ++k) {
+        float* window = filtered.data() + k * in_stride;
+        c.filter_window(window);
+        if (impl_->input_transform.size() > 0) {
+          Eigen::Map<RowMatrix> x(window, c.window_samples(), c.in_channels);  // (875, 22)
+          x = (x * impl_->input_transform.transpose()).eval();
+        }
+      }
       input = filtered.data();
     }
     impl_->encode_chunk(input, nw, tokens ? tokens + w * tok_stride : nullptr,

@@ -8,6 +8,7 @@
 #include <set>
 #include <sstream>
 
+#include "bla_drone/eeg/alignment.h"
 #include "bla_drone/eeg/bci_iv_2a.h"
 #include "bla_drone/encoder/eeg_inception.h"
 #include "bla_drone/eeg/filters.h"
@@ -56,6 +57,18 @@ void EegInceptionConfig::validate(const std::string& where) const {
   if (input_band_low_hz < 0 || input_band_high_hz < 0 || input_band_low_hz >= kInputRateHz / 2 ||
       input_band_high_hz >= kInputRateHz / 2 || (input_band_low_hz > 0 && input_band_high_hz > 0 && input_band_low_hz >= input_band_high_hz))
     fail("input_band_hz", "must be 0 <= low < high < 125 Hz (0 = that edge off)");
+  const auto all_finite = [](const std::vector<double>& v) {
+    for (double x : v)
+      if (!std::isfinite(x)) return false;
+    return true;
+  };
+  if (!input_scale.empty() && (input_scale.size() != static_cast<std::size_t>(in_channels) || !all_finite(input_scale)))
+    fail("input_scale", "must hold in_channels finite numbers");
+  if (!alignment_reference.empty() &&
+      (alignment_reference.size() != static_cast<std::size_t>(in_channels) * static_cast<std::size_t>(in_channels) ||
+       !all_finite(alignment_reference)))
+    fail("input_alignment.reference", "must be in_channels x in_channels finite numbers");
+  if (!(alignment_shrinkage >= 0 && alignment_shrinkage <= 1)) fail("input_alignment.shrinkage", "must be in [0, 1]");
 }
 
 bool operator==(const EegInceptionConfig& a, const EegInceptionConfig& b) {
@@ -63,7 +76,29 @@ bool operator==(const EegInceptionConfig& a, const EegInceptionConfig& b) {
          a.pool_size == b.pool_size && a.patch_samples == b.patch_samples && a.patches == b.patches &&
          a.token_dim == b.token_dim && a.modules_per_block == b.modules_per_block && a.blocks == b.blocks &&
          a.head_hidden == b.head_hidden && a.num_classes == b.num_classes && a.bn_eps == b.bn_eps &&
-         a.input_band_low_hz == b.input_band_low_hz && a.input_band_high_hz == b.input_band_high_hz;
+         a.input_band_low_hz == b.input_band_low_hz && a.input_band_high_hz == b.input_band_high_hz &&
+         a.input_scale == b.input_scale && a.alignment_reference == b.alignment_reference &&
+         a.alignment_shrinkage == b.alignment_shrinkage;
+}
+
+Eigen::MatrixXd EegInceptionConfig::input_transform(const Eigen::MatrixXd* session_reference) const {
+  const Eigen::Index C = in_channels;
+  Eigen::VectorXd scale;
+  if (!input_scale.empty()) scale = Eigen::Map<const Eigen::VectorXd>(input_scale.data(), C);
+  if (session_reference && !has_input_alignment())
+    throw LmError("EEG-Inception: this encoder was trained without input alignment; a session reference does not apply");
+  if (!has_input_alignment())
+    return scale.size() ? Eigen::MatrixXd(scale.asDiagonal()) : Eigen::MatrixXd::Identity(C, C);
+  if (session_reference && (session_reference->rows() != C || session_reference->cols() != C))
+    throw LmError("EEG-Inception: session reference is " + std::to_string(session_reference->rows()) + " x " +
+                  std::to_string(session_reference->cols()) + ", expected " + std::to_string(C) + " x " + std::to_string(C));
+  const Eigen::MatrixXd trained =
+      Eigen::Map<const Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>>(alignment_reference.data(), C, C);
+  try {
+    return bla::eeg::alignment_transform(session_reference ? *session_reference : trained, alignment_shrinkage, scale);
+  } catch (const bla::eeg::EegError& e) {
+    throw LmError(std::string("EEG-Inception input alignment: ") + e.what());
+  }
 }
 
 void EegInceptionConfig::filter_window(float* window) const {
@@ -124,6 +159,30 @@ EegInceptionConfig parse_eeg_inception_config(const std::string& json_text, cons
     if (!j["bn_eps"].is_number()) throw LmError(where + ": field \"bn_eps\" must be a number");
     c.bn_eps = j["bn_eps"].get<double>();
   }
+  const auto numbers = [&](const json& v, std::size_t n, const char* field) {
+    if (!v.is_array() || v.size() != n)
+      throw LmError(where + ": field \"" + field + "\" must hold " + std::to_string(n) + " numbers");
+    std::vector<double> out;
+    for (const auto& x : v) {
+      if (!x.is_number()) throw LmError(where + ": field \"" + field + "\" must hold numbers only");
+      out.push_back(x.get<double>());
+    }
+    return out;
+  };
+  const std::size_t C = static_cast<std::size_t>(std::max(0, c.in_channels));
+  if (j.contains("input_scale") && !j["input_scale"].is_null()) c.input_scale = numbers(j["input_scale"], C, "input_scale");
+  if (j.contains("input_alignment") && !j["input_alignment"].is_null()) {
+    const json& a = j["input_alignment"];
+    if (!a.is_object() || !a.contains("reference") || !a.contains("shrinkage") || !a["shrinkage"].is_number())
+      throw LmError(where + ": field \"input_alignment\" must be {\"shrinkage\": number, \"reference\": [C x C numbers]}");
+    c.alignment_shrinkage = a["shrinkage"].get<double>();
+    const json& r = a["reference"];
+    if (!r.is_array() || r.size() != C) throw LmError(where + ": field \"input_alignment.reference\" must have " + std::to_string(C) + " rows");
+    for (const auto& row : r) {
+      const auto values = numbers(row, C, "input_alignment.reference");
+      c.alignment_reference.insert(c.alignment_reference.end(), values.begin(), values.end());
+    }
+  }
   if (j.contains("input_band_hz") && !j["input_band_hz"].is_null()) {
     const json& b = j["input_band_hz"];
     if (!b.is_array() || b.size() != 2 || !b[0].is_number() || !b[1].is_number())
@@ -160,6 +219,14 @@ std::string eeg_inception_config_json(const EegInceptionConfig& c) {
   j["num_classes"] = c.num_classes;
   j["bn_eps"] = c.bn_eps;
   if (c.has_input_band()) j["input_band_hz"] = {c.input_band_low_hz, c.input_band_high_hz};
+  if (!c.input_scale.empty()) j["input_scale"] = c.input_scale;
+  if (c.has_input_alignment()) {
+    json rows = json::array();
+    for (int r = 0; r < c.in_channels; ++r)
+      rows.push_back(std::vector<double>(c.alignment_reference.begin() + r * c.in_channels,
+                                         c.alignment_reference.begin() + (r + 1) * c.in_channels));
+    j["input_alignment"] = {{"shrinkage", c.alignment_shrinkage}, {"reference", rows}};
+  }
   if (c.in_channels == bla::eeg::bci2a::kNumEegChannels) {
     std::vector<std::string> names(bla::eeg::bci2a::kEegChannels.begin(), bla::eeg::bci2a::kEegChannels.end());
     j["channels"] = names;

@@ -8,7 +8,10 @@
 // folder whose config.json says model_type eeg_inception; default the bundled
 // models/bla_tiny_A01), mode ("cue": 2.5-6.0 s after each trial start | "sliding"), hop
 // (0.5 s, sliding), threads (1), include_rejected (false), flat_seconds (1.0),
-// flat_tolerance (0.001 uV), buffer_seconds (12), frame_id ("").
+// flat_tolerance (0.001 uV), buffer_seconds (12), frame_id (""), alignment ("running": an
+// encoder trained with input alignment is re-centred on the running mean covariance of the
+// windows seen so far, after alignment_min_windows (8) of them | "trained": keep the
+// training session's reference).
 //
 // Stamps: a BrainTokens message carries the acquisition stamp of its window's last sample,
 // the stamp of the chunk holding it plus its offset in that chunk / rate.
@@ -18,6 +21,7 @@
 #include <filesystem>
 #include <fstream>
 #include <nlohmann/json.hpp>
+#include <optional>
 #include <sstream>
 #include <string>
 
@@ -48,6 +52,8 @@ struct NodeParams {
   int threads = 1;
   std::string frame_id;
   bla::eeg::WindowStreamOptions stream;
+  bool running_alignment = true;
+  int alignment_min_windows = 8;
 };
 
 NodeParams read_params(const ros::NodeHandle& pnh) {
@@ -66,6 +72,15 @@ NodeParams read_params(const ros::NodeHandle& pnh) {
   p.stream.flat_tolerance = number_param(pnh, "flat_tolerance", p.stream.flat_tolerance);
   p.stream.buffer_seconds = number_param(pnh, "buffer_seconds", p.stream.buffer_seconds);
   pnh.param<std::string>("frame_id", p.frame_id, "");
+  std::string alignment = "running";
+  pnh.param<std::string>("alignment", alignment, alignment);
+  if (alignment != "running" && alignment != "trained")
+    throw ParamError("parameter ~alignment must be running or trained, got '" + alignment + "'");
+  p.running_alignment = alignment == "running";
+  const double min_windows = number_param(pnh, "alignment_min_windows", p.alignment_min_windows);
+  if (min_windows < 1 || min_windows != static_cast<int>(min_windows))
+    throw ParamError("parameter ~alignment_min_windows must be an integer >= 1");
+  p.alignment_min_windows = static_cast<int>(min_windows);
   return p;
 }
 
@@ -96,6 +111,8 @@ class EegEncoderNode {
  public:
   EegEncoderNode(ros::NodeHandle& nh, const NodeParams& params, bla::encoder::EegInceptionEncoder encoder)
       : params_(params), encoder_(std::move(encoder)), stream_(params.stream) {
+    if (params.running_alignment && encoder_.config().has_input_alignment())
+      aligner_.emplace(encoder_.config(), params.alignment_min_windows);
     pub_ = nh.advertise<bla_drone::BrainTokens>("bla/brain_tokens", 50);
     // Large queues: a window's encoding blocks the callback and no chunk may be lost meanwhile.
     raw_sub_ =
@@ -145,6 +162,7 @@ class EegEncoderNode {
     bla::encoder::EncodeResult result;
     const auto t0 = std::chrono::steady_clock::now();
     try {
+      if (aligner_ && aligner_->observe(w.window)) encoder_.set_session_reference(aligner_->reference());
       result = encoder_.encode(w.window);
     } catch (const std::exception& e) {
       ROS_ERROR_THROTTLE(2.0, "eeg_encoder: encoding the window ending at sample %lld failed: %s",
@@ -170,6 +188,7 @@ class EegEncoderNode {
 
   NodeParams params_;
   bla::encoder::EegInceptionEncoder encoder_;
+  std::optional<bla::encoder::OnlineAlignment> aligner_;
   bla::eeg::WindowStream stream_;
   ros::Publisher pub_;
   ros::Subscriber raw_sub_, event_sub_;

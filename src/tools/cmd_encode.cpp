@@ -32,6 +32,8 @@ BLA_COMMAND(run_encode, "encode", "EEG-Inception: class probabilities (and brain
       .option("labels", "FILE", "true-label file of the session (A0xE.mat, variable classlabel)")
       .option("trial", "N", "encode only trial N (0-based, session order, rejected trials counted)")
       .option("threads", "N", "encoder threads", "1")
+      .option("alignment", "session|trained", "encoders with input alignment: re-centre on this recording's\n"
+              "trials (unlabelled, rejected ones left out) or keep the training session's", "session")
       .option("json", "FILE", "write per-trial results and tokens as JSON");
   if (!args.parse(argc, argv)) return 0;
   const long threads = args.get_int("threads");
@@ -43,7 +45,9 @@ BLA_COMMAND(run_encode, "encode", "EEG-Inception: class probabilities (and brain
   }
   const std::string data_path = args.get("data"), model_dir = args.get("model");
 
-  const auto encoder = bla::encoder::EegInceptionEncoder::load(model_dir, static_cast<int>(threads));
+  auto encoder = bla::encoder::EegInceptionEncoder::load(model_dir, static_cast<int>(threads));
+  const std::string alignment = args.get("alignment");
+  if (alignment != "session" && alignment != "trained") throw bla::tools::UsageError("--alignment must be session or trained");
   const auto& cfg = encoder.config();
   if (cfg.in_channels != bci2a::kNumEegChannels)
     throw std::runtime_error(model_dir + ": model takes " + std::to_string(cfg.in_channels) +
@@ -78,6 +82,16 @@ BLA_COMMAND(run_encode, "encode", "EEG-Inception: class probabilities (and brain
     std::copy(w.data(), w.data() + per_window, windows.data() + i * per_window);
   }
   const std::size_t n = trials.size();
+  std::string aligned_on;
+  if (cfg.has_input_alignment() && alignment == "session") {
+    std::vector<bla::eeg::SampleMatrix> session;
+    for (const auto& t : all)
+      if (!t.rejected) session.push_back(bla::eeg::trial_window(rec, t, bci2a::kWindowStart, length_s));
+    encoder.set_session_reference(bla::encoder::session_reference(cfg, session));
+    aligned_on = std::to_string(session.size()) + " unlabelled trials of this recording";
+  } else if (cfg.has_input_alignment()) {
+    aligned_on = "the training session";
+  }
   std::vector<float> tokens(n * static_cast<std::size_t>(cfg.patches) * cfg.token_dim), probs(n * cfg.num_classes);
   const auto t0 = std::chrono::steady_clock::now();
   encoder.encode_batch(windows.data(), static_cast<std::int64_t>(n), tokens.data(), probs.data());
@@ -87,6 +101,7 @@ BLA_COMMAND(run_encode, "encode", "EEG-Inception: class probabilities (and brain
   std::cout << "bla encode: " << model_dir << " (" << cfg.preset << ", F = " << cfg.filters << ") on " << data_path
             << ": " << n << " trial(s), " << std::fixed << std::setprecision(2) << ms / static_cast<double>(n)
             << " ms per window\n";
+  if (!aligned_on.empty()) std::cout << "input alignment: re-centred on " << aligned_on << "\n";
   json jt = json::array();
   int labelled = 0, correct = 0;
   for (std::size_t i = 0; i < n; ++i) {

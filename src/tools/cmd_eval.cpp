@@ -79,7 +79,7 @@ BLA_COMMAND(run_eval, "eval", "held-out evaluation of a BLA model folder with th
   po.threads = threads;
   po.restrict_to_mapping = args.has("restrict");
   auto policy = bla::policy::BlaPolicy::load(dir, po);
-  const auto encoder = bla::policy::load_encoder(dir, threads);
+  auto encoder = bla::policy::load_encoder(dir, threads);
   auto split = bla::policy::read_training_split(policy.manifest(), (fs::path(dir) / "bla.json").string());
   const std::string data_dir = args.has("data") ? args.get("data") : split.data;
   if (data_dir.empty()) throw bla::tools::UsageError("bla.json names no data folder: give --data DIR");
@@ -108,6 +108,10 @@ BLA_COMMAND(run_eval, "eval", "held-out evaluation of a BLA model folder with th
   const std::set<bla::eval::TrialId> test_set(rebuilt.trials.test.begin(), rebuilt.trials.test.end());
   std::map<bla::eval::TrialId, bla::policy::EncodedTrial> encoded;
   for (const auto& s : sessions) {
+    // An encoder trained with input alignment is re-centred on each session's own trials
+    // (no labels), as train-encoder evaluated it.
+    if (encoder.config().has_input_alignment())
+      encoder.set_session_reference(bla::encoder::session_reference(encoder.config(), s.windows));
     for (std::size_t i = 0; i < s.windows.size(); ++i) {
       const bla::eval::TrialId id{split.subject, s.session, s.trial_index[i], s.labels[i]};
       if (!test_set.count(id)) continue;

@@ -453,3 +453,89 @@ TEST(EncoderRuntime, InputBandFiltersEachWindowBeforeTheNetwork) {
     EXPECT_NE(std::string(e.what()).find("input_band_hz"), std::string::npos) << e.what();
   }
 }
+
+namespace {
+
+// A random symmetric positive-definite (22, 22) matrix with a wide spread of eigenvalues.
+Eigen::MatrixXd random_spd(unsigned seed) {
+  std::mt19937 gen(seed);
+  std::normal_distribution<double> g(0.0, 1.0);
+  Eigen::MatrixXd m(22, 22);
+  for (int i = 0; i < m.size(); ++i) m.data()[i] = g(gen);
+  return m * m.transpose() + 0.1 * Eigen::MatrixXd::Identity(22, 22);
+}
+
+std::vector<double> row_major(const Eigen::MatrixXd& m) {
+  const Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> r = m;
+  return std::vector<double>(r.data(), r.data() + r.size());
+}
+
+}  // namespace
+
+TEST(EncoderRuntime, InputTransformIsAlignmentThenScaleAndReCentresOnASession) {
+  auto cfg = EegInceptionConfig::preset_config("compact");
+  const auto weights = bla::encoder::random_eeg_inception_weights(cfg, 6);
+  auto aligned = cfg;
+  const Eigen::MatrixXd trained = random_spd(1), session = random_spd(2);
+  aligned.alignment_reference = row_major(trained);
+  aligned.alignment_shrinkage = 0.1;
+  for (int c = 0; c < 22; ++c) aligned.input_scale.push_back(0.5 + 0.05 * c);
+  // Part of the config file, value for value.
+  const auto back = bla::encoder::parse_eeg_inception_config(bla::encoder::eeg_inception_config_json(aligned), "t");
+  EXPECT_TRUE(back == aligned);
+  EXPECT_FALSE(back == cfg);
+  // A = diag(s) ((1-a) R + a tr(R)/C I)^(-1/2): whitens the shrunk reference up to the scale.
+  const Eigen::MatrixXd a = aligned.input_transform();
+  const Eigen::VectorXd s = Eigen::Map<const Eigen::VectorXd>(aligned.input_scale.data(), 22);
+  const Eigen::MatrixXd shrunk = 0.9 * trained + 0.1 * trained.trace() / 22 * Eigen::MatrixXd::Identity(22, 22);
+  const Eigen::MatrixXd whitened = s.cwiseInverse().asDiagonal() * a * shrunk * a.transpose() * s.cwiseInverse().asDiagonal();
+  EXPECT_LT((whitened - Eigen::MatrixXd::Identity(22, 22)).cwiseAbs().maxCoeff(), 1e-9);
+
+  std::mt19937 gen(4);
+  std::normal_distribution<float> g(0.f, 20.f);
+  bla::encoder::RowMatrix window(875, 22);
+  for (int i = 0; i < window.size(); ++i) window.data()[i] = g(gen);
+  const auto plain = EegInceptionEncoder::from_tensors(cfg, weights);
+  auto transforming = EegInceptionEncoder::from_tensors(aligned, weights);
+  // Encoding with the transform == encoding the transformed window without it.
+  const bla::encoder::RowMatrix moved = (window * a.transpose().cast<float>()).eval();
+  EXPECT_LT((transforming.encode(window).tokens - plain.encode(moved).tokens).cwiseAbs().maxCoeff(), 1e-4f);
+  // Re-centred on another session: that session's reference replaces the trained one.
+  transforming.set_session_reference(session);
+  const bla::encoder::RowMatrix moved2 = (window * aligned.input_transform(&session).transpose().cast<float>()).eval();
+  EXPECT_LT((transforming.encode(window).tokens - plain.encode(moved2).tokens).cwiseAbs().maxCoeff(), 1e-4f);
+  EXPECT_GT((transforming.encode(window).tokens - plain.encode(moved).tokens).cwiseAbs().maxCoeff(), 1e-3f);
+  // Errors: no alignment to re-centre; wrong sizes named by field.
+  auto unaligned = EegInceptionEncoder::from_tensors(cfg, weights);
+  EXPECT_NE(error_of([&] { unaligned.set_session_reference(session); }).find("without input alignment"), std::string::npos);
+  EXPECT_NE(error_of([&] { transforming.set_session_reference(Eigen::MatrixXd::Identity(3, 3)); }).find("3 x 3"),
+            std::string::npos);
+  EXPECT_NE(error_of([] { bla::encoder::parse_eeg_inception_config("{\"input_scale\": [1, 2]}", "s.json"); })
+                .find("input_scale"),
+            std::string::npos);
+  EXPECT_NE(error_of([] {
+              bla::encoder::parse_eeg_inception_config("{\"input_alignment\": {\"shrinkage\": 0.1, \"reference\": [[1]]}}",
+                                                       "r.json");
+            }).find("input_alignment.reference"),
+            std::string::npos);
+}
+
+TEST(EncoderRuntime, OnlineAlignmentIsTheRunningMeanAfterItsMinimum) {
+  auto cfg = EegInceptionConfig::preset_config("compact");
+  cfg.input_band_low_hz = 8;
+  cfg.input_band_high_hz = 30;
+  bla::encoder::OnlineAlignment online(cfg, 3);
+  std::mt19937 gen(9);
+  std::normal_distribution<float> g(0.f, 10.f);
+  std::vector<bla::encoder::RowMatrix> seen;
+  for (int k = 0; k < 4; ++k) {
+    bla::encoder::RowMatrix w(875, 22);
+    for (int i = 0; i < w.size(); ++i) w.data()[i] = g(gen) * static_cast<float>(1 + k);
+    seen.push_back(w);
+    EXPECT_EQ(online.observe(w), k + 1 >= 3) << "window " << k;
+  }
+  const Eigen::MatrixXd offline = bla::encoder::session_reference(cfg, seen);
+  EXPECT_LT((online.reference() - offline).cwiseAbs().maxCoeff(), 1e-9 * offline.cwiseAbs().maxCoeff());
+  // The reference is of band-passed windows: far below the raw power of white noise.
+  EXPECT_LT(offline.trace(), 0.5 * 22 * 100 * (1 + 4 + 9 + 16) / 4.0);
+}

@@ -69,6 +69,23 @@ struct EegInceptionConfig {
   // Filters one (window_samples, in_channels) row-major window in place (no-op without a band).
   void filter_window(float* window) const;
 
+  // Spatial preprocessing after the band-pass, fitted by the trainer, every sample x <- A x:
+  //   "input_scale": [s_1 .. s_C], per-channel standardisation (1 / std of the training
+  //     trials); absent: ones;
+  //   "input_alignment": {"shrinkage": a, "reference": C x C}: Euclidean alignment (He & Wu
+  //     2019), R the mean spatial covariance of the training session's band-passed windows.
+  // A = diag(s) ((1 - a) R + a tr(R)/C I)^(-1/2) (bla::eeg::alignment_transform), or diag(s)
+  // without alignment. A new session is re-centred by giving its own (unlabelled) reference
+  // in place of R: EegInceptionEncoder::set_session_reference.
+  std::vector<double> input_scale;         // empty or in_channels values
+  std::vector<double> alignment_reference; // empty or in_channels^2, row-major
+  double alignment_shrinkage = 0;
+  bool has_input_alignment() const { return !alignment_reference.empty(); }
+  bool has_input_transform() const { return !input_scale.empty() || has_input_alignment(); }
+  // (C, C) A for the training session's reference, or for `session_reference` when given
+  // (needs input_alignment: LmError otherwise). Identity when there is no transform.
+  Eigen::MatrixXd input_transform(const Eigen::MatrixXd* session_reference = nullptr) const;
+
   // 6F: channels of a module's output.
   int module_channels() const { return filters * (static_cast<int>(kernel_sizes.size()) + 1); }
   int window_samples() const { return patch_samples * patches; }
@@ -147,6 +164,12 @@ class EegInceptionEncoder {
   void set_threads(int threads);
   int threads() const;
 
+  // Re-centres the input alignment on a session: `reference` (in_channels, in_channels) is
+  // that session's mean spatial covariance of band-passed windows (bla::eeg::
+  // session_reference over its trials, no labels needed; online: bla::eeg::RunningAlignment).
+  // LmError when the encoder has no input_alignment or the size differs.
+  void set_session_reference(const Eigen::MatrixXd& reference);
+
   // window: (window_samples, in_channels) row-major, microvolts as read (875 x 22).
   EncodeResult encode(const float* window) const;
   EncodeResult encode(const RowMatrix& window) const;  // checks the shape (LmError)
@@ -160,6 +183,31 @@ class EegInceptionEncoder {
  private:
   explicit EegInceptionEncoder(std::unique_ptr<Impl> impl);
   std::unique_ptr<Impl> impl_;
+};
+
+// The mean spatial covariance of a session's windows (raw microvolts, each (window_samples,
+// in_channels)) after the config's band-pass: the reference to re-centre an encoder with
+// input alignment on that session (set_session_reference). Uses no labels. LmError for no
+// windows or a wrong shape.
+Eigen::MatrixXd session_reference(const EegInceptionConfig& config, const std::vector<RowMatrix>& windows);
+
+// Live re-centring (He & Wu's online form): the running mean spatial covariance of the
+// band-passed windows seen so far. Until `min_windows` have been seen the encoder keeps
+// the training session's reference (a reference from a window or two is mostly noise).
+class OnlineAlignment {
+ public:
+  explicit OnlineAlignment(const EegInceptionConfig& config, int min_windows = 8);
+  // Adds one raw (window_samples, in_channels) window; true when reference() should now be
+  // given to the encoder (set_session_reference). LmError for a wrong shape.
+  bool observe(const RowMatrix& window);
+  Eigen::MatrixXd reference() const;
+  long count() const { return count_; }
+
+ private:
+  EegInceptionConfig config_;
+  int min_windows_;
+  Eigen::MatrixXd sum_;
+  long count_ = 0;
 };
 
 // Convenience: softmax of `logits` in place (max-subtracted).
