@@ -1,5 +1,7 @@
 #include "bla_drone/eeg/dataset.h"
 
+#include <algorithm>
+#include <cmath>
 #include <filesystem>
 
 #include "bla_drone/eeg/io.h"
@@ -9,7 +11,25 @@ namespace fs = std::filesystem;
 
 namespace bla::eeg {
 
-SessionWindows load_session_windows(const std::string& dir, int subject, char session) {
+namespace {
+
+// The standard window widened by `context` samples on each side.
+SampleMatrix widened_window(const Recording& rec, const Trial& t, double context_seconds) {
+  const long context = std::lround(context_seconds * rec.sample_rate);
+  try {
+    return trial_window(rec, t, 2.5 - context_seconds, 3.5 + 2 * context_seconds);
+  } catch (const EegError&) {
+    const SampleMatrix w = trial_window(rec, t);  // (875, 22)
+    SampleMatrix out(w.rows() + 2 * context, w.cols());
+    for (long i = 0; i < out.rows(); ++i)
+      out.row(i) = w.row(std::clamp<long>(i - context, 0, static_cast<long>(w.rows()) - 1));
+    return out;
+  }
+}
+
+}  // namespace
+
+SessionWindows load_session_windows(const std::string& dir, int subject, char session, double context_seconds) {
   const std::string stem = "A0" + std::to_string(subject) + session;
   std::string path = (fs::path(dir) / (stem + ".gdf")).string();
   if (!fs::exists(path)) path = (fs::path(dir) / (stem + ".mat")).string();
@@ -26,7 +46,7 @@ SessionWindows load_session_windows(const std::string& dir, int subject, char se
   out.path = path;
   for (const auto& t : extract_trials(rec, options)) {
     if (t.label < 0) continue;
-    out.windows.push_back(trial_window(rec, t));
+    out.windows.push_back(context_seconds > 0 ? widened_window(rec, t, context_seconds) : trial_window(rec, t));
     out.labels.push_back(t.label);
     out.trial_index.push_back(t.index_in_session);
   }

@@ -65,17 +65,36 @@ BLA_COMMAND(run_train_encoder, "train-encoder",
       "Protocol 'session' trains on T and tests on E; 'pooled' is the paper's 90/10 split,\n"
       "by trial. Writes per run DIR/<arch>/A0<s>/: the weights (EEG-Inception in the runtime's\n"
       "folder format, others as safetensors), log.csv, metrics.json; and DIR/summary.json,\n"
-      "DIR/comparison.csv and figures (PNG) with the CSP+LDA baseline.");
+      "DIR/comparison.csv and figures (PNG) with the CSP+LDA baseline.\n"
+      "The defaults are the recipe that matches CSP+LDA on the synthetic subjects (README):\n"
+      "8-30 Hz band-pass, Euclidean alignment of each session (for E on its unlabelled\n"
+      "trials), per-channel standardisation fitted on training trials, 0.5 s training crops,\n"
+      "label smoothing 0.1, cosine learning rate, and with several subjects a pretraining on\n"
+      "all their training trials before each subject's fine-tuning. --band none --align none\n"
+      "--standardize none --crop 0 --label-smoothing 0 --schedule constant --pretrain-epochs 0\n"
+      "is the paper's plain training on raw microvolts.");
   args.option("data", "DIR", "folder with A0<s>T/E.gdf (or .mat) and true_labels/", "", true)
       .option("subjects", "LIST", "subjects, e.g. 1-9 or 1,3,7,8", "1")
       .option("arch", "NAME|all",
               "mlp, rnn, lstm, gru, cnn, subcnn, transformer, subtransformer, inception, or all",
               "inception")
-      .option("preset", "paper|compact", "EEG-Inception width (48 or 12 filters)", "paper")
-      .option("band", "LOW,HIGH", "band-pass the windows (Hz; recorded in the EEG-Inception config, which the\n"
-              "runtime then applies too); default none: raw microvolts as in the paper")
+      .option("preset", "paper|compact", "EEG-Inception width (48 or 12 filters)", "compact")
+      .option("band", "LOW,HIGH|none", "band-pass the windows (Hz; recorded in the EEG-Inception config, which the\n"
+              "runtime then applies too); none: raw microvolts as in the paper", "8,30")
+      .option("align", "ea|none", "Euclidean alignment of each session on its own unlabelled trials (He & Wu\n"
+              "2019; for E unsupervised, no labels used)", "ea")
+      .option("align-shrinkage", "A", "shrink the alignment reference towards the identity: (1-A) R + A tr(R)/C I", "0.1")
+      .option("standardize", "channel|none", "per-channel scale fitted on the training trials", "channel")
+      .option("crop", "SECONDS", "training crops: each epoch a random shift of up to this much each way", "0.5")
+      .option("label-smoothing", "X", "cross-entropy label smoothing", "0.1")
+      .option("weight-decay", "X", "AdamW weight decay", "0.01")
+      .option("dropout", "P", "EEG-Inception: dropout after every module while training", "0")
+      .option("schedule", "cosine|constant", "learning-rate schedule over the epochs", "cosine")
+      .option("pretrain-epochs", "N", "with several subjects: first train one model on all their training\n"
+              "trials for N epochs, then fine-tune it per subject (0: each subject from scratch)", "15")
+      .option("finetune-lr", "X", "learning rate of the per-subject fine-tuning after pretraining", "3e-4")
       .option("protocol", "session|pooled", "how trials are split", "session")
-      .option("epochs", "N", "training epochs", "30")
+      .option("epochs", "N", "training epochs (per subject; after pretraining, of the fine-tuning)", "15")
       .option("batch", "N", "batch size", "16")
       .option("lr", "X", "AdamW learning rate", "1e-3")
       .option("seed", "N", "seed of the split, the initialisation and the shuffles", "2025")
@@ -107,7 +126,7 @@ BLA_COMMAND(run_train_encoder, "train-encoder",
     throw bla::tools::UsageError("--preset must be paper or compact");
   const auto subjects = bla::tools::parse_range_list(args.get("subjects"), 1, 9);
   double band_low = 0, band_high = 0;
-  if (args.has("band")) {
+  if (args.get("band") != "none") {
     const std::string b = args.get("band");
     const auto comma = b.find(',');
     try {
@@ -120,7 +139,32 @@ BLA_COMMAND(run_train_encoder, "train-encoder",
     if (band_low < 0 || band_high < 0 || band_high >= 125 || (band_low > 0 && band_high > 0 && band_low >= band_high))
       throw bla::tools::UsageError("--band: need 0 <= LOW < HIGH < 125 Hz");
   }
+  bla::train::InputOptions inputs;
+  inputs.band_low_hz = band_low;
+  inputs.band_high_hz = band_high;
+  if (args.get("align") != "ea" && args.get("align") != "none") throw bla::tools::UsageError("--align must be ea or none");
+  inputs.align = args.get("align") == "ea";
+  inputs.align_shrinkage = args.get_double("align-shrinkage");
+  if (inputs.align_shrinkage < 0 || inputs.align_shrinkage > 1) throw bla::tools::UsageError("--align-shrinkage must be in [0, 1]");
+  if (args.get("standardize") != "channel" && args.get("standardize") != "none")
+    throw bla::tools::UsageError("--standardize must be channel or none");
+  inputs.standardize = args.get("standardize") == "channel";
+  if (args.get("schedule") != "cosine" && args.get("schedule") != "constant")
+    throw bla::tools::UsageError("--schedule must be cosine or constant");
+  const double crop_seconds = args.get_double("crop");
+  const double dropout = args.get_double("dropout");
+  const int pretrain_epochs = static_cast<int>(args.get_int("pretrain-epochs"));
+  const double finetune_lr = args.get_double("finetune-lr");
+  if (pretrain_epochs < 0 || finetune_lr <= 0) throw bla::tools::UsageError("--pretrain-epochs must be >= 0 and --finetune-lr > 0");
+  if (dropout < 0 || dropout >= 1) throw bla::tools::UsageError("--dropout must be in [0, 1)");
+  if (crop_seconds < 0 || crop_seconds > 1.0) throw bla::tools::UsageError("--crop must be in 0..1 s");
   bla::train::EncoderTrainOptions options;
+  options.crop = static_cast<int>(std::lround(crop_seconds * 250.0));
+  options.label_smoothing = args.get_double("label-smoothing");
+  options.weight_decay = args.get_double("weight-decay");
+  options.cosine = args.get("schedule") == "cosine";
+  if (options.label_smoothing < 0 || options.label_smoothing >= 1 || options.weight_decay < 0)
+    throw bla::tools::UsageError("--label-smoothing must be in [0, 1) and --weight-decay >= 0");
   options.epochs = static_cast<int>(args.get_int("epochs"));
   options.batch = static_cast<int>(args.get_int("batch"));
   options.lr = args.get_double("lr");
@@ -144,34 +188,77 @@ BLA_COMMAND(run_train_encoder, "train-encoder",
   json summary = {{"protocol", bla::eval::to_string(protocol)}, {"seed", options.seed},
                   {"epochs", options.epochs}, {"batch", options.batch}, {"lr", options.lr},
                   {"band_hz", {band_low, band_high}},
+                  {"recipe", {{"preset", args.get("preset")}, {"align", args.get("align")},
+                              {"align_shrinkage", inputs.align_shrinkage}, {"standardize", args.get("standardize")},
+                              {"crop_seconds", crop_seconds}, {"label_smoothing", options.label_smoothing},
+                              {"weight_decay", options.weight_decay}, {"schedule", args.get("schedule")},
+                              {"dropout", dropout}, {"pretrain_epochs", pretrain_epochs > 0 && subjects.size() > 1 ? pretrain_epochs : 0},
+                              {"finetune_lr", finetune_lr}}},
                   {"runs", json::array()}};
+  // Every subject loaded and prepared first (one split per subject, shared by every family
+  // and by the BLA stage after it).
+  std::vector<bla::train::SubjectData> datas;
+  std::vector<bla::eval::TrialSplit> splits;
   for (int s : subjects) {
-    auto data = bla::train::load_subject(args.get("data"), s);
-    // One split per subject, shared by every family and by the BLA stage after it.
+    auto data = bla::train::load_subject(args.get("data"), s, options.crop);
     const auto split = bla::eval::split_trials(data.trials, protocol, args.get_double("validation"),
                                                args.get_double("test-fraction"), options.seed);
     baseline[s] = csp_lda_accuracy(data, split);  // on the raw windows (it filters 8-30 Hz itself)
-    // Every family sees the same (filtered) windows.
-    bla::train::band_pass_windows(data, band_low, band_high);
+    // Every family sees the same prepared windows.
+    bla::train::prepare_inputs(data, split, inputs);
     std::cout << "A0" << s << ": " << split.train.size() << " train, " << split.validation.size()
               << " validation, " << split.test.size() << " test trials; CSP+LDA " << std::fixed
               << std::setprecision(3) << baseline[s] << std::endl;
-    for (auto arch : archs) {
+    datas.push_back(std::move(data));
+    splits.push_back(split);
+  }
+  const bool pretrain = pretrain_epochs > 0 && subjects.size() > 1;
+  for (auto arch : archs) {
+    // Multi-subject pretraining: one model on the training (and validation) trials of every
+    // listed subject, each prepared with its own inputs; no evaluation-session trial.
+    std::shared_ptr<bla::train::BrainEncoder> pretrained;
+    if (pretrain) {
+      const auto pooled = bla::train::pool_subjects(datas);
+      bla::eval::TrialSplit pooled_split;
+      for (const auto& sp : splits) {
+        pooled_split.train.insert(pooled_split.train.end(), sp.train.begin(), sp.train.end());
+        pooled_split.validation.insert(pooled_split.validation.end(), sp.validation.begin(), sp.validation.end());
+      }
+      torch::manual_seed(options.seed);
+      bla::train::EncoderOptions eo;
+      eo.inception_preset = args.get("preset");
+      bla::train::record_inputs(pooled, eo);
+      pretrained = bla::train::make_encoder(arch, eo);
+      auto pre_options = options;
+      pre_options.epochs = pretrain_epochs;
+      std::cout << "  " << bla::train::display_name(arch) << ": pretraining on " << pooled_split.train.size()
+                << " training trials of " << subjects.size() << " subjects" << std::endl;
+      const auto r = bla::train::train_encoder(*pretrained, pooled, pooled_split, pre_options);
+      std::cout << "    pooled validation accuracy " << std::setprecision(3)
+                << r.epochs[static_cast<std::size_t>(r.best_epoch - 1)].validation_accuracy << " (epoch "
+                << r.best_epoch << ")" << std::endl;
+    }
+    for (std::size_t si = 0; si < subjects.size(); ++si) {
+      const int s = subjects[si];
+      const auto& data = datas[si];
+      const auto& split = splits[si];
       const fs::path dir = out / bla::train::to_string(arch) / ("A0" + std::to_string(s));
       fs::create_directories(dir);
       torch::manual_seed(options.seed);
       bla::train::EncoderOptions eo;
       eo.inception_preset = args.get("preset");
-      eo.input_band_low_hz = band_low;
-      eo.input_band_high_hz = band_high;
+      bla::train::record_inputs(data, eo);
+      eo.inception_dropout = dropout;
       auto model = bla::train::make_encoder(arch, eo);
+      if (pretrained) bla::train::copy_encoder_state(*pretrained, *model);
       std::ofstream log(dir / "log.csv");
       log << "epoch,train_loss,train_accuracy,validation_accuracy\n";
       auto epoch_options = options;
+      if (pretrained) epoch_options.lr = finetune_lr;
       epoch_options.on_epoch = [&](int epoch, double loss, double train_acc, double val_acc) {
         log << epoch << "," << loss << "," << train_acc << "," << val_acc << "\n" << std::flush;
       };
-      std::cout << "  " << bla::train::display_name(arch) << std::endl;
+      std::cout << "  A0" << s << " " << bla::train::display_name(arch) << std::endl;
       RunResult run{arch, s, bla::train::train_encoder(*model, data, split, epoch_options), ""};
       if (auto* inception = bla::train::inception_network(*model)) {
         run.weights = (dir / "model").string();
@@ -185,11 +272,12 @@ BLA_COMMAND(run_train_encoder, "train-encoder",
                       {"best_epoch", run.result.best_epoch}, {"test_confusion", run.result.test_confusion},
                       {"train_windows_per_second", run.result.windows_per_second},
                       {"csp_lda_accuracy", baseline[s]}, {"weights", run.weights},
-                      {"train_trials", split.train.size()}, {"test_trials", split.test.size()}};
+                      {"train_trials", split.train.size()}, {"test_trials", split.test.size()},
+                      {"pretrained_on_subjects", pretrain ? json(subjects) : json()}};
       bla::tools::write_json_file(metrics, (dir / "metrics.json").string());
       summary["runs"].push_back(metrics);
-      std::cout << "    test accuracy " << std::setprecision(3) << run.result.test_accuracy
-                << " (epoch " << run.result.best_epoch << ", " << std::setprecision(0)
+      std::cout << "    test accuracy " << std::setprecision(3) << run.result.test_accuracy << " (CSP+LDA "
+                << baseline[s] << ", epoch " << run.result.best_epoch << ", " << std::setprecision(0)
                 << run.result.windows_per_second << " windows/s)" << std::endl;
       runs.push_back(std::move(run));
     }

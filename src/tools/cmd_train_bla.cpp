@@ -169,11 +169,10 @@ BLA_COMMAND(run_train_bla, "train-bla",
     throw bla::tools::UsageError(std::string("--arch ") + bla::train::to_string(arch) +
                                  ": the runtime folder needs an EEG-Inception encoder (--arch inception)");
   auto data = bla::train::load_subject(args.get("data"), subject);
-  // The stage-1 encoder's input band-pass (if its config names one): the runtime encoder
-  // filters every window with it, so training sees the same signal.
+  // The stage-1 encoder's input preprocessing (band-pass, spatial transform, each session
+  // re-centred on its own unlabelled windows): what the runtime encoder sees.
   const auto& enc_config = (*bla::train::inception_network(*encoder))->config();
-  if (enc_config.has_input_band())
-    bla::train::band_pass_windows(data, enc_config.input_band_low_hz, enc_config.input_band_high_hz);
+  bla::train::apply_encoder_inputs(data, enc_config);
   const auto split = bla::eval::split_trials(data.trials, protocol, validation_fraction, test_fraction, options.seed);
   const auto mappings = bla::eval::split_mappings(held_out_fraction, held_out_phrasings, options.seed);
   auto lm = bla::train::make_bla_lm(lm_name, tokenizer, act_ids, options.seed);

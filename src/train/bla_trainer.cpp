@@ -412,10 +412,16 @@ std::shared_ptr<BrainEncoder> load_stage1_encoder(const std::string& path, Encod
     EncoderOptions options;
     options.input_band_low_hz = cfg.input_band_low_hz;
     options.input_band_high_hz = cfg.input_band_high_hz;
+    options.input_scale = cfg.input_scale;
+    options.alignment_reference = cfg.alignment_reference;
+    options.alignment_shrinkage = cfg.alignment_shrinkage;
     const auto preset = [&](const std::string& name) {
       auto c = bla::encoder::EegInceptionConfig::preset_config(name);
       c.input_band_low_hz = cfg.input_band_low_hz;
       c.input_band_high_hz = cfg.input_band_high_hz;
+      c.input_scale = cfg.input_scale;
+      c.alignment_reference = cfg.alignment_reference;
+      c.alignment_shrinkage = cfg.alignment_shrinkage;
       return c;
     };
     if (cfg == preset("paper"))

@@ -2,12 +2,15 @@
 
 #include <algorithm>
 #include <chrono>
+#include <cmath>
+#include <cstring>
 #include <cstdio>
 #include <iostream>
 #include <numeric>
 #include <stdexcept>
 
 #include "bla_drone/bla/splitmix.h"
+#include "bla_drone/eeg/alignment.h"
 #include "bla_drone/eeg/filters.h"
 #include "bla_drone/eeg/dataset.h"
 #include "bla_drone/lm/safetensors.h"
@@ -40,26 +43,179 @@ std::pair<torch::Tensor, torch::Tensor> SubjectData::gather(const std::vector<ev
   return {windows.index_select(0, index), torch::tensor(labels, torch::kInt64)};
 }
 
-SubjectData load_subject(const std::string& dir, int subject) {
+SubjectData load_subject(const std::string& dir, int subject, int context_samples) {
   SubjectData data;
   data.subject = subject;
-  std::vector<torch::Tensor> windows;
+  data.context = std::max(0, context_samples);
+  const long widened = 875 + 2L * data.context;
+  std::vector<torch::Tensor> windows, widened_windows;
   for (char session : {'T', 'E'}) {
-    const auto s = bla::eeg::load_session_windows(dir, subject, session);
+    const auto s = bla::eeg::load_session_windows(dir, subject, session, data.context / 250.0);
     for (std::size_t i = 0; i < s.windows.size(); ++i) {
       const auto& w = s.windows[i];
-      if (w.rows() != 875 || w.cols() != 22)
-        throw std::invalid_argument(s.path + ": windows are " + std::to_string(w.rows()) + " x " +
+      if (w.rows() != widened || w.cols() != 22)
+        throw std::invalid_argument(s.path + ": windows are " + std::to_string(w.rows() - 2 * data.context) + " x " +
                                     std::to_string(w.cols()) + ", the encoders need 875 x 22 (250 Hz, 22 EEG channels)");
-      // (875, 22) row-major copy; SampleMatrix is row-major.
-      windows.push_back(torch::from_blob(const_cast<float*>(w.data()), {875, 22}, torch::kFloat32).clone());
+      // (875 + 2 context, 22) row-major copy; SampleMatrix is row-major.
+      const auto t = torch::from_blob(const_cast<float*>(w.data()), {widened, 22}, torch::kFloat32).clone();
+      windows.push_back(t.narrow(0, data.context, 875).clone());
+      if (data.context > 0) widened_windows.push_back(t);
       const eval::TrialId id{subject, session, s.trial_index[i], s.labels[i]};
       data.row[id] = static_cast<std::int64_t>(data.trials.size());
       data.trials.push_back(id);
     }
   }
   data.windows = torch::stack(windows, 0);  // (N, 875, 22)
+  if (data.context > 0) data.widened = torch::stack(widened_windows, 0);  // (N, 875 + 2 context, 22)
   return data;
+}
+
+namespace {
+
+bla::eeg::SampleMatrix to_matrix(const torch::Tensor& window) {  // (S, 22) float32
+  const auto c = window.contiguous();
+  bla::eeg::SampleMatrix m(c.size(0), c.size(1));
+  std::memcpy(m.data(), c.data_ptr<float>(), sizeof(float) * static_cast<std::size_t>(c.numel()));
+  return m;
+}
+
+torch::Tensor to_tensor(const bla::eeg::SampleMatrix& m) {
+  return torch::from_blob(const_cast<float*>(m.data()), {m.rows(), m.cols()}, torch::kFloat32).clone();
+}
+
+// data.windows of one session's trials, as matrices.
+std::vector<bla::eeg::SampleMatrix> session_windows(const SubjectData& data, char session) {
+  std::vector<bla::eeg::SampleMatrix> out;
+  for (std::size_t i = 0; i < data.trials.size(); ++i)
+    if (data.trials[i].session == session) out.push_back(to_matrix(data.windows[static_cast<std::int64_t>(i)]));
+  return out;
+}
+
+// data.windows (and the widened raw windows: the spatial transform commutes with the
+// band-pass, so a crop filtered later is the same as one cut from transformed data) of each
+// trial <- X A^T with its session's transform.
+void apply_session_transforms(SubjectData& data) {
+  for (std::size_t i = 0; i < data.trials.size(); ++i) {
+    const auto it = data.session_transform.find(data.trials[i].session);
+    if (it == data.session_transform.end()) continue;
+    const auto row = static_cast<std::int64_t>(i);
+    for (torch::Tensor* t : {&data.windows, &data.widened}) {
+      if (!t->defined()) continue;
+      bla::eeg::SampleMatrix w = to_matrix((*t)[row]);
+      bla::eeg::apply_spatial_transform(w, it->second);
+      (*t)[row].copy_(to_tensor(w));
+    }
+  }
+}
+
+}  // namespace
+
+void prepare_inputs(SubjectData& data, const eval::TrialSplit& split, const InputOptions& options) {
+  band_pass_windows(data, options.band_low_hz, options.band_high_hz);
+  data.band_low_hz = options.band_low_hz;
+  data.band_high_hz = options.band_high_hz;
+  data.session_transform.clear();
+  data.session_reference.clear();
+  data.input_scale = Eigen::VectorXd();
+  data.align_shrinkage = options.align ? options.align_shrinkage : 0;
+  if (!options.align && !options.standardize) return;
+  const Eigen::Index C = data.windows.size(2);
+  std::map<char, Eigen::MatrixXd> transform;
+  for (char session : {'T', 'E'}) {
+    transform[session] = Eigen::MatrixXd::Identity(C, C);
+    if (!options.align) continue;
+    const std::vector<bla::eeg::SampleMatrix> windows = session_windows(data, session);
+    if (windows.empty()) continue;
+    data.session_reference[session] = bla::eeg::session_reference(windows);
+    transform[session] = bla::eeg::alignment_transform(data.session_reference[session], options.align_shrinkage);
+  }
+  if (options.standardize) {
+    // Per-channel power of the training trials after their session's alignment.
+    Eigen::VectorXd power = Eigen::VectorXd::Zero(C);
+    double samples = 0;
+    for (const auto& id : split.train) {
+      bla::eeg::SampleMatrix w = to_matrix(data.windows[data.row.at(id)]);
+      bla::eeg::apply_spatial_transform(w, transform.at(id.session));
+      const Eigen::MatrixXd x = w.cast<double>();
+      const Eigen::RowVectorXd mean = x.colwise().mean();
+      power += (x.rowwise() - mean).array().square().colwise().sum().matrix().transpose();
+      samples += static_cast<double>(x.rows());
+    }
+    if (samples == 0) throw std::invalid_argument("standardisation: no training trials");
+    Eigen::VectorXd scale(C);
+    for (Eigen::Index c = 0; c < C; ++c) scale[c] = power[c] > 0 ? 1.0 / std::sqrt(power[c] / samples) : 1.0;
+    for (auto& [session, a] : transform) a = scale.asDiagonal() * a;
+    data.input_scale = scale;
+  }
+  data.session_transform = transform;
+  apply_session_transforms(data);
+}
+
+SubjectData pool_subjects(const std::vector<SubjectData>& subjects) {
+  if (subjects.empty()) throw std::invalid_argument("pool_subjects: no subjects");
+  SubjectData out;
+  out.subject = 0;
+  out.context = subjects.front().context;
+  out.band_low_hz = subjects.front().band_low_hz;
+  out.band_high_hz = subjects.front().band_high_hz;
+  std::vector<torch::Tensor> windows, widened;
+  for (const auto& s : subjects) {
+    if (s.context != out.context || s.band_low_hz != out.band_low_hz || s.band_high_hz != out.band_high_hz)
+      throw std::invalid_argument("pool_subjects: subjects prepared differently (context or band)");
+    for (std::size_t i = 0; i < s.trials.size(); ++i) {
+      out.row[s.trials[i]] = static_cast<std::int64_t>(out.trials.size());
+      out.trials.push_back(s.trials[i]);
+    }
+    windows.push_back(s.windows);
+    if (s.widened.defined()) widened.push_back(s.widened);
+  }
+  out.windows = torch::cat(windows, 0);  // (sum N, 875, 22)
+  if (!widened.empty()) out.widened = torch::cat(widened, 0);
+  return out;
+}
+
+void record_inputs(const SubjectData& data, EncoderOptions& options) {
+  options.input_band_low_hz = data.band_low_hz;
+  options.input_band_high_hz = data.band_high_hz;
+  options.input_scale.assign(data.input_scale.data(), data.input_scale.data() + data.input_scale.size());
+  options.alignment_reference.clear();
+  options.alignment_shrinkage = 0;
+  const auto it = data.session_reference.find('T');
+  if (it != data.session_reference.end()) {
+    const Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> r = it->second;
+    options.alignment_reference.assign(r.data(), r.data() + r.size());
+    options.alignment_shrinkage = data.align_shrinkage;
+  }
+}
+
+void apply_encoder_inputs(SubjectData& data, const bla::encoder::EegInceptionConfig& config) {
+  band_pass_windows(data, config.input_band_low_hz, config.input_band_high_hz);
+  data.band_low_hz = config.input_band_low_hz;
+  data.band_high_hz = config.input_band_high_hz;
+  data.session_transform.clear();
+  if (!config.has_input_transform()) return;
+  for (char session : {'T', 'E'}) {
+    const std::vector<bla::eeg::SampleMatrix> windows = session_windows(data, session);
+    if (windows.empty()) continue;
+    if (config.has_input_alignment()) {
+      const Eigen::MatrixXd reference = bla::eeg::session_reference(windows);  // already band-passed
+      data.session_transform[session] = config.input_transform(&reference);
+    } else {
+      data.session_transform[session] = config.input_transform();
+    }
+  }
+  apply_session_transforms(data);
+}
+
+torch::Tensor training_crop(const SubjectData& data, std::int64_t row, int shift) {
+  if (std::abs(shift) > data.context)
+    throw std::invalid_argument("training crop: shift " + std::to_string(shift) + " exceeds the loaded context of " +
+                                std::to_string(data.context) + " samples");
+  if (shift == 0 || !data.widened.defined()) return data.windows[row];
+  bla::eeg::SampleMatrix w = to_matrix(data.widened[row].narrow(0, data.context + shift, 875));
+  if (data.band_low_hz > 0 || data.band_high_hz > 0)
+    bla::eeg::BandPass(data.band_low_hz, data.band_high_hz, 250.0).apply_inplace(w.data(), w.rows(), w.cols());
+  return to_tensor(w);  // widened is already spatially transformed
 }
 
 void band_pass_windows(SubjectData& data, double low_hz, double high_hz) {
@@ -71,6 +227,26 @@ void band_pass_windows(SubjectData& data, double low_hz, double high_hz) {
              channels = static_cast<long>(w.size(2));
   for (long i = 0; i < n; ++i) band.apply_inplace(p + i * samples * channels, samples, channels);
   data.windows = w;
+}
+
+void copy_encoder_state(BrainEncoder& from, BrainEncoder& to) {
+  torch::NoGradGuard no_grad;
+  auto src_p = from.named_parameters(true), dst_p = to.named_parameters(true);
+  auto src_b = from.named_buffers(true), dst_b = to.named_buffers(true);
+  if (src_p.size() != dst_p.size() || src_b.size() != dst_b.size())
+    throw std::invalid_argument("copy_encoder_state: the encoders have different tensor sets");
+  for (auto& item : dst_p) {
+    const torch::Tensor* src = src_p.find(item.key());
+    if (!src || src->sizes() != item.value().sizes())
+      throw std::invalid_argument("copy_encoder_state: tensor " + item.key() + " differs");
+    item.value().copy_(*src);
+  }
+  for (auto& item : dst_b) {
+    const torch::Tensor* src = src_b.find(item.key());
+    if (!src || src->sizes() != item.value().sizes())
+      throw std::invalid_argument("copy_encoder_state: buffer " + item.key() + " differs");
+    item.value().copy_(*src);
+  }
 }
 
 double encoder_accuracy(BrainEncoder& model, const SubjectData& data,
@@ -95,6 +271,10 @@ EncoderTrainResult train_encoder(BrainEncoder& model, const SubjectData& data,
                                  const eval::TrialSplit& split, const EncoderTrainOptions& options) {
   if (split.train.empty()) throw std::invalid_argument("no training trials");
   if (options.epochs < 1 || options.batch < 1) throw std::invalid_argument("epochs and batch must be >= 1");
+  if (options.crop > data.context)
+    throw std::invalid_argument("training crops of up to " + std::to_string(options.crop) +
+                                " samples need the data loaded with that much context (it has " +
+                                std::to_string(data.context) + ")");
   at::set_num_threads(std::max(1, options.threads));
   torch::manual_seed(options.seed);
   const auto [x_train, y_train] = data.gather(split.train);
@@ -105,13 +285,21 @@ EncoderTrainResult train_encoder(BrainEncoder& model, const SubjectData& data,
   std::vector<torch::Tensor> best;
   double best_val = -1;
   bla::actions::SplitMix64 shuffle_rng(options.seed);  // epoch shuffles, independent of torch
+  bla::actions::SplitMix64 crop_rng(options.seed ^ 0x63726f70ULL);  // training-crop shifts
   double train_seconds = 0;
   std::int64_t trained_windows = 0;
   const auto n = static_cast<std::size_t>(x_train.size(0));
   std::vector<std::int64_t> order(n);
+  std::vector<std::int64_t> train_rows;
+  for (const auto& id : split.train) train_rows.push_back(data.row.at(id));
   for (int epoch = 1; epoch <= options.epochs; ++epoch) {
     std::iota(order.begin(), order.end(), 0);
     shuffle_rng.shuffle(order);
+    if (options.cosine) {
+      const double lr = 0.5 * options.lr * (1 + std::cos(M_PI * (epoch - 1) / options.epochs));
+      for (auto& group : optimizer.param_groups())
+        static_cast<torch::optim::AdamWOptions&>(group.options()).lr(lr);
+    }
     model.train();
     const auto t0 = Clock::now();
     double loss_sum = 0;
@@ -120,24 +308,44 @@ EncoderTrainResult train_encoder(BrainEncoder& model, const SubjectData& data,
       const std::size_t end = std::min(n, begin + static_cast<std::size_t>(options.batch));
       // This process's share of the global batch (all of it when alone).
       std::vector<std::int64_t> mine;
+      std::vector<int> my_shifts;
       const std::size_t global = end - begin;
+      // Crop shifts are drawn for the whole global batch, so every process (and a single
+      // one) sees the same augmentation and the shuffles stay in step.
+      std::vector<int> shifts(global, 0);
+      if (options.crop > 0)
+        for (auto& shift : shifts)
+          shift = static_cast<int>(crop_rng.below(static_cast<std::size_t>(2 * options.crop + 1))) - options.crop;
       if (options.parallel) {
-        for (std::size_t k : options.parallel->shard(global)) mine.push_back(order[begin + k]);
+        for (std::size_t k : options.parallel->shard(global)) {
+          mine.push_back(order[begin + k]);
+          my_shifts.push_back(shifts[k]);
+        }
       } else {
         mine.assign(order.begin() + static_cast<std::ptrdiff_t>(begin), order.begin() + static_cast<std::ptrdiff_t>(end));
+        my_shifts = shifts;
       }
       optimizer.zero_grad();
       double batch_loss = 0;
       std::int64_t batch_correct = 0;
       if (!mine.empty()) {
         const auto idx = torch::tensor(mine, torch::kInt64);
-        const auto xb = x_train.index_select(0, idx);  // (b, 875, 22)
+        torch::Tensor xb;  // (b, 875, 22)
+        if (options.crop > 0) {
+          std::vector<torch::Tensor> crops;
+          for (std::size_t j = 0; j < mine.size(); ++j)
+            crops.push_back(training_crop(data, train_rows[static_cast<std::size_t>(mine[j])], my_shifts[j]));
+          xb = torch::stack(crops, 0);
+        } else {
+          xb = x_train.index_select(0, idx);
+        }
         const auto yb = y_train.index_select(0, idx);  // (b)
         const auto logits = model.forward(xb).logits;  // (b, 4)
         // Sum over this share / global batch size: summed over processes it is the mean
         // loss of the global batch, so the summed gradients equal one process's.
         const auto loss_sum_local = torch::nn::functional::cross_entropy(
-            logits, yb, torch::nn::functional::CrossEntropyFuncOptions().reduction(torch::kSum));
+            logits, yb, torch::nn::functional::CrossEntropyFuncOptions().reduction(torch::kSum)
+                            .label_smoothing(options.label_smoothing));
         (loss_sum_local / static_cast<double>(global)).backward();
         batch_loss = loss_sum_local.item<double>();
         batch_correct = logits.argmax(1).eq(yb).sum().item<std::int64_t>();

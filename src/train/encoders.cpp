@@ -199,12 +199,16 @@ class InceptionEncoder : public BrainEncoder {
     auto config = bla::encoder::EegInceptionConfig::preset_config(o.inception_preset);
     config.input_band_low_hz = o.input_band_low_hz;
     config.input_band_high_hz = o.input_band_high_hz;
+    config.input_scale = o.input_scale;
+    config.alignment_reference = o.alignment_reference;
+    config.alignment_shrinkage = o.alignment_shrinkage;
     config.validate("EEG-Inception options");
     if (config.in_channels != o.shape.channels || config.patch_samples != o.shape.patch_samples() ||
         config.patches != o.shape.patches || config.token_dim != o.shape.token_dim)
       throw std::invalid_argument("EEG-Inception preset '" + o.inception_preset +
                                   "' does not match the encoder shape");
-    net = register_module("net", EegInception(config));
+    net = register_module("net", EegInception(config, o.inception_temporal));
+    net->dropout = o.inception_dropout;
   }
   torch::Tensor encode_patches(const torch::Tensor& p) override {
     return net->encode_patches(p.transpose(1, 2).contiguous());  // (N, C, T) -> (N, token_dim)

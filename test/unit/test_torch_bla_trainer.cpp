@@ -22,6 +22,12 @@ using namespace bla::train;
 
 namespace {
 
+EncoderOptions compact_inception_options() {
+  EncoderOptions o;
+  o.inception_preset = "compact";
+  return o;
+}
+
 const std::string kTokenizer = std::string(BLA_MODELS_DIR) + "/tiny_tokenizer/tokenizer.json";
 
 fs::path scratch() {
@@ -257,7 +263,7 @@ TEST(BlaTrainer, BadInputsAreNamed) {
   msg = message_of([&] { load_stage1_encoder(cnn_path, EncoderArch::Gru); });
   EXPECT_NE(msg.find(cnn_path), std::string::npos) << msg;
   EXPECT_NE(msg.find("cnn"), std::string::npos) << msg;
-  auto inception = make_encoder(EncoderArch::Inception, EncoderOptions{{}, "compact"});
+  auto inception = make_encoder(EncoderArch::Inception, compact_inception_options());
   const fs::path inc_dir = scratch() / "inception" / "A02" / "model";
   export_eeg_inception(*inception_network(*inception), inc_dir.string());
   EXPECT_NO_THROW(load_stage1_encoder(inc_dir.string(), EncoderArch::Inception));
@@ -297,7 +303,7 @@ TEST(BlaTrainer, BadInputsAreNamed) {
 TEST(BlaTrainerCli, TrainsAndExportsTheRuntimeFolder) {
   // A compact EEG-Inception "stage-1" folder as train-encoder writes it.
   torch::manual_seed(2025);
-  auto enc = make_encoder(EncoderArch::Inception, EncoderOptions{{}, "compact"});
+  auto enc = make_encoder(EncoderArch::Inception, compact_inception_options());
   const fs::path enc_dir = scratch() / "cli_stage1" / "inception" / "A02" / "model";
   export_eeg_inception(*inception_network(*enc), enc_dir.string());
   const fs::path out = scratch() / "cli_out";

@@ -21,6 +21,10 @@ struct SessionWindows {
 
 // Non-rejected, labelled trials. Throws EegError naming the folder when no file is found,
 // and the file when it has no labelled trial (e.g. an E session without its label file).
-SessionWindows load_session_windows(const std::string& dir, int subject, char session);
+// context_seconds > 0 widens every window by that much on both sides (2.5 - c .. 6.0 + c s:
+// room for training crops); a trial whose widened window leaves the recording keeps the
+// standard one at the centre, padded by repeating its edge samples.
+SessionWindows load_session_windows(const std::string& dir, int subject, char session,
+                                    double context_seconds = 0);
 
 }  // namespace bla::eeg

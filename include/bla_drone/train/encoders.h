@@ -73,6 +73,13 @@ struct EncoderOptions {
   // The input band-pass recorded in the EEG-Inception config (0/0: raw microvolts, as the
   // paper); the trainer filters the data with it (band_pass_windows).
   double input_band_low_hz = 0, input_band_high_hz = 0;
+  // EEG-Inception's long temporal convolutions: FFT products (default) or direct Conv1d.
+  TemporalConv inception_temporal = TemporalConv::Fft;
+  double inception_dropout = 0;  // after every inception module, training only
+  // The spatial input preprocessing the data was prepared with, recorded in the
+  // EEG-Inception config (see EegInceptionConfig::input_scale / alignment_reference).
+  std::vector<double> input_scale, alignment_reference;
+  double alignment_shrinkage = 0;
   int hidden = 128;                        // RNN state, MLP hidden
   int cnn_channels = 32;
   int transformer_dim = 64;
