@@ -10,3 +10,9 @@ flat_seconds: 1.0        # a channel within flat_tolerance for this long is flat
 flat_tolerance: 0.001    # uV, max - min of a flat stretch
 buffer_seconds: 12.0     # EEG history kept (must hold a 3.5 s window)
 frame_id: ""
+# Encoders trained with input alignment (config.json input_alignment) are re-centred on the
+# session being decoded: "running" uses the mean covariance of the windows seen so far once
+# alignment_min_windows have been seen (until then the training session's); "trained" keeps
+# the training session's reference.
+alignment: "running"
+alignment_min_windows: 8
