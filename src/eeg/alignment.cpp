@@ -61,9 +61,14 @@ void RunningAlignment::add(const SampleMatrix& window) {
   ++count_;
 }
 
+Eigen::MatrixXd RunningAlignment::reference() const {
+  if (count_ == 0) throw EegError("Euclidean alignment: no window seen yet");
+  return sum_ / static_cast<double>(count_);
+}
+
 Eigen::MatrixXd RunningAlignment::matrix() const {
   if (count_ == 0) return Eigen::MatrixXd::Identity(sum_.rows(), sum_.cols());
-  return inverse_square_root(sum_ / static_cast<double>(count_));
+  return inverse_square_root(reference());
 }
 
 void apply_spatial_transform(SampleMatrix& window, const Eigen::MatrixXd& transform) {

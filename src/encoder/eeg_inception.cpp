@@ -611,18 +611,22 @@ Eigen::MatrixXd session_reference(const EegInceptionConfig& config, const std::v
 }
 
 OnlineAlignment::OnlineAlignment(const EegInceptionConfig& config, int min_windows)
-    : config_(config), min_windows_(std::max(1, min_windows)),
-      sum_(Eigen::MatrixXd::Zero(config.in_channels, config.in_channels)) {}
+    : config_(config), min_windows_(std::max(1, min_windows)), running_(config.in_channels) {}
 
 bool OnlineAlignment::observe(const RowMatrix& window) {
-  sum_ += session_reference(config_, {window});  // this window's covariance, band-passed
-  ++count_;
-  return count_ >= min_windows_;
+  if (window.rows() != config_.window_samples() || window.cols() != config_.in_channels)
+    throw LmError("EEG-Inception online alignment: window is " + std::to_string(window.rows()) + " x " +
+                  std::to_string(window.cols()) + ", expected " + std::to_string(config_.window_samples()) + " x " +
+                  std::to_string(config_.in_channels));
+  RowMatrix filtered = window;
+  config_.filter_window(filtered.data());
+  running_.add(filtered);
+  return running_.count() >= min_windows_;
 }
 
 Eigen::MatrixXd OnlineAlignment::reference() const {
-  if (count_ == 0) throw LmError("EEG-Inception online alignment: no window seen yet");
-  return sum_ / static_cast<double>(count_);
+  if (running_.count() == 0) throw LmError("EEG-Inception online alignment: no window seen yet");
+  return running_.reference();
 }
 
 void EegInceptionEncoder::set_session_reference(const Eigen::MatrixXd& reference) {

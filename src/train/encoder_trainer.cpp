@@ -112,8 +112,6 @@ void apply_session_transforms(SubjectData& data) {
 
 void prepare_inputs(SubjectData& data, const eval::TrialSplit& split, const InputOptions& options) {
   band_pass_windows(data, options.band_low_hz, options.band_high_hz);
-  data.band_low_hz = options.band_low_hz;
-  data.band_high_hz = options.band_high_hz;
   data.session_transform.clear();
   data.session_reference.clear();
   data.input_scale = Eigen::VectorXd();
@@ -158,6 +156,7 @@ SubjectData pool_subjects(const std::vector<SubjectData>& subjects) {
   out.context = subjects.front().context;
   out.band_low_hz = subjects.front().band_low_hz;
   out.band_high_hz = subjects.front().band_high_hz;
+  out.band = subjects.front().band;
   std::vector<torch::Tensor> windows, widened;
   for (const auto& s : subjects) {
     if (s.context != out.context || s.band_low_hz != out.band_low_hz || s.band_high_hz != out.band_high_hz)
@@ -190,8 +189,6 @@ void record_inputs(const SubjectData& data, EncoderOptions& options) {
 
 void apply_encoder_inputs(SubjectData& data, const bla::encoder::EegInceptionConfig& config) {
   band_pass_windows(data, config.input_band_low_hz, config.input_band_high_hz);
-  data.band_low_hz = config.input_band_low_hz;
-  data.band_high_hz = config.input_band_high_hz;
   data.session_transform.clear();
   if (!config.has_input_transform()) return;
   for (char session : {'T', 'E'}) {
@@ -213,14 +210,17 @@ torch::Tensor training_crop(const SubjectData& data, std::int64_t row, int shift
                                 std::to_string(data.context) + " samples");
   if (shift == 0 || !data.widened.defined()) return data.windows[row];
   bla::eeg::SampleMatrix w = to_matrix(data.widened[row].narrow(0, data.context + shift, 875));
-  if (data.band_low_hz > 0 || data.band_high_hz > 0)
-    bla::eeg::BandPass(data.band_low_hz, data.band_high_hz, 250.0).apply_inplace(w.data(), w.rows(), w.cols());
+  if (!data.band.identity()) data.band.apply_inplace(w.data(), w.rows(), w.cols());
   return to_tensor(w);  // widened is already spatially transformed
 }
 
 void band_pass_windows(SubjectData& data, double low_hz, double high_hz) {
+  data.band_low_hz = std::max(0.0, low_hz);
+  data.band_high_hz = std::max(0.0, high_hz);
+  data.band = bla::eeg::BandPass();
   if (low_hz <= 0 && high_hz <= 0) return;
-  const bla::eeg::BandPass band(low_hz, high_hz, 250.0);
+  data.band = bla::eeg::BandPass(low_hz, high_hz, 250.0);
+  const bla::eeg::BandPass& band = data.band;
   auto w = data.windows.contiguous();  // (N, 875, 22) float32
   float* p = w.data_ptr<float>();
   const long n = static_cast<long>(w.size(0)), samples = static_cast<long>(w.size(1)),

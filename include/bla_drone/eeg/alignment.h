@@ -34,7 +34,10 @@ class RunningAlignment {
   explicit RunningAlignment(int channels);
   void add(const SampleMatrix& window);
   long count() const { return count_; }
-  // (channels, channels) R^(-1/2) of the running reference; the identity before any window.
+  // (channels, channels) the running reference R (mean covariance of the windows added);
+  // EegError before any window.
+  Eigen::MatrixXd reference() const;
+  // R^(-1/2) of the running reference; the identity before any window.
   Eigen::MatrixXd matrix() const;
 
  private:

@@ -38,6 +38,7 @@
 #include <string>
 #include <vector>
 
+#include "bla_drone/eeg/alignment.h"
 #include "bla_drone/lm/safetensors.h"  // LmError, ModelWeights, DType
 
 namespace bla::encoder {
@@ -201,13 +202,12 @@ class OnlineAlignment {
   // given to the encoder (set_session_reference). LmError for a wrong shape.
   bool observe(const RowMatrix& window);
   Eigen::MatrixXd reference() const;
-  long count() const { return count_; }
+  long count() const { return running_.count(); }
 
  private:
   EegInceptionConfig config_;
   int min_windows_;
-  Eigen::MatrixXd sum_;
-  long count_ = 0;
+  bla::eeg::RunningAlignment running_;  // of the band-passed windows
 };
 
 // Convenience: softmax of `logits` in place (max-subtracted).

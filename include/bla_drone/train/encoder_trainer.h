@@ -12,6 +12,7 @@
 #include <vector>
 
 #include "bla_drone/bla/evaluation.h"
+#include "bla_drone/eeg/filters.h"
 #include "bla_drone/train/distributed.h"
 #include "bla_drone/train/encoders.h"
 
@@ -30,6 +31,7 @@ struct SubjectData {
   int context = 0;
   torch::Tensor widened;
   double band_low_hz = 0, band_high_hz = 0;
+  bla::eeg::BandPass band;  // that band (identity for none), built once for the crops
   std::map<char, Eigen::MatrixXd> session_transform;  // (22, 22) per session; absent: identity
   // Their parts, for the export: each session's reference R (alignment only), the shrinkage,
   // and the per-channel scale (standardisation only; empty otherwise).
@@ -81,7 +83,9 @@ void apply_encoder_inputs(SubjectData& data, const bla::encoder::EegInceptionCon
 torch::Tensor training_crop(const SubjectData& data, std::int64_t row, int shift);
 
 // Band-passes every window of `data` in place with bla::eeg::BandPass (the filter the runtime
-// encoder applies when its config names an input band); low = high = 0 does nothing.
+// encoder applies when its config names an input band) and records the band in `data`
+// (band_low_hz/high_hz, band: what training crops are filtered with); low = high = 0 leaves
+// the windows as they are.
 void band_pass_windows(SubjectData& data, double low_hz, double high_hz);
 
 struct EncoderTrainOptions {
