@@ -70,7 +70,7 @@ target_link_libraries(bla_eeg PUBLIC Eigen3::Eigen PRIVATE ${BIOSIG_LIBRARY} Pkg
 target_compile_options(bla_eeg PRIVATE ${BLA_WARNINGS} PUBLIC ${BLA_ARCH})
 
 # ---------------------------------------------------------------- core: actions (the BLA vocabulary)
-add_library(bla_actions src/bla/actions.cpp src/bla/instruction.cpp src/bla/prompt.cpp
+add_library(bla_actions src/bla/actions.cpp src/bla/instruction.cpp src/bla/prompt.cpp src/bla/live_score.cpp
   src/bla/evaluation.cpp)
 target_include_directories(bla_actions PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>)
 target_compile_options(bla_actions PRIVATE ${BLA_WARNINGS} PUBLIC ${BLA_ARCH})

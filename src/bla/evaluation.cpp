@@ -3,6 +3,7 @@
 #include "bla_drone/bla/splitmix.h"
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <map>
 #include <set>
@@ -160,6 +161,62 @@ std::vector<Sample> expand_training(const std::vector<TrialId>& trials, const Ma
     }
   }
   return out;
+}
+
+std::vector<std::vector<Sample>> expand_training_groups(const std::vector<TrialId>& trials, const MappingSplit& split,
+                                                       int per_trial, int group_size, std::uint64_t seed,
+                                                       int clauses) {
+  if (per_trial < 1 || group_size < 1) throw std::invalid_argument("samples per trial and group size must be >= 1");
+  if (clauses < 1 || clauses > actions::kNumClasses) throw std::invalid_argument("clauses must be 1..4");
+  if (split.train_mappings.empty() || split.train_phrasings.empty())
+    throw std::invalid_argument("no training mappings or phrasings");
+  Rng rng(seed * 5 + 3);
+  std::vector<std::vector<Sample>> groups;
+  for (int round = 0; round < per_trial; ++round) {
+    // Each round shows every trial once: per-class queues in a fresh order, drawn from in
+    // turn by the classes a group's instruction names.
+    std::array<std::vector<TrialId>, actions::kNumClasses> queue;
+    std::vector<TrialId> order = trials;
+    rng.shuffle(order);
+    for (const auto& t : order) queue[static_cast<std::size_t>(t.label)].push_back(t);
+    std::array<std::size_t, actions::kNumClasses> next{};
+    const auto left = [&](int c) { return next[static_cast<std::size_t>(c)] < queue[static_cast<std::size_t>(c)].size(); };
+    while (true) {
+      std::vector<int> open;
+      for (int c = 0; c < actions::kNumClasses; ++c)
+        if (left(c)) open.push_back(c);
+      if (open.empty()) break;
+      rng.shuffle(open);
+      if (static_cast<int>(open.size()) > clauses) open.resize(static_cast<std::size_t>(clauses));
+      unsigned mask = 0;
+      if (clauses == actions::kNumClasses) {
+        mask = actions::kAllClauses;
+      } else {
+        for (int c : open) mask |= 1u << c;
+        // Pad the instruction to `clauses` classes when fewer still have trials.
+        for (int c = 0; c < actions::kNumClasses && __builtin_popcount(mask) < clauses; ++c) mask |= 1u << c;
+      }
+      const std::uint16_t m = split.train_mappings[rng.below(split.train_mappings.size())];
+      const Phrasing p = split.train_phrasings[rng.below(split.train_phrasings.size())];
+      const std::uint64_t phrasing_seed = rng.next();
+      std::vector<Sample> group;
+      for (std::size_t k = 0; static_cast<int>(group.size()) < group_size; ++k) {
+        bool any = false;
+        for (int c : open) {
+          if (static_cast<int>(group.size()) >= group_size) break;
+          if (!left(c)) continue;
+          any = true;
+          Sample s = make_sample(queue[static_cast<std::size_t>(c)][next[static_cast<std::size_t>(c)]++], m, p,
+                                 phrasing_seed, split);
+          s.clauses = mask;
+          group.push_back(s);
+        }
+        if (!any) break;
+      }
+      groups.push_back(std::move(group));
+    }
+  }
+  return groups;
 }
 
 std::vector<Sample> expand_test(const std::vector<TrialId>& trials, const MappingSplit& split,

@@ -57,7 +57,12 @@ BlaDecider::BlaDecider(policy::BlaPolicy policy) : policy_(std::move(policy)) {}
 int BlaDecider::brain_tokens() const { return policy_.manifest().brain_tokens; }
 int BlaDecider::token_dim() const { return policy_.manifest().token_dim; }
 void BlaDecider::set_mapping(const acts::Mapping& mapping) { policy_.set_mapping(mapping); }
-policy::PolicyDecision BlaDecider::decide(const float* tokens) { return policy_.decide(tokens); }
+int BlaDecider::class_probabilities() const {
+  return policy_.uses_probabilities() ? policy_.manifest().num_classes : 0;
+}
+policy::PolicyDecision BlaDecider::decide(const float* tokens, const float* probabilities) {
+  return policy_.decide(tokens, probabilities);
+}
 
 // ---------------------------------------------------------------------------- policy loop
 
@@ -130,6 +135,27 @@ LiveResult LivePolicy::on_input(const BrainInput& input, double now) {
     }
   }
 
+  const int classes = decider_->class_probabilities();
+  if (classes > 0) {
+    if (input.probabilities == nullptr || input.n_probabilities != static_cast<std::size_t>(classes)) {
+      r.reason = "the policy reads " + std::to_string(classes) + " class probabilities with the tokens, the input has " +
+                 std::to_string(input.probabilities ? input.n_probabilities : 0);
+      return r;
+    }
+    double sum = 0;
+    for (int c = 0; c < classes; ++c) {
+      const float p = input.probabilities[c];
+      if (!std::isfinite(p) || p < 0.0f || p > 1.0f) {
+        r.reason = "class probability " + std::to_string(c) + " is " + std::to_string(p) + " (not in [0, 1])";
+        return r;
+      }
+      sum += p;
+    }
+    if (std::abs(sum - 1.0) > 1e-3) {
+      r.reason = "class probabilities sum to " + std::to_string(sum) + ", not 1";
+      return r;
+    }
+  }
   // A well-formed input counts for the watchdog even if it is too old to act on.
   last_input_ = now;
   if (!mapping_) {
@@ -145,7 +171,7 @@ LiveResult LivePolicy::on_input(const BrainInput& input, double now) {
     return r;
   }
   try {
-    r.decision = decider_->decide(input.tokens);
+    r.decision = decider_->decide(input.tokens, classes > 0 ? input.probabilities : nullptr);
   } catch (const std::exception& e) {
     r.reason = std::string("policy failed: ") + e.what();
     return r;

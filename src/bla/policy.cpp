@@ -43,6 +43,21 @@ T field(const json& j, const char* name, const T& fallback, const std::string& w
 
 // ---------------------------------------------------------------------------- manifest
 
+const char* to_string(BrainInput input) {
+  switch (input) {
+    case BrainInput::Tokens: return "tokens";
+    case BrainInput::TokensAndProbabilities: return "tokens_and_probabilities";
+    case BrainInput::OracleClass: return "oracle_class";
+  }
+  return "?";
+}
+
+BrainInput brain_input_from_string(const std::string& name) {
+  for (BrainInput b : {BrainInput::Tokens, BrainInput::TokensAndProbabilities, BrainInput::OracleClass})
+    if (name == to_string(b)) return b;
+  throw std::invalid_argument("unknown brain input '" + name + "' (tokens, tokens_and_probabilities, oracle_class)");
+}
+
 std::string manifest_json(const BlaManifest& m) {
   json j;
   j["model_type"] = "bla";
@@ -52,6 +67,8 @@ std::string manifest_json(const BlaManifest& m) {
   j["act_tokens"] = m.act_tokens;
   j["brain_tokens"] = m.brain_tokens;
   j["token_dim"] = m.token_dim;
+  j["brain_input"] = to_string(m.brain_input);
+  j["num_classes"] = m.num_classes;
   j["encoder"] = m.encoder;
   j["lm"] = m.lm;
   j["projector"] = m.projector;
@@ -95,7 +112,14 @@ BlaManifest read_manifest(const std::string& dir) {
   for (int k = 0; k < kTokenValues; ++k) m.act_tokens[static_cast<std::size_t>(k)] = acts[static_cast<std::size_t>(k)];
   m.brain_tokens = field<int>(j, "brain_tokens", 5, path);
   m.token_dim = field<int>(j, "token_dim", 128, path);
-  if (m.brain_tokens < 1 || m.token_dim < 1) throw LmError(path + ": brain_tokens and token_dim must be positive");
+  m.num_classes = field<int>(j, "num_classes", 4, path);
+  if (m.brain_tokens < 1 || m.token_dim < 1 || m.num_classes < 1)
+    throw LmError(path + ": brain_tokens, token_dim and num_classes must be positive");
+  try {
+    m.brain_input = brain_input_from_string(field<std::string>(j, "brain_input", "tokens", path));
+  } catch (const std::invalid_argument& e) {
+    throw LmError(path + ": " + e.what());
+  }
   m.encoder = field<std::string>(j, "encoder", m.encoder, path);
   m.lm = field<std::string>(j, "lm", m.lm, path);
   m.projector = field<std::string>(j, "projector", m.projector, path);
@@ -105,26 +129,33 @@ BlaManifest read_manifest(const std::string& dir) {
 
 // ---------------------------------------------------------------------------- projector
 
-std::vector<std::pair<std::string, std::vector<std::int64_t>>> projector_tensors(int token_dim, int hidden) {
+std::vector<std::pair<std::string, std::vector<std::int64_t>>> projector_tensors(int token_dim, int hidden,
+                                                                                BrainInput input, int classes) {
   const std::int64_t d = token_dim, h = hidden;
-  return {{"norm.weight", {d}}, {"norm.bias", {d}}, {"fc1.weight", {h, d}},
-          {"fc1.bias", {h}},    {"fc2.weight", {h, h}}, {"fc2.bias", {h}}};
+  std::vector<std::pair<std::string, std::vector<std::int64_t>>> out = {
+      {"norm.weight", {d}}, {"norm.bias", {d}}, {"fc1.weight", {h, d}},
+      {"fc1.bias", {h}},    {"fc2.weight", {h, h}}, {"fc2.bias", {h}}};
+  if (input != BrainInput::Tokens) out.push_back({"class_embedding.weight", {h, classes}});
+  return out;
 }
 
-Projector Projector::load(const std::string& path, int token_dim, int hidden) {
+Projector Projector::load(const std::string& path, int token_dim, int hidden, BrainInput input, int classes) {
   const auto weights = lm::ModelWeights::open(path);
   Projector p;
   p.token_dim_ = token_dim;
   p.hidden_ = hidden;
-  std::vector<float>* targets[] = {&p.norm_weight_, &p.norm_bias_, &p.fc1_weight_,
-                                   &p.fc1_bias_, &p.fc2_weight_, &p.fc2_bias_};
-  const auto specs = projector_tensors(token_dim, hidden);
+  p.classes_ = classes;
+  std::vector<float>* targets[] = {&p.norm_weight_, &p.norm_bias_, &p.fc1_weight_, &p.fc1_bias_,
+                                   &p.fc2_weight_,  &p.fc2_bias_,  &p.class_embedding_};
+  const auto specs = projector_tensors(token_dim, hidden, input, classes);
   for (std::size_t i = 0; i < specs.size(); ++i)
     *targets[i] = lm::to_float(weights.require(specs[i].first, specs[i].second));
   return p;
 }
 
-void Projector::apply(const float* tokens, int n, float* out) const {
+void Projector::apply(const float* tokens, int n, float* out, const float* probabilities) const {
+  if (uses_probabilities() && !probabilities)
+    throw LmError("projector: this model reads the encoder's class probabilities, and none were given");
   using Mat = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
   using Vec = Eigen::Map<const Eigen::VectorXf>;
   const Eigen::Map<const Mat> w1(fc1_weight_.data(), hidden_, token_dim_);
@@ -150,6 +181,10 @@ void Projector::apply(const float* tokens, int n, float* out) const {
     Eigen::Map<Eigen::VectorXf> y(out + static_cast<std::ptrdiff_t>(t) * hidden_, hidden_);
     y.noalias() = w2 * mid;
     y += Vec(fc2_bias_.data(), hidden_);
+    if (uses_probabilities()) {
+      const Eigen::Map<const Mat> wc(class_embedding_.data(), hidden_, classes_);
+      y.noalias() += wc * Vec(probabilities, classes_);
+    }
   }
 }
 
@@ -184,6 +219,10 @@ BlaPolicy BlaPolicy::load(const std::string& dir, const PolicyOptions& options) 
   impl->manifest = read_manifest(dir);
   impl->options = options;
   const auto& m = impl->manifest;
+  if (m.brain_input == BrainInput::OracleClass)
+    throw LmError((fs::path(dir) / "bla.json").string() +
+                  ": brain_input oracle_class is a training diagnostic (the LM read the true class, not the "
+                  "EEG); it is not a policy");
   const fs::path lm_dir = fs::path(dir) / m.lm;
   const std::string tokenizer_path = (lm_dir / "tokenizer.json").string();
   if (!fs::exists(tokenizer_path)) throw LmError(tokenizer_path + ": missing (the LM folder needs its tokenizer)");
@@ -203,7 +242,7 @@ BlaPolicy BlaPolicy::load(const std::string& dir, const PolicyOptions& options) 
     impl->act_ids[static_cast<std::size_t>(k)] = *id;
   }
   impl->projector = Projector::load((fs::path(dir) / m.projector).string(), m.token_dim,
-                                    static_cast<int>(config.hidden_size));
+                                    static_cast<int>(config.hidden_size), m.brain_input, m.num_classes);
   impl->session = std::make_unique<lm::Session>(impl->model);
   impl->session->set_prefix_reuse(options.prefix_cache);
   impl->projected.resize(static_cast<std::size_t>(m.brain_tokens) * static_cast<std::size_t>(config.hidden_size));
@@ -236,10 +275,15 @@ const std::string& BlaPolicy::instruction() const { return impl_->instruction; }
 void BlaPolicy::set_restrict_to_mapping(bool restrict) { impl_->options.restrict_to_mapping = restrict; }
 bool BlaPolicy::restrict_to_mapping() const { return impl_->options.restrict_to_mapping; }
 
-lm::Prompt BlaPolicy::build_prompt(const float* brain_tokens) const {
+bool BlaPolicy::uses_probabilities() const { return impl_->projector.uses_probabilities(); }
+
+lm::Prompt BlaPolicy::build_prompt(const float* brain_tokens, const float* class_probabilities) const {
   if (!impl_->has_mapping) throw LmError(impl_->dir + ": no mapping set (call set_mapping first)");
+  if (uses_probabilities() && !class_probabilities)
+    throw LmError(impl_->dir + ": this model reads the encoder's class probabilities with its brain tokens, and "
+                               "none were given");
   const auto hidden = impl_->model->config().hidden_size;
-  impl_->projector.apply(brain_tokens, impl_->manifest.brain_tokens, impl_->projected.data());
+  impl_->projector.apply(brain_tokens, impl_->manifest.brain_tokens, impl_->projected.data(), class_probabilities);
   lm::Prompt prompt(hidden);
   prompt.add_tokens(impl_->before_ids);
   prompt.add_embeddings(impl_->projected.data(), impl_->manifest.brain_tokens);
@@ -247,12 +291,12 @@ lm::Prompt BlaPolicy::build_prompt(const float* brain_tokens) const {
   return prompt;
 }
 
-PolicyDecision BlaPolicy::decide(const float* brain_tokens) {
+PolicyDecision BlaPolicy::decide(const float* brain_tokens, const float* class_probabilities) {
   const auto start = std::chrono::steady_clock::now();
   auto& s = *impl_->session;
   PolicyDecision d;
   d.mapping_index = impl_->mapping_index;
-  d.reused_positions = s.prefill(build_prompt(brain_tokens));
+  d.reused_positions = s.prefill(build_prompt(brain_tokens, class_probabilities));
   const std::vector<std::int32_t> allowed(impl_->act_ids.begin(), impl_->act_ids.end());
   // Token triples the decoder may still reach: all 27, or the four of the active mapping.
   std::vector<actions::Tokens> reachable;
@@ -284,6 +328,12 @@ PolicyDecision BlaPolicy::decide(const float* brain_tokens) {
       if (impl_->mapping[static_cast<std::size_t>(c)] == *d.action) d.matched_class = c;
   d.policy_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
   return d;
+}
+
+std::string bundled_model_dir(int subject) {
+  if (subject < 1 || subject > 9)
+    throw std::invalid_argument("bundled models exist for subjects 1..9, not " + std::to_string(subject));
+  return (fs::path(BLA_MODELS_DIR) / "bla_tiny" / ("A0" + std::to_string(subject))).string();
 }
 
 encoder::EegInceptionEncoder load_encoder(const std::string& bla_dir, int threads) {

@@ -55,13 +55,14 @@ RebuiltSplit rebuild_split(const TrainingSplit& split, const std::vector<eval::T
 }
 
 std::vector<eval::Decision> decide_samples(BlaPolicy& policy, const std::vector<eval::Sample>& samples,
-                                           const std::map<eval::TrialId, EncodedTrial>& encoded) {
+                                           const std::map<eval::TrialId, EncodedTrial>& encoded,
+                                           const std::string& instruction) {
   // Order by instruction text so that consecutive decisions share the cached prefix.
   std::vector<std::size_t> order(samples.size());
   std::iota(order.begin(), order.end(), 0);
   std::vector<std::string> texts(samples.size());
   for (std::size_t i = 0; i < samples.size(); ++i)
-    texts[i] = actions::render_instruction(actions::mapping_at(samples[i].mapping), samples[i].phrasing,
+    texts[i] = !instruction.empty() ? instruction : actions::render_instruction(actions::mapping_at(samples[i].mapping), samples[i].phrasing,
                                            samples[i].phrasing_seed);
   std::stable_sort(order.begin(), order.end(), [&](std::size_t a, std::size_t b) { return texts[a] < texts[b]; });
   std::vector<eval::Decision> out(samples.size());
@@ -76,7 +77,8 @@ std::vector<eval::Decision> decide_samples(BlaPolicy& policy, const std::vector<
       policy.set_mapping(actions::mapping_at(s.mapping), texts[i]);
       current = &texts[i];
     }
-    const auto d = policy.decide(it->second.tokens.data());
+    const auto& probabilities = it->second.probabilities;
+    const auto d = policy.decide(it->second.tokens.data(), probabilities.empty() ? nullptr : probabilities.data());
     auto& o = out[i];
     o.true_class = s.trial.label;
     o.decoded_class = it->second.decoded_class;

@@ -112,31 +112,45 @@ Phrasing phrasing_from_string(const std::string& name) {
 }
 
 std::string render_instruction(const Mapping& m, Phrasing p, std::uint64_t seed) {
+  return render_instruction(m, p, seed, kAllClauses);
+}
+
+std::string render_instruction(const Mapping& m, Phrasing p, std::uint64_t seed, unsigned clauses) {
+  if ((clauses & kAllClauses) == 0) throw std::invalid_argument("render_instruction: no clause to render");
   SplitMix rng(seed * 0x2545F4914F6CDD1DULL + static_cast<std::uint64_t>(p) + 1);
   const auto action_of = [&](int c) { return m[static_cast<std::size_t>(c)]; };
+  const auto rendered = [&](int c) { return ((clauses >> c) & 1u) != 0; };
   std::string out;
   switch (p) {
     case Phrasing::Paper:
       out = "Control the drone using the following mental-command mapping:\n";
       for (int c = 0; c < kNumClasses; ++c)
-        out += std::string("- ") + kPaperClass[static_cast<std::size_t>(c)] +
-               " imagery: " + action_display_name(action_of(c)) + "\n";
+        if (rendered(c))
+          out += std::string("- ") + kPaperClass[static_cast<std::size_t>(c)] +
+                 " imagery: " + action_display_name(action_of(c)) + "\n";
       out += "Execute the action associated with the current brain signal.";
       return out;
     case Phrasing::Canonical:
-      return canonical_instruction(m);
+      if ((clauses & kAllClauses) == kAllClauses) return canonical_instruction(m);
+      for (int c = 0; c < kNumClasses; ++c)
+        if (rendered(c))
+          out += (out.empty() ? "" : "; ") + class_display_name(c) + ": " + action_display_name(action_of(c));
+      return out;
     case Phrasing::Arrows:
       for (int c : shuffled_classes(rng))
-        out += (out.empty() ? "" : ", ") + rng.pick(class_synonyms(c)) + " -> " +
-               rng.pick(action_synonyms(action_of(c)));
+        if (rendered(c))
+          out += (out.empty() ? "" : ", ") + rng.pick(class_synonyms(c)) + " -> " +
+                 rng.pick(action_synonyms(action_of(c)));
       return out;
     case Phrasing::Terse:
       for (int c : shuffled_classes(rng))
-        out += (out.empty() ? "" : ", ") + std::string(kTerseClass[static_cast<std::size_t>(c)]) +
-               " " + rng.pick(terse_action(action_of(c)));
+        if (rendered(c))
+          out += (out.empty() ? "" : ", ") + std::string(kTerseClass[static_cast<std::size_t>(c)]) +
+                 " " + rng.pick(terse_action(action_of(c)));
       return out;
     case Phrasing::Verbose:
       for (int c : shuffled_classes(rng)) {
+        if (!rendered(c)) continue;
         std::string part = class_synonyms(c)[0];
         if (c == 3) part = "tongue";
         out += (out.empty() ? "" : " ") + std::string("When you imagine moving your ") + part +
@@ -145,7 +159,8 @@ std::string render_instruction(const Mapping& m, Phrasing p, std::uint64_t seed)
       return out;
     case Phrasing::Means:
       for (int c : shuffled_classes(rng))
-        out += (out.empty() ? "" : " and ") + rng.pick(class_synonyms(c)) + " means " +
+        if (rendered(c))
+          out += (out.empty() ? "" : " and ") + rng.pick(class_synonyms(c)) + " means " +
                rng.pick(action_synonyms(action_of(c)));
       return out;
   }

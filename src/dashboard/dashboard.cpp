@@ -99,9 +99,26 @@ void Dashboard::add_samples(const std::vector<float>& data, std::size_t n_sample
   samples_seen_ += static_cast<std::int64_t>(n_samples);
 }
 
-void Dashboard::set_tokens(const TokensView& tokens) { tokens_ = tokens; }
+void Dashboard::set_tokens(const TokensView& tokens) {
+  tokens_ = tokens;
+  score_.on_window(tokens.window_end_sample, tokens.window_kind == "cue", tokens.true_class, tokens.predicted_class);
+}
 void Dashboard::set_mapping(const MappingView& mapping) { mapping_ = mapping; }
-void Dashboard::set_action(const ActionView& action) { action_ = action; }
+void Dashboard::set_action(const ActionView& action) {
+  action_ = action;
+  // Scored against the mapping shown, when its four actions are known names.
+  if (mapping_ && mapping_->actions.size() == static_cast<std::size_t>(actions::kNumClasses) &&
+      action.window_end_sample > 0) {
+    actions::Mapping m{};
+    bool known = true;
+    for (int c = 0; c < actions::kNumClasses && known; ++c) {
+      const auto a = actions::action_from_name(mapping_->actions[static_cast<std::size_t>(c)]);
+      known = a.has_value();
+      if (a) m[static_cast<std::size_t>(c)] = *a;
+    }
+    if (known) score_.on_decision(action.window_end_sample, m, actions::action_from_name(action.action));
+  }
+}
 void Dashboard::set_status(const std::string& status) { status_ = status; }
 
 // ---------------------------------------------------------------------------- layout
@@ -351,6 +368,9 @@ void Dashboard::draw_action(cv::Mat& frame) const {
        "end-to-end " + (action_ && action_->end_to_end_ms >= 0 ? fmt("%.1f ms", action_->end_to_end_ms)
                                                                : std::string("-")),
        {r.x + 6, y});
+  y += 20;
+  text(frame, fit(score_.summary(), r.width - 12, 0.45), {r.x + 6, y}, 0.45,
+       score_.scored() > 0 && score_.exact() > live::LiveScore::kChance ? kText : kDim);
 }
 
 void Dashboard::render(cv::Mat& frame) const {

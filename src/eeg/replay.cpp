@@ -9,6 +9,7 @@
 #include <iomanip>
 #include <sstream>
 
+#include "bla_drone/eeg/bci_iv_2a.h"
 #include "bla_drone/eeg/io.h"
 #include "bla_drone/eeg/synthetic.h"
 
@@ -82,6 +83,60 @@ ReplaySource ReplaySource::parse(const std::string& raw) {
 std::string ReplaySource::describe() const {
   if (kind == Kind::File) return path;
   return "synthetic:A0" + std::to_string(subject) + session;
+}
+
+int attach_true_labels(Recording& rec, const std::vector<int>& labels, const std::string& where) {
+  std::vector<Event*> unknown;
+  for (Event& e : rec.events)
+    if (e.code == bci2a::code::kCueUnknown) unknown.push_back(&e);
+  if (unknown.size() != labels.size())
+    throw ReplayError(where + ": " + std::to_string(labels.size()) + " true labels for " +
+                      std::to_string(unknown.size()) + " unknown cues (783) in " + rec.source);
+  for (std::size_t i = 0; i < labels.size(); ++i) {
+    if (labels[i] < 1 || labels[i] > 4)
+      throw ReplayError(where + ": label " + std::to_string(labels[i]) + " of trial " + std::to_string(i + 1) +
+                        " is not a class 1..4");
+    unknown[i]->code = static_cast<std::uint16_t>(bci2a::code::kTrialStart + labels[i]);  // 769..772
+  }
+  return static_cast<int>(labels.size());
+}
+
+namespace {
+
+// true_labels/<stem>.mat beside the file (the BNCI layout), if it is there.
+std::string labels_beside(const std::string& path) {
+  const std::filesystem::path p(path);
+  const auto candidate = p.parent_path() / "true_labels" / (p.stem().string() + ".mat");
+  std::error_code ec;
+  return std::filesystem::is_regular_file(candidate, ec) ? candidate.string() : std::string();
+}
+
+}  // namespace
+
+Recording load_source(const ReplaySource& source, std::uint64_t seed, const std::string& true_labels) {
+  const bool none = true_labels == "none" || true_labels.empty();
+  const bool automatic = true_labels == "auto";
+  if (source.kind == ReplaySource::Kind::Synthetic) {
+    SyntheticOptions options;
+    options.seed = seed;
+    if (source.subject == 4 && source.session == 'T') options.n_eog_runs = 1;
+    std::vector<int> labels;
+    Recording rec = synthesize_session(source.subject, source.session, options, &labels);
+    if (!none && source.session == 'E') {
+      if (!automatic) labels = read_true_labels(true_labels);
+      attach_true_labels(rec, labels, automatic ? rec.source + " (its generator's labels)" : true_labels);
+    }
+    return rec;
+  }
+  Recording rec = load_source(source, seed);
+  const std::string labels_path = none ? std::string() : automatic ? labels_beside(source.path) : true_labels;
+  if (!labels_path.empty()) {
+    bool has_unknown = false;
+    for (const Event& e : rec.events) has_unknown = has_unknown || e.code == bci2a::code::kCueUnknown;
+    // "auto" attaches only where the cues are unknown; an explicit file must fit.
+    if (has_unknown || !automatic) attach_true_labels(rec, read_true_labels(labels_path), labels_path);
+  }
+  return rec;
 }
 
 Recording load_source(const ReplaySource& source, std::uint64_t seed) {
@@ -465,7 +520,8 @@ Replay::Replay(Recording recording, const ReplayConfig& config)
 
 std::unique_ptr<Replay> Replay::open(const ReplayConfig& config) {
   validate_config(config);  // before loading: a bad parameter should not wait for a file
-  return std::make_unique<Replay>(load_source(ReplaySource::parse(config.source), config.seed), config);
+  return std::make_unique<Replay>(load_source(ReplaySource::parse(config.source), config.seed, config.true_labels),
+                                  config);
 }
 
 bool Replay::next(ReplayStep& step) {

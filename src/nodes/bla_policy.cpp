@@ -9,7 +9,7 @@
 // watchdog carry the time of publication and window_end_sample 0.
 //
 // Private parameters (defaults in config/bla_policy.yaml): model (BLA folder; default the
-// bundled models/bla_tiny_A01), format (f32 | bf16 | q8, the LM's weights), threads (1),
+// bundled models/bla_tiny/A01), format (f32 | bf16 | q8, the LM's weights), threads (1),
 // restrict_to_mapping (false: decode any of the 27 ACT triples; true: only the mapping's
 // four), stale_after (1.0 s: brain tokens whose stamp is older are not acted on, the drone
 // hovers), hover_after (2.0 s without brain tokens -> hover), hover_rate (5 Hz: how often the
@@ -39,7 +39,7 @@ using bla::ros_params::number_param;
 namespace conv = bla::conversions;
 
 struct NodeParams {
-  std::string model = std::string(BLA_MODELS_DIR) + "/bla_tiny_A01";
+  std::string model = bla::policy::bundled_model_dir(1);
   bla::policy::PolicyOptions options;
   bla::live::LiveConfig live;
   double hover_rate = 5;

@@ -126,6 +126,7 @@ class DashboardNode {
     a.mi_class = msg->mi_class;
     a.mapping_index = msg->mapping_index;
     a.policy_ms = msg->policy_ms;
+    a.window_end_sample = msg->window_end_sample;
     // A hand-made action has no EEG window, hence no acquisition stamp to measure from.
     if (!msg->header.stamp.isZero()) a.end_to_end_ms = (ros::Time::now() - msg->header.stamp).toSec() * 1e3;
     view_.set_action(a);

@@ -6,7 +6,7 @@
 //
 // Private parameters: model (a BLA model folder, whose encoder/ is used, or an EEG-Inception
 // folder whose config.json says model_type eeg_inception; default the bundled
-// models/bla_tiny_A01), mode ("cue": 2.5-6.0 s after each trial start | "sliding"), hop
+// models/bla_tiny/A01), mode ("cue": 2.5-6.0 s after each trial start | "sliding"), hop
 // (0.5 s, sliding), threads (1), include_rejected (false), flat_seconds (1.0),
 // flat_tolerance (0.001 uV), buffer_seconds (12), frame_id (""), alignment ("running": an
 // encoder trained with input alignment is re-centred on the running mean covariance of the
@@ -48,7 +48,7 @@ class ParamError : public std::runtime_error {
 };
 
 struct NodeParams {
-  std::string model = std::string(BLA_MODELS_DIR) + "/bla_tiny_A01";
+  std::string model = bla::policy::bundled_model_dir(1);
   int threads = 1;
   std::string frame_id;
   bla::eeg::WindowStreamOptions stream;

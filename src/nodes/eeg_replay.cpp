@@ -5,7 +5,9 @@
 //
 // Private parameters: source ("synthetic:A01T" | path), speed (1; 0 or "max" = as fast as
 // possible), chunk_size (10), loop (false), start_offset (0 s), channels (list or "C3,Cz";
-// empty = all), seed (2025, synthetic sources), flat_seconds (0.2), frame_id (""),
+// empty = all), seed (2025, synthetic sources), true_labels ("auto": an evaluation session's
+// unknown cues get their true classes from the synthetic generator or from
+// true_labels/<name>.mat beside the file; "none"; or a .mat path), flat_seconds (0.2), frame_id (""),
 // wait_for_subscribers (0 s: how long to wait for a subscriber on both topics before the
 // clock starts, so that a recorder or a test sees the first sample).
 //
@@ -41,6 +43,7 @@ NodeParams read_params(const ros::NodeHandle& pnh) {
   NodeParams p;
   bla::eeg::ReplayConfig& c = p.replay;
   pnh.param<std::string>("source", c.source, c.source);
+  pnh.param<std::string>("true_labels", c.true_labels, c.true_labels);
 
   XmlRpc::XmlRpcValue v;
   if (pnh.getParam("speed", v)) {

@@ -71,6 +71,8 @@ live::BrainInput brain_input_from_msg(const bla_drone::BrainTokens& msg) {
   in.dim = msg.dim;
   in.stamp = msg.header.stamp.toSec();
   in.window_end_sample = msg.window_end_sample;
+  in.probabilities = msg.class_probabilities.data();
+  in.n_probabilities = msg.class_probabilities.size();
   return in;
 }
 

@@ -61,7 +61,7 @@ StageTimes run(const bla::eeg::Recording& rec, int chunk, int max_windows, bla::
       const auto t1 = Clock::now();
       const auto e = encoder.encode(w.window.data());
       const double encode = ms_since(t1);
-      const auto d = policy.decide(e.tokens.data());  // (5, 128) row-major
+      const auto d = policy.decide(e.tokens.data(), e.probabilities.data());  // (5, 128), (4)
       const double total = ms_since(t0);
       t.windowing.push_back(windowing);
       t.encode.push_back(encode);
@@ -84,7 +84,7 @@ BLA_BENCH_TARGET(bench_pipeline, "pipeline", "live pipeline core: window's last 
       "projector + Qwen3 runtime with the cached instruction prefix, for the trials of a\n"
       "synthetic evaluation session. Baseline in the same run: the policy without its prefix\n"
       "cache. Reports p50/p99 per stage and end to end, and the ratio baseline / cached.");
-  args.option("model", "DIR", "BLA model folder", std::string(BLA_MODELS_DIR) + "/bla_tiny_A01")
+  args.option("model", "DIR", "BLA model folder", bla::policy::bundled_model_dir(1))
       .option("subject", "N", "synthetic subject whose E session is streamed", "1")
       .option("windows", "N", "decisions per configuration", "96")
       .option("chunk", "N", "samples per chunk (eeg_replay's default 10)", "10")

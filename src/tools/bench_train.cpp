@@ -15,6 +15,8 @@
 #include <vector>
 
 #include "bench.h"
+#include "bla_drone/train/brain_cache.h"
+#include "bla_drone/train/threads.h"
 #include "bla_drone/lm/config.h"
 #include "bla_drone/train/bla_trainer.h"
 #include "cli.h"
@@ -108,7 +110,7 @@ BLA_BENCH_TARGET(bench_train, "train", "LibTorch training: windows/s per encoder
   } catch (const std::invalid_argument& e) {
     throw bla::tools::UsageError(std::string("--archs: ") + e.what());
   }
-  at::set_num_threads(threads);
+  bla::train::set_training_threads(threads);
 
   json report = {{"load_average_start", bla::tools::load_average()}, {"threads", threads}, {"batch", batch},
                  {"warmup_steps", warmup}, {"timed_steps", steps}, {"inception_presets", presets},
@@ -184,10 +186,33 @@ BLA_BENCH_TARGET(bench_train, "train", "LibTorch training: windows/s per encoder
     const auto r = bla::train::train_bla(model, data, split, mappings, tokenizer, act_ids,
                                          bla::actions::PromptLayout::InstructionFirst, opt);
     const auto params = count_parameters(*model);
-    std::cout << "\n  BLA tiny (compact EEG-Inception + qwen3_tiny, " << params << " parameters): "
+    std::cout << "\n  BLA stage 2b (joint: compact EEG-Inception + qwen3_tiny, " << params << " parameters): "
               << bla_trials << " trials x " << bla_per_trial << " = " << r.samples_per_epoch << " examples, "
               << std::setprecision(2) << r.seconds_per_epoch << " s/epoch (" << std::setprecision(1)
               << r.windows_per_second << " examples/s)\n";
+    // Stage 2a: the same workload on cached tokens of the frozen encoder (train-bla's
+    // default), with the tiny preset (2 layers) and train-bla's default LM (4 layers).
+    const auto cache = bla::train::cache_brain_tokens(*encoder, data, data.trials);
+    json cached_rows = json::array();
+    for (int layers : {2, 4}) {
+      bla::train::BlaModel cached_model(encoder, bla::train::make_bla_lm("tiny", tokenizer, act_ids, 2025, layers));
+      cached_model->brain_input = bla::policy::BrainInput::TokensAndProbabilities;
+      bla::train::BlaTrainOptions copt = opt;
+      copt.batch = std::max(batch, 32);
+      copt.max_temperature = 3;
+      const auto c = bla::train::train_bla_cached(cached_model, cache, split, mappings, tokenizer, act_ids,
+                                                  bla::actions::PromptLayout::InstructionFirst, copt);
+      std::cout << "  BLA stage 2a (cached tokens, qwen3_tiny " << layers << " layers, batch " << copt.batch
+                << "): " << std::setprecision(2) << c.seconds_per_epoch << " s/epoch (" << std::setprecision(1)
+                << c.windows_per_second << " examples/s, " << std::setprecision(1)
+                << (r.windows_per_second > 0 ? c.windows_per_second / r.windows_per_second : 0)
+                << "x the joint loop)\n";
+      cached_rows.push_back({{"lm_layers", layers},
+                             {"batch", copt.batch},
+                             {"seconds_per_epoch", c.seconds_per_epoch},
+                             {"examples_per_second", c.windows_per_second}});
+    }
+    report["bla_cached"] = cached_rows;
     report["bla_tiny"] = {{"workload", std::to_string(bla_trials) + " trials x " + std::to_string(bla_per_trial) +
                                            " pairs, batch " + std::to_string(batch) + ", instruction_first, " +
                                            "compact EEG-Inception + qwen3_tiny"},

@@ -5,6 +5,7 @@
 #include <iomanip>
 #include <iostream>
 #include <map>
+#include <optional>
 #include <set>
 #include <nlohmann/json.hpp>
 #include <sstream>
@@ -12,7 +13,10 @@
 #include <string>
 #include <vector>
 
+#include <fstream>
+
 #include "bla_drone/bla/evaluation.h"
+#include "bla_drone/bla/instruction.h"
 #include "bla_drone/bla/policy.h"
 #include "bla_drone/bla/policy_eval.h"
 #include "bla_drone/eeg/dataset.h"
@@ -62,6 +66,17 @@ BLA_COMMAND(run_eval, "eval", "held-out evaluation of a BLA model folder with th
       .option("format", "f32|bf16|q8", "LM weight format", "f32")
       .option("threads", "N", "threads of the encoder and the LM", "1")
       .flag("restrict", "decode only the four token sequences of each sample's mapping")
+      .option("mapping", "TEXT|INDEX",
+              "decide every test trial with this one mapping (an instruction or 0..839) instead of\n"
+              "--per-trial drawn ones; rendered as the live policy renders it (the model's phrasing)")
+      .option("phrasing", "STYLE", "with --mapping: render it in this style (paper, canonical, arrows, terse,\n"
+                                   "verbose, means)")
+      .option("instruction", "TEXT", "decide every test trial with this exact instruction text (its mapping is\n"
+                                     "parsed from it; counted as a held-out phrasing)")
+      .option("alignment", "session|trained",
+              "input alignment of the encoder: re-centred on each session's own trials, or the\n"
+              "training session's reference (what a live encoder without a running mean uses)", "session")
+      .option("decisions", "FILE", "write every decision as CSV (session, trial, classes, tokens, action)")
       .option("json", "FILE", "write the report (with confusion matrices) as JSON");
   if (!args.parse(argc, argv)) return 0;
   const int threads = static_cast<int>(args.get_int("threads"));
@@ -94,6 +109,42 @@ BLA_COMMAND(run_eval, "eval", "held-out evaluation of a BLA model folder with th
     split.test_per_trial = static_cast<int>(k);
   }
 
+  const std::string alignment = args.get("alignment");
+  if (alignment != "session" && alignment != "trained")
+    throw bla::tools::UsageError("--alignment must be session or trained");
+  if (args.has("instruction") && (args.has("mapping") || args.has("phrasing")))
+    throw bla::tools::UsageError("--instruction gives the mapping and its phrasing: no --mapping or --phrasing with it");
+  if (args.has("phrasing") && !args.has("mapping"))
+    throw bla::tools::UsageError("--phrasing needs --mapping (the drawn test samples have their own phrasings)");
+  std::optional<bla::actions::Mapping> fixed_mapping;
+  std::optional<bla::actions::Phrasing> fixed_phrasing;
+  std::string fixed_instruction;
+  if (args.has("mapping")) {
+    const std::string text = args.get("mapping");
+    if (!text.empty() && text.find_first_not_of("0123456789") == std::string::npos) {
+      const long index = std::stol(text);
+      if (index < 0 || index >= bla::actions::kNumMappings)
+        throw bla::tools::UsageError("--mapping index must be in 0..839");
+      fixed_mapping = bla::actions::mapping_at(static_cast<std::uint16_t>(index));
+    } else {
+      const auto parsed = bla::actions::parse_instruction(text);
+      if (!parsed.ok()) throw bla::tools::UsageError("--mapping \"" + text + "\": " + parsed.error);
+      fixed_mapping = *parsed.mapping;
+    }
+    try {
+      fixed_phrasing = args.has("phrasing") ? bla::actions::phrasing_from_string(args.get("phrasing"))
+                                            : policy.manifest().phrasing;
+    } catch (const std::invalid_argument& e) {
+      throw bla::tools::UsageError(std::string("--phrasing: ") + e.what());
+    }
+  }
+  if (args.has("instruction")) {
+    fixed_instruction = args.get("instruction");
+    const auto parsed = bla::actions::parse_instruction(fixed_instruction);
+    if (!parsed.ok()) throw bla::tools::UsageError("--instruction \"" + fixed_instruction + "\": " + parsed.error);
+    fixed_mapping = *parsed.mapping;
+  }
+
   // Every labelled trial of both sessions; the test trials are encoded once each.
   std::vector<bla::eeg::SessionWindows> sessions;
   std::vector<bla::eval::TrialId> trials;
@@ -104,13 +155,30 @@ BLA_COMMAND(run_eval, "eval", "held-out evaluation of a BLA model folder with th
       trials.push_back({split.subject, session, s.trial_index[i], s.labels[i]});
   }
   const auto rebuilt = bla::policy::rebuild_split(split, trials);
-  const auto samples = bla::eval::expand_test(rebuilt.trials.test, rebuilt.mappings, split.test_per_trial, split.seed);
+  std::vector<bla::eval::Sample> samples;
+  if (fixed_mapping) {
+    // One sample per test trial, all with the same instruction: what the live policy decides.
+    const auto index = bla::actions::mapping_index(*fixed_mapping);
+    for (const auto& t : rebuilt.trials.test) {
+      bla::eval::Sample s;
+      s.trial = t;
+      s.mapping = index;
+      s.phrasing = fixed_phrasing.value_or(policy.manifest().phrasing);
+      s.phrasing_seed = 0;  // as BlaPolicy::set_mapping renders it
+      s.target = bla::actions::action_tokens((*fixed_mapping)[static_cast<std::size_t>(t.label)]);
+      s.held_out_mapping = rebuilt.mappings.is_held_out(index);
+      s.held_out_phrasing = !fixed_instruction.empty() || rebuilt.mappings.is_held_out(s.phrasing);
+      samples.push_back(s);
+    }
+  } else {
+    samples = bla::eval::expand_test(rebuilt.trials.test, rebuilt.mappings, split.test_per_trial, split.seed);
+  }
   const std::set<bla::eval::TrialId> test_set(rebuilt.trials.test.begin(), rebuilt.trials.test.end());
   std::map<bla::eval::TrialId, bla::policy::EncodedTrial> encoded;
   for (const auto& s : sessions) {
     // An encoder trained with input alignment is re-centred on each session's own trials
     // (no labels), as train-encoder evaluated it.
-    if (encoder.config().has_input_alignment())
+    if (encoder.config().has_input_alignment() && alignment == "session")
       encoder.set_session_reference(bla::encoder::session_reference(encoder.config(), s.windows));
     for (std::size_t i = 0; i < s.windows.size(); ++i) {
       const bla::eval::TrialId id{split.subject, s.session, s.trial_index[i], s.labels[i]};
@@ -124,11 +192,29 @@ BLA_COMMAND(run_eval, "eval", "held-out evaluation of a BLA model folder with th
       const auto r = encoder.encode(w.data());
       bla::policy::EncodedTrial e;
       e.tokens.assign(r.tokens.data(), r.tokens.data() + r.tokens.size());  // (5, 128) row-major
+      e.probabilities.assign(r.probabilities.data(), r.probabilities.data() + r.probabilities.size());  // (4)
       e.decoded_class = r.predicted_class;
       encoded[id] = std::move(e);
     }
   }
-  const auto decisions = bla::policy::decide_samples(policy, samples, encoded);
+  const auto decisions = bla::policy::decide_samples(policy, samples, encoded, fixed_instruction);
+  if (args.has("decisions")) {
+    std::ofstream csv(args.get("decisions"));
+    if (!csv) throw std::runtime_error(args.get("decisions") + ": cannot write");
+    csv << "session,trial,true_class,decoded_class,mapping,tokens,action,matched_class\n";
+    for (std::size_t i = 0; i < samples.size(); ++i) {
+      const auto& d = decisions[i];
+      const auto action = bla::actions::action_from_tokens(d.predicted);
+      int matched = -1;
+      const auto m = bla::actions::mapping_at(d.mapping);
+      for (int c = 0; c < bla::actions::kNumClasses; ++c)
+        if (action && m[static_cast<std::size_t>(c)] == *action) matched = c;
+      csv << samples[i].trial.session << "," << samples[i].trial.index << "," << d.true_class << ","
+          << d.decoded_class << "," << d.mapping << "," << int(d.predicted[0]) << int(d.predicted[1])
+          << int(d.predicted[2]) << "," << (action ? bla::actions::action_name(*action) : "unlisted") << ","
+          << matched << "\n";
+    }
+  }
   const auto report = bla::eval::compute_report(decisions);
   const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
 
@@ -137,7 +223,14 @@ BLA_COMMAND(run_eval, "eval", "held-out evaluation of a BLA model folder with th
             << rebuilt.trials.test.size() << " test trials x " << split.test_per_trial << " samples, "
             << rebuilt.mappings.held_out_mappings.size() << " held-out mappings, held-out phrasings:";
   for (auto p : rebuilt.mappings.held_out_phrasings) std::cout << " " << bla::actions::to_string(p);
-  std::cout << (po.restrict_to_mapping ? " (restricted decoding)" : "") << "\n\n";
+  std::cout << (po.restrict_to_mapping ? " (restricted decoding)" : "") << "\n";
+  if (fixed_mapping)
+    std::cout << "one instruction for every test trial: \""
+              << (fixed_instruction.empty()
+                      ? bla::actions::render_instruction(*fixed_mapping, *fixed_phrasing, 0)
+                      : fixed_instruction)
+              << "\"\n";
+  std::cout << "encoder alignment: " << alignment << "\n\n";
   std::cout << std::left << std::setw(20) << "samples" << std::right << std::setw(6) << "n" << std::setw(9)
             << "class" << std::setw(9) << "exact" << std::setw(9) << "token" << std::setw(9) << "floor"
             << std::setw(10) << "fid(dec)" << std::setw(10) << "fid(true)" << "\n";

@@ -5,10 +5,12 @@
 
 namespace bla::train {
 
-ProjectorImpl::ProjectorImpl(int token_dim, int hidden) {
+ProjectorImpl::ProjectorImpl(int token_dim, int hidden, int classes) {
   norm = register_module("norm", torch::nn::LayerNorm(torch::nn::LayerNormOptions({token_dim})));
   fc1 = register_module("fc1", torch::nn::Linear(token_dim, hidden));
   fc2 = register_module("fc2", torch::nn::Linear(hidden, hidden));
+  class_embedding =
+      register_module("class_embedding", torch::nn::Linear(torch::nn::LinearOptions(classes, hidden).bias(false)));
 }
 
 torch::Tensor ProjectorImpl::forward(const torch::Tensor& tokens) {
@@ -24,14 +26,32 @@ BlaModelImpl::BlaModelImpl(std::shared_ptr<BrainEncoder> enc, Qwen3ForCausalLM l
   register_module("lm", lm);
 }
 
+torch::Tensor BlaModelImpl::brain_rows(const torch::Tensor& tokens, const torch::Tensor& probabilities,
+                                       const torch::Tensor& labels) {
+  using bla::policy::BrainInput;
+  const auto dtype = lm->dtype();
+  if (brain_input == BrainInput::OracleClass) {
+    if (!labels.defined()) throw std::invalid_argument("BLA oracle-class input needs the true labels");
+    const auto classes = projector->class_embedding->options.in_features();
+    const auto one_hot = torch::one_hot(labels, classes).to(torch::kFloat32);           // (B, classes)
+    const auto row = projector->class_embedding->forward(one_hot).unsqueeze(1);          // (B, 1, hidden)
+    return row.expand({labels.size(0), tokens.size(1), row.size(2)}).to(dtype);         // (B, patches, hidden)
+  }
+  auto rows = projector->forward(tokens);  // (B, patches, hidden)
+  if (brain_input == BrainInput::TokensAndProbabilities) {
+    if (!probabilities.defined()) throw std::invalid_argument("BLA tokens+probabilities input needs the probabilities");
+    rows = rows + projector->class_embedding->forward(probabilities).unsqueeze(1);  // + (B, 1, hidden)
+  }
+  return rows.to(dtype);
+}
+
 BlaOutput BlaModelImpl::forward(const torch::Tensor& windows, const std::vector<BlaExample>& examples) {
   const auto batch = windows.size(0);
   if (static_cast<std::int64_t>(examples.size()) != batch)
     throw std::invalid_argument("BLA forward: " + std::to_string(examples.size()) + " examples for " +
                                 std::to_string(batch) + " windows");
   const EncoderOutput enc = encoder->forward(windows);               // tokens (B, 5, 128)
-  const auto dtype = lm->dtype();
-  const auto brain = projector->forward(enc.tokens).to(dtype);         // (B, 5, hidden)
+  const auto brain = brain_rows(enc.tokens, torch::softmax(enc.logits, 1), {});  // (B, 5, hidden)
   const auto id_tensor = [](const std::vector<std::int64_t>& ids) {
     return torch::tensor(ids, torch::kInt64).unsqueeze(0);             // (1, n)
   };

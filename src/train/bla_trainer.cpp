@@ -1,4 +1,5 @@
 #include "bla_drone/train/bla_trainer.h"
+#include "bla_drone/train/threads.h"
 
 #include <algorithm>
 #include <chrono>
@@ -76,7 +77,7 @@ const std::vector<std::int64_t>& ExampleBuilder::encode(const std::string& text)
 
 BlaExample ExampleBuilder::make(const eval::Sample& s) {
   const std::string instruction =
-      actions::render_instruction(actions::mapping_at(s.mapping), s.phrasing, s.phrasing_seed);
+      actions::render_instruction(actions::mapping_at(s.mapping), s.phrasing, s.phrasing_seed, s.clauses);
   const actions::PromptText text = actions::prompt_text(layout_, instruction);
   BlaExample ex;
   ex.before_brain = encode(text.before_brain);
@@ -93,7 +94,8 @@ BlaOutput bla_forward_shared(BlaModel& model, const torch::Tensor& windows, cons
                                 std::to_string(examples.size()) + " examples");
   const EncoderOutput enc = model->encoder->forward(windows);  // tokens (U, 5, 128)
   const auto index = torch::tensor(rows, torch::kInt64);        // (B)
-  const auto brain = model->projector->forward(enc.tokens.index_select(0, index)).to(model->lm->dtype());  // (B, 5, hidden)
+  const auto brain = model->brain_rows(enc.tokens.index_select(0, index),
+                                       torch::softmax(enc.logits.index_select(0, index), 1), {});  // (B, 5, hidden)
   const auto embed_ids = [&](const std::vector<std::int64_t>& ids) {
     return model->lm->embed(torch::tensor(ids, torch::kInt64).unsqueeze(0))[0];  // (n, hidden)
   };
@@ -150,7 +152,7 @@ std::vector<eval::Decision> decide_bla(BlaModel& model, const SubjectData& data,
   for (std::int64_t b = 0; b < windows.size(0); b += kDecodeBatch) {
     const auto e = std::min<std::int64_t>(b + kDecodeBatch, windows.size(0));
     const EncoderOutput enc = model->encoder->forward(windows.slice(0, b, e));
-    brain_parts.push_back(model->projector->forward(enc.tokens).to(model->lm->dtype()));  // (n, 5, hidden)
+    brain_parts.push_back(model->brain_rows(enc.tokens, torch::softmax(enc.logits, 1), {}));  // (n, 5, hidden)
     class_parts.push_back(enc.logits.argmax(1));                                          // (n)
   }
   const auto brain = torch::cat(brain_parts, 0);                // (U, 5, hidden)
@@ -237,7 +239,7 @@ BlaTrainResult train_bla(BlaModel& model, const SubjectData& data, const eval::T
     if (id < 0 || id >= vocab)
       throw std::invalid_argument("ACT id " + std::to_string(id) + " is outside the LM's vocabulary of " +
                                   std::to_string(vocab));
-  at::set_num_threads(std::max(1, options.threads));
+  set_training_threads(options.threads);
   torch::manual_seed(options.seed);
   if (options.parallel) options.parallel->broadcast_module(*model);  // one start for all ranks
   torch::optim::AdamW optimizer(model->parameters(),
@@ -300,10 +302,16 @@ BlaTrainResult train_bla(BlaModel& model, const SubjectData& data, const eval::T
         }
         const auto windows = data.gather(distinct).first;  // (U, 875, 22)
         const BlaOutput out = bla_forward_shared(model, windows, rows, examples);
+        // The encoder's head stays in the loss, so that the decoder does not decay while the
+        // encoder learns from the action tokens.
+        std::vector<std::int64_t> labels;
+        for (std::size_t p : mine) labels.push_back(samples[p].trial.label);
+        const auto head_loss =
+            torch::nn::functional::cross_entropy(out.class_logits, torch::tensor(labels, torch::kInt64));
         // Mean over this share x share / global: summed over processes it is the mean
         // loss of the global batch, so the summed gradients equal one process's.
         const double share = static_cast<double>(mine.size()) / static_cast<double>(global);
-        (out.loss * share).backward();
+        ((out.loss + head_loss) * share).backward();
         batch_loss = out.loss.item<double>() * static_cast<double>(mine.size());
       }
       if (options.parallel) {
@@ -346,20 +354,15 @@ BlaTrainResult train_bla(BlaModel& model, const SubjectData& data, const eval::T
   return result;
 }
 
-void export_bla(BlaModel& model, const std::string& dir, const std::string& tokenizer_json_path,
-                policy::BlaManifest manifest, bla::lm::DType lm_dtype) {
-  EegInception* inception = inception_network(*model->encoder);
-  if (!inception)
-    throw std::invalid_argument(std::string("export: the runtime reads EEG-Inception encoders only; this model's "
-                                            "encoder is ") +
-                                display_name(model->encoder->arch()));
+void export_bla_language_part(BlaModel& model, const std::string& dir, const std::string& lm_folder,
+                              const std::string& projector_file, const std::string& tokenizer_json_path,
+                              bla::lm::DType lm_dtype) {
   if (!fs::is_regular_file(tokenizer_json_path))
     throw std::invalid_argument(tokenizer_json_path + ": no such tokenizer file");
   torch::NoGradGuard no_grad;
   const fs::path root(dir);
   fs::create_directories(root);
-  export_eeg_inception(*inception, (root / manifest.encoder).string());
-  const fs::path lm_dir = root / manifest.lm;
+  const fs::path lm_dir = root / lm_folder;
   model->lm->save_pretrained(lm_dir.string(), lm_dtype);
   fs::copy_file(tokenizer_json_path, lm_dir / "tokenizer.json", fs::copy_options::overwrite_existing);
   const fs::path tok_config = fs::path(tokenizer_json_path).parent_path() / "tokenizer_config.json";
@@ -368,10 +371,11 @@ void export_bla(BlaModel& model, const std::string& dir, const std::string& toke
 
   const int token_dim = model->encoder->shape().token_dim;
   const int hidden = static_cast<int>(model->lm->config().hidden_size);
+  const int classes = static_cast<int>(model->projector->class_embedding->options.in_features());
   std::map<std::string, torch::Tensor> params;
   for (const auto& p : model->projector->named_parameters()) params[p.key()] = p.value();
   std::vector<bla::lm::TensorData> tensors;
-  for (const auto& [name, shape] : policy::projector_tensors(token_dim, hidden)) {
+  for (const auto& [name, shape] : policy::projector_tensors(token_dim, hidden, model->brain_input, classes)) {
     const auto it = params.find(name);
     if (it == params.end()) throw std::logic_error("export: the projector has no parameter " + name);
     const auto t = it->second.detach().to(torch::kFloat32).contiguous();
@@ -380,10 +384,34 @@ void export_bla(BlaModel& model, const std::string& dir, const std::string& toke
     tensors.push_back(bla::lm::TensorData::from_float(name, bla::lm::DType::F32, shape, t.data_ptr<float>(),
                                                       static_cast<std::size_t>(t.numel())));
   }
-  bla::lm::write_safetensors((root / manifest.projector).string(), tensors, {{"format", "pt"}});
-  manifest.token_dim = token_dim;
-  manifest.brain_tokens = model->encoder->shape().patches;
+  bla::lm::write_safetensors((root / projector_file).string(), tensors, {{"format", "pt"}});
+}
+
+void export_bla_subject(BrainEncoder& encoder, const BlaModel& model, const std::string& dir,
+                        policy::BlaManifest manifest) {
+  EegInception* inception = inception_network(encoder);
+  if (!inception)
+    throw std::invalid_argument(std::string("export: the runtime reads EEG-Inception encoders only; this model's "
+                                            "encoder is ") +
+                                display_name(encoder.arch()));
+  torch::NoGradGuard no_grad;
+  fs::create_directories(dir);
+  export_eeg_inception(*inception, (fs::path(dir) / manifest.encoder).string());
+  manifest.token_dim = encoder.shape().token_dim;
+  manifest.brain_tokens = encoder.shape().patches;
+  manifest.brain_input = model->brain_input;
+  manifest.num_classes = static_cast<int>(model->projector->class_embedding->options.in_features());
   policy::write_manifest(dir, manifest);
+}
+
+void export_bla(BlaModel& model, const std::string& dir, const std::string& tokenizer_json_path,
+                policy::BlaManifest manifest, bla::lm::DType lm_dtype) {
+  if (!inception_network(*model->encoder))
+    throw std::invalid_argument(std::string("export: the runtime reads EEG-Inception encoders only; this model's "
+                                            "encoder is ") +
+                                display_name(model->encoder->arch()));
+  export_bla_language_part(model, dir, manifest.lm, manifest.projector, tokenizer_json_path, lm_dtype);
+  export_bla_subject(*model->encoder, model, dir, manifest);
 }
 
 std::shared_ptr<BrainEncoder> load_stage1_encoder(const std::string& path, EncoderArch arch) {
@@ -482,13 +510,24 @@ void check_stage1_split(const std::string& path, eval::Protocol protocol, int su
 }
 
 Qwen3ForCausalLM make_bla_lm(const std::string& lm, const bla::lm::Tokenizer& tokenizer, const ActIds& act_ids,
-                             std::uint64_t seed) {
+                             std::uint64_t seed, int layers, int hidden) {
   const std::int64_t max_act = *std::max_element(act_ids.begin(), act_ids.end());
   if (lm == "tiny") {
     // Rounded up to 64 rows (as the tiny preset's 3,006 tokens -> 3,072).
     const auto vocab = static_cast<std::int64_t>((tokenizer.vocab_size() + 63) / 64 * 64);
+    auto config = bla::lm::qwen3_tiny(vocab);
+    if (layers > 0) config.num_hidden_layers = layers;
+    if (hidden > 0) {
+      if (hidden % 64 != 0) throw std::invalid_argument("the tiny LM's width must be a multiple of 64, got " +
+                                                        std::to_string(hidden));
+      config.hidden_size = hidden;
+      config.intermediate_size = 2 * hidden;
+      config.num_attention_heads = hidden / 32;
+      config.num_key_value_heads = hidden / 64;
+    }
+    config.validate("qwen3_tiny");
     torch::manual_seed(seed);
-    return Qwen3ForCausalLM(bla::lm::qwen3_tiny(vocab));
+    return Qwen3ForCausalLM(config);
   }
   if (!fs::is_regular_file(fs::path(lm) / "config.json"))
     throw std::invalid_argument(lm + "/config.json: missing (--lm takes tiny or a Hugging Face Qwen3 folder)");

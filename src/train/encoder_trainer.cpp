@@ -1,4 +1,5 @@
 #include "bla_drone/train/encoder_trainer.h"
+#include "bla_drone/train/threads.h"
 
 #include <algorithm>
 #include <chrono>
@@ -275,7 +276,7 @@ EncoderTrainResult train_encoder(BrainEncoder& model, const SubjectData& data,
     throw std::invalid_argument("training crops of up to " + std::to_string(options.crop) +
                                 " samples need the data loaded with that much context (it has " +
                                 std::to_string(data.context) + ")");
-  at::set_num_threads(std::max(1, options.threads));
+  set_training_threads(options.threads);
   torch::manual_seed(options.seed);
   const auto [x_train, y_train] = data.gather(split.train);
   if (options.parallel) options.parallel->broadcast_module(model);  // one start for all ranks

@@ -71,6 +71,17 @@ std::pair<torch::Tensor, torch::Tensor> Qwen3KvCache::update(std::int64_t layer,
   }
   torch::Tensor& K = keys_[layer];
   torch::Tensor& V = values_[layer];
+  if (differentiable_) {
+    // K, V hold exactly length_ positions here.
+    if (K.defined() && length_ > 0) {
+      K = torch::cat({K.narrow(2, 0, length_), k}, 2);
+      V = torch::cat({V.narrow(2, 0, length_), v}, 2);
+    } else {
+      K = k;
+      V = v;
+    }
+    return {K, V};
+  }
   const std::int64_t t = k.size(2);
   const std::int64_t need = length_ + t;
   const bool same_layout = K.defined() && K.size(0) == k.size(0) && K.size(1) == k.size(1) &&
@@ -99,6 +110,14 @@ std::pair<torch::Tensor, torch::Tensor> Qwen3KvCache::update(std::int64_t layer,
 }
 
 void Qwen3KvCache::advance(std::int64_t t) { length_ += t; }
+
+void Qwen3KvCache::select_batch(const torch::Tensor& rows) {
+  for (std::size_t l = 0; l < keys_.size(); ++l) {
+    if (!keys_[l].defined()) continue;
+    keys_[l] = keys_[l].narrow(2, 0, length_).index_select(0, rows);
+    values_[l] = values_[l].narrow(2, 0, length_).index_select(0, rows);
+  }
+}
 
 // ------------------------------------------------------------------------------ modules
 

@@ -1,4 +1,4 @@
-// rostest of the whole pipeline (pipeline.test: eeg_replay of synthetic A01T at speed 8,
+// rostest of the whole pipeline (pipeline.test: eeg_replay of synthetic A01E at speed 8,
 // eeg_encoder, mapping_server, bla_policy with respawn, dashboard, quadrotor_sim; no rviz).
 // One test in phases, as they share one run of the pipeline:
 //   1. the pipeline comes up: brain tokens (encode_ms > 0) and actions (policy_ms > 0);

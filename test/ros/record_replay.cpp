@@ -20,6 +20,7 @@
 #include <string>
 #include <vector>
 
+#include "bla_drone/bla/policy.h"
 #include "bla_drone/DroneAction.h"
 #include "bla_drone/bla/actions.h"
 
@@ -111,7 +112,7 @@ class Launch {
 TEST(RecordReplay, TheReplayedPipelineDecidesAsTheRecordedOne) {
   ros::NodeHandle nh;
   std::string model;
-  ros::param::param<std::string>("~model", model, std::string(BLA_MODELS_DIR) + "/bla_tiny_A01");
+  ros::param::param<std::string>("~model", model, bla::policy::bundled_model_dir(1));
   const std::string dir = (fs::temp_directory_path() / ("bla_record_replay_" + std::to_string(::getpid()))).string();
   fs::create_directories(dir);
   const std::string bag = dir + "/run.bag";

@@ -21,6 +21,7 @@ struct BlaFixtureOptions {
   actions::PromptLayout layout = actions::PromptLayout::InstructionFirst;
   std::uint64_t seed = 7;
   float weight_scale = 0.08f;
+  policy::BrainInput brain_input = policy::BrainInput::Tokens;
 };
 
 inline lm::Qwen3Config fixture_lm_config(const BlaFixtureOptions& o) {
@@ -72,7 +73,8 @@ inline std::string write_random_bla(const std::string& dir, const BlaFixtureOpti
   fs::copy_file(std::string(BLA_MODELS_DIR) + "/tiny_tokenizer/tokenizer.json", lm_dir / "tokenizer.json",
                 fs::copy_options::overwrite_existing);
   std::vector<lm::TensorData> proj;
-  for (const auto& [name, shape] : policy::projector_tensors(128, static_cast<int>(config.hidden_size))) {
+  for (const auto& [name, shape] :
+       policy::projector_tensors(128, static_cast<int>(config.hidden_size), o.brain_input)) {
     const bool norm = name.rfind("norm.", 0) == 0;
     const bool weight = name.find("weight") != std::string::npos;
     proj.push_back(lm::TensorData::from_float(
@@ -83,6 +85,7 @@ inline std::string write_random_bla(const std::string& dir, const BlaFixtureOpti
   lm::write_safetensors((fs::path(dir) / "projector.safetensors").string(), proj);
   policy::BlaManifest m;
   m.layout = o.layout;
+  m.brain_input = o.brain_input;
   m.training_json = R"({"note": "random weights for tests"})";
   policy::write_manifest(dir, m);
   return dir;

@@ -2,6 +2,7 @@
 // decision loop of the policy node (decide on fresh input, hover on stale or missing input,
 // drop malformed input), with a scripted decider and with the real BlaPolicy.
 #include "bla_drone/bla/live_policy.h"
+#include "bla_drone/bla/live_score.h"
 
 #include <gtest/gtest.h>
 #include <unistd.h>
@@ -52,8 +53,10 @@ class ScriptedDecider : public live::Decider {
   int brain_tokens() const override { return 5; }
   int token_dim() const override { return 128; }
   void set_mapping(const actions::Mapping& m) override { mapping = m; }
-  policy::PolicyDecision decide(const float* tokens) override {
+  int class_probabilities() const override { return classes; }
+  policy::PolicyDecision decide(const float* tokens, const float* probabilities) override {
     ++calls;
+    last_probabilities = probabilities;
     if (fail) throw std::runtime_error("scripted failure");
     const int c = static_cast<int>(std::lround(tokens[0]));
     policy::PolicyDecision d;
@@ -67,6 +70,8 @@ class ScriptedDecider : public live::Decider {
   actions::Mapping mapping{};
   int calls = 0;
   bool fail = false;
+  int classes = 0;  // class probabilities read with the tokens
+  const float* last_probabilities = nullptr;
 };
 
 struct Loop {
@@ -293,6 +298,45 @@ TEST(LivePolicy, TheWatchdogHoversOnlyAfterTheTimeout) {
   EXPECT_TRUE(l.policy->on_timer(107.2).has_value());
 }
 
+TEST(LivePolicy, ClassProbabilitiesAreCheckedWhenThePolicyReadsThem) {
+  auto l = make_loop();
+  l.policy->set_mapping(kDefaultMapping);
+  const auto t = tokens_choosing(1);
+  // A decider without probabilities ignores them.
+  auto in = input_of(t, 1.0);
+  EXPECT_EQ(l.policy->on_input(in, 1.0).outcome, Outcome::Decided);
+  EXPECT_EQ(l.decider->last_probabilities, nullptr);
+
+  l.decider->classes = 4;
+  auto r = l.policy->on_input(in, 1.0);  // none given
+  EXPECT_EQ(r.outcome, Outcome::Dropped);
+  EXPECT_NE(r.reason.find("reads 4 class probabilities"), std::string::npos) << r.reason;
+  const std::vector<float> good = {0.1f, 0.6f, 0.2f, 0.1f};
+  in.probabilities = good.data();
+  in.n_probabilities = good.size();
+  r = l.policy->on_input(in, 1.0);
+  ASSERT_EQ(r.outcome, Outcome::Decided) << r.reason;
+  EXPECT_EQ(l.decider->last_probabilities, good.data());
+
+  const int calls = l.decider->calls;
+  const std::vector<float> three = {0.5f, 0.25f, 0.25f};
+  in.probabilities = three.data();
+  in.n_probabilities = three.size();
+  EXPECT_EQ(l.policy->on_input(in, 1.0).outcome, Outcome::Dropped);
+  const std::vector<float> nan = {0.5f, std::nanf(""), 0.25f, 0.25f};
+  in.probabilities = nan.data();
+  in.n_probabilities = nan.size();
+  r = l.policy->on_input(in, 1.0);
+  EXPECT_EQ(r.outcome, Outcome::Dropped);
+  EXPECT_NE(r.reason.find("class probability 1"), std::string::npos) << r.reason;
+  const std::vector<float> unnormalised = {0.5f, 0.5f, 0.5f, 0.5f};
+  in.probabilities = unnormalised.data();
+  r = l.policy->on_input(in, 1.0);
+  EXPECT_EQ(r.outcome, Outcome::Dropped);
+  EXPECT_NE(r.reason.find("sum to 2"), std::string::npos) << r.reason;
+  EXPECT_EQ(l.decider->calls, calls);  // none of them reached the decider
+}
+
 TEST(LivePolicy, TheWatchdogCountsFromItsFirstCallWithoutStart) {
   auto l = make_loop(0.5, 1.0);
   EXPECT_FALSE(l.policy->on_timer(50.0));
@@ -339,14 +383,59 @@ TEST(LivePolicy, WithTheBlaPolicyItDecidesAsThePolicyDoes) {
   fs::remove_all(fs::path(dir).parent_path());
 }
 
-TEST(LivePolicy, TheBundledModelLoadsAndDecides) {
-  const std::string dir = std::string(BLA_MODELS_DIR) + "/bla_tiny_A01";
-  if (!fs::exists(fs::path(dir) / "bla.json")) GTEST_SKIP() << dir << " is not there";
-  live::LivePolicy loop(std::make_unique<live::BlaDecider>(policy::BlaPolicy::load(dir)), live::LiveConfig{});
-  loop.set_mapping(kDefaultMapping);
-  const auto t = bla::test::random_tokens(3);
-  const auto r = loop.on_input(input_of(t, 1.0), 1.0);
-  ASSERT_EQ(r.outcome, Outcome::Decided) << r.reason;
-  for (auto v : r.decision.tokens) EXPECT_LE(v, 2);
-  EXPECT_GT(r.decision.policy_ms, 0.0);
+TEST(LivePolicy, EveryBundledModelLoadsAndDecides) {
+  // One per synthetic subject: the shared LM and projector (../lm) with the subject's encoder
+  // (../../eeg_inception_A0<s>), reading the class probabilities with the tokens.
+  for (int subject = 1; subject <= 9; ++subject) {
+    const std::string dir = policy::bundled_model_dir(subject);
+    ASSERT_TRUE(fs::exists(fs::path(dir) / "bla.json")) << dir;
+    auto decider = std::make_unique<live::BlaDecider>(policy::BlaPolicy::load(dir));
+    EXPECT_EQ(decider->class_probabilities(), 4) << dir;
+    const auto encoder = policy::load_encoder(dir);
+    EXPECT_EQ(encoder.config().window_samples(), 875) << dir;
+    live::LivePolicy loop(std::move(decider), live::LiveConfig{});
+    loop.set_mapping(kDefaultMapping);
+    const auto t = bla::test::random_tokens(3);
+    auto in = input_of(t, 1.0);
+    const std::vector<float> p = {0.1f, 0.1f, 0.7f, 0.1f};
+    in.probabilities = p.data();
+    in.n_probabilities = p.size();
+    const auto r = loop.on_input(in, 1.0);
+    ASSERT_EQ(r.outcome, Outcome::Decided) << dir << ": " << r.reason;
+    for (auto v : r.decision.tokens) EXPECT_LE(v, 2);
+    EXPECT_GT(r.decision.policy_ms, 0.0);
+  }
+  EXPECT_THROW(policy::bundled_model_dir(10), std::invalid_argument);
 }
+
+namespace {
+
+TEST(LiveScore, CountsExactAndFidelityOnCueWindowsOfKnownClass) {
+  live::LiveScore s;
+  EXPECT_EQ(s.scored(), 0);
+  EXPECT_NE(s.summary().find("no decision"), std::string::npos);
+  // Window 100: true left hand, decoded left hand; the action is the mapping's: exact, faithful.
+  s.on_window(100, true, 0, 0);
+  s.on_decision(100, kDefaultMapping, Action::Forward);
+  // Window 200: true right hand, decoded feet; the action follows the decoded class.
+  s.on_window(200, true, 1, 2);
+  s.on_decision(200, kDefaultMapping, Action::Hover);
+  // Window 300: true tongue, decoded tongue; an unlisted triple is neither.
+  s.on_window(300, true, 3, 3);
+  s.on_decision(300, kDefaultMapping, std::nullopt);
+  // Not counted: a sliding window, a cue of unknown class, a decision on no known window,
+  // and a second decision on window 100.
+  s.on_window(400, false, 0, 0);
+  s.on_decision(400, kDefaultMapping, Action::Forward);
+  s.on_window(500, true, -1, 0);
+  s.on_decision(500, kDefaultMapping, Action::Forward);
+  s.on_decision(999, kDefaultMapping, Action::Forward);
+  s.on_decision(100, kDefaultMapping, Action::Forward);
+  EXPECT_EQ(s.scored(), 3);
+  EXPECT_NEAR(s.exact(), 1.0 / 3.0, 1e-12);
+  EXPECT_NEAR(s.fidelity(), 2.0 / 3.0, 1e-12);
+  EXPECT_NE(s.summary().find("exact 33 % of 3 cue windows (chance 25 %), fidelity 67 %"), std::string::npos)
+      << s.summary();
+}
+
+}  // namespace

@@ -121,6 +121,45 @@ TEST(BlaPolicy, DecisionIsTheGreedyChoiceOfTheLmOverTheActTokens) {
   }
 }
 
+TEST(BlaPolicy, ClassProbabilitiesReachTheLmThroughTheClassEmbedding) {
+  bla::test::BlaFixtureOptions o;
+  o.brain_input = policy::BrainInput::TokensAndProbabilities;
+  o.weight_scale = 0.3f;
+  const auto dir = bla::test::write_random_bla(scratch("probabilities"), o);
+  EXPECT_EQ(policy::read_manifest(dir).brain_input, policy::BrainInput::TokensAndProbabilities);
+  auto policy = policy::BlaPolicy::load(dir);
+  EXPECT_TRUE(policy.uses_probabilities());
+  policy.set_mapping(kMapping);
+  const auto tokens = bla::test::random_tokens(4);
+  auto e = bla::test::error_of([&] { policy.decide(tokens.data()); });
+  EXPECT_CONTAINS(e, "class probabilities");
+  // Each brain row is the token projection plus class_embedding.weight x p.
+  const auto w = lm::ModelWeights::open(dir + "/projector.safetensors");
+  const auto wc = lm::to_float(w.at("class_embedding.weight"));  // (64, 4)
+  const std::vector<float> p = {0.7f, 0.1f, 0.1f, 0.1f}, q = {0.1f, 0.1f, 0.1f, 0.7f};
+  std::vector<float> with_p(5 * 64), with_q(5 * 64);
+  policy.projector().apply(tokens.data(), 5, with_p.data(), p.data());
+  policy.projector().apply(tokens.data(), 5, with_q.data(), q.data());
+  double max_diff = 0;
+  for (int t = 0; t < 5; ++t)
+    for (int o2 = 0; o2 < 64; ++o2) {
+      double want = 0;
+      for (int c = 0; c < 4; ++c) want += wc[o2 * 4 + c] * (p[c] - q[c]);
+      max_diff = std::max(max_diff, std::abs((with_p[t * 64 + o2] - with_q[t * 64 + o2]) - want));
+    }
+  EXPECT_LT(max_diff, 1e-5);
+  const auto a = policy.decide(tokens.data(), p.data());
+  const auto b = policy.decide(tokens.data(), q.data());
+  bool differ = false;
+  for (int k = 0; k < 3; ++k)
+    for (int v = 0; v < 3; ++v) differ = differ || a.step_logits[k][v] != b.step_logits[k][v];
+  EXPECT_TRUE(differ) << "the probabilities did not change the LM's logits";
+  // A brain input the runtime does not know is named.
+  std::ofstream(dir + "/bla.json") << R"({"model_type": "bla", "brain_input": "telepathy"})";
+  e = bla::test::error_of([&] { policy::read_manifest(dir); });
+  EXPECT_CONTAINS(e, "telepathy");
+}
+
 TEST(BlaPolicy, InstructionFirstReusesTheTextPrefixAndGivesTheSameDecisions) {
   const auto dir = bla::test::write_random_bla(scratch("prefix"));
   auto cached = policy::BlaPolicy::load(dir);

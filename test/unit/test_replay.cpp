@@ -8,7 +8,9 @@
 #include <numeric>
 #include <random>
 
+#include "bla_drone/eeg/io.h"
 #include "bla_drone/eeg/replay.h"
+#include "bla_drone/eeg/synthetic.h"
 
 namespace {
 
@@ -527,6 +529,56 @@ TEST(Replay, StepsCarryChunksAndWarnings) {
   EXPECT_EQ(events, 1u);
   EXPECT_EQ(warnings, 1u);
   EXPECT_NE(replay.summary().find("1 channel"), std::string::npos) << replay.summary();
+}
+
+}  // namespace
+
+namespace {
+
+int count_code(const bla::eeg::Recording& rec, std::uint16_t code) {
+  int n = 0;
+  for (const auto& e : rec.events) n += e.code == code;
+  return n;
+}
+
+TEST(TrueLabels, AnEvaluationSessionGetsItsTrueClassesAttached) {
+  using bla::eeg::ReplaySource;
+  const auto source = ReplaySource::parse("synthetic:A02E");
+  const auto plain = bla::eeg::load_source(source, 2025, "none");
+  const int unknown = count_code(plain, 783);
+  ASSERT_GT(unknown, 0);
+  EXPECT_EQ(count_code(plain, 769), 0);
+  // "auto": the generator's own labels replace the 783 cues, in trial order.
+  const auto labelled = bla::eeg::load_source(source, 2025, "auto");
+  EXPECT_EQ(count_code(labelled, 783), 0);
+  int cues = 0;
+  for (std::uint16_t c = 769; c <= 772; ++c) cues += count_code(labelled, c);
+  EXPECT_EQ(cues, unknown);
+  std::vector<int> labels;
+  bla::eeg::SyntheticOptions options;
+  options.seed = 2025;
+  bla::eeg::synthesize_session(2, 'E', options, &labels);
+  std::vector<int> attached;
+  for (const auto& e : labelled.events)
+    if (e.code >= 769 && e.code <= 772) attached.push_back(e.code - 768);
+  EXPECT_EQ(attached, labels);
+  // The same labels from a file; a count that does not fit is named.
+  const std::string path = ::testing::TempDir() + "/bla_true_labels_A02E.mat";
+  bla::eeg::write_true_labels(labels, path);
+  const auto from_file = bla::eeg::load_source(source, 2025, path);
+  EXPECT_EQ(count_code(from_file, 783), 0);
+  auto rec = plain;
+  try {
+    bla::eeg::attach_true_labels(rec, {1, 2, 3}, "three.mat");
+    FAIL() << "no throw";
+  } catch (const bla::eeg::ReplayError& e) {
+    EXPECT_NE(std::string(e.what()).find("three.mat: 3 true labels for " + std::to_string(unknown)), std::string::npos)
+        << e.what();
+  }
+  // A training session has no unknown cue: "auto" leaves it as it is.
+  const auto train = bla::eeg::load_source(ReplaySource::parse("synthetic:A02T"), 2025, "auto");
+  EXPECT_EQ(count_code(train, 783), 0);
+  EXPECT_GT(count_code(train, 769), 0);
 }
 
 }  // namespace

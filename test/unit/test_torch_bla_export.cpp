@@ -56,6 +56,8 @@ Exported& exported(bla::lm::DType dtype) {
   eo.inception_preset = "compact";
   auto encoder = make_encoder(EncoderArch::Inception, eo);
   e.model = BlaModel(encoder, make_bla_lm("tiny", tokenizer, e.act, 2025));
+  // The default brain input: tokens plus the class embedding of the head's probabilities.
+  e.model->brain_input = bla::policy::BrainInput::TokensAndProbabilities;
   bla::eval::TrialSplit split;
   const auto data = random_subject(32, split);
   const auto mappings = bla::eval::split_mappings(0.1, {bla::actions::Phrasing::Verbose}, 2025);
@@ -98,7 +100,7 @@ Comparison compare(Exported& e, int windows, const std::vector<std::uint16_t>& m
                                   static_cast<double>(std::abs(torch_tokens.data_ptr<float>()[i] - enc.tokens.data()[i])));
     for (auto m : mappings) {
       policy.set_mapping(bla::actions::mapping_at(m));
-      const auto d = policy.decide(enc.tokens.data());
+      const auto d = policy.decide(enc.tokens.data(), enc.probabilities.data());
       bla::eval::Sample s;
       s.mapping = m;
       s.phrasing = policy.manifest().phrasing;
@@ -127,6 +129,8 @@ TEST(BlaExport, RuntimeMatchesLibTorchInF32) {
   const auto manifest = bla::policy::read_manifest(e.dir.string());
   EXPECT_EQ(manifest.token_dim, 128);
   EXPECT_EQ(manifest.brain_tokens, 5);
+  EXPECT_EQ(manifest.brain_input, bla::policy::BrainInput::TokensAndProbabilities);
+  EXPECT_EQ(manifest.num_classes, 4);
   const auto c = compare(e, 4, {0, 17, 423, 839});
   EXPECT_EQ(c.decisions, 16);
   std::cout << "f32 export: max step-logit difference " << c.max_rel_diff << " (relative), encoder tokens "

@@ -66,6 +66,7 @@ struct Sample {
   std::uint16_t mapping = 0;
   Phrasing phrasing = Phrasing::Paper;
   std::uint64_t phrasing_seed = 0;  // render_instruction's seed
+  unsigned clauses = actions::kAllClauses;  // the classes whose clauses the instruction shows
   Tokens target{};                  // action_tokens(mapping[trial.label])
   bool held_out_mapping = false;
   bool held_out_phrasing = false;
@@ -79,6 +80,15 @@ std::vector<Sample> expand_training(const std::vector<TrialId>& trials, const Ma
                                     int per_trial, std::uint64_t seed);
 std::vector<Sample> expand_test(const std::vector<TrialId>& trials, const MappingSplit& split,
                                 int per_trial, std::uint64_t seed);
+// Training examples in groups that share one instruction (mapping, phrasing, phrasing seed,
+// clauses), so that a trainer can compute the instruction once for the whole group: per_trial
+// rounds, each showing every trial once, cut into groups of up to group_size, each group with
+// its own draw from the training mappings and phrasings. With clauses < 4 (a curriculum) a
+// group's instruction names only `clauses` classes, and its trials are of those classes.
+// Deterministic for a seed.
+std::vector<std::vector<Sample>> expand_training_groups(const std::vector<TrialId>& trials, const MappingSplit& split,
+                                                       int per_trial, int group_size, std::uint64_t seed,
+                                                       int clauses = actions::kNumClasses);
 
 // Throws std::logic_error naming the first offence: a trial in two parts of the split, a
 // training sample whose trial is not a training trial, or a training sample with a

@@ -65,8 +65,11 @@ class Decider {
   virtual int brain_tokens() const = 0;  // rows expected per input (5)
   virtual int token_dim() const = 0;     // columns (128)
   virtual void set_mapping(const actions::Mapping& mapping) = 0;
-  // tokens: (brain_tokens, token_dim) row-major.
-  virtual policy::PolicyDecision decide(const float* tokens) = 0;
+  // Length of the class-probability vector decide() reads with the tokens (0: none).
+  virtual int class_probabilities() const { return 0; }
+  // tokens: (brain_tokens, token_dim) row-major; probabilities: (class_probabilities()) or
+  // null when that is 0.
+  virtual policy::PolicyDecision decide(const float* tokens, const float* probabilities) = 0;
 };
 
 // A Decider over a loaded bla::policy::BlaPolicy.
@@ -76,7 +79,8 @@ class BlaDecider : public Decider {
   int brain_tokens() const override;
   int token_dim() const override;
   void set_mapping(const actions::Mapping& mapping) override;
-  policy::PolicyDecision decide(const float* tokens) override;
+  int class_probabilities() const override;
+  policy::PolicyDecision decide(const float* tokens, const float* probabilities) override;
   policy::BlaPolicy& policy() { return policy_; }
 
  private:
@@ -101,6 +105,8 @@ struct BrainInput {
   int dim = 0;
   double stamp = 0;               // acquisition time of the window's last sample (s)
   std::uint64_t window_end_sample = 0;
+  const float* probabilities = nullptr;  // the encoder head's class probabilities
+  std::size_t n_probabilities = 0;
 };
 
 enum class Outcome {
@@ -134,7 +140,9 @@ class LivePolicy {
   const std::optional<actions::Mapping>& mapping() const { return mapping_; }
 
   // Decides on one input at time `now` (same clock as input.stamp). Never throws on a bad
-  // input: wrong sizes give Dropped with the reason; a failure of the decider gives
+  // input: wrong sizes, non-finite values, or missing / malformed class probabilities when
+  // the decider reads them (not finite, outside [0, 1], not summing to 1) give Dropped with
+  // the reason; a failure of the decider gives
   // Dropped with its message, so the caller keeps running.
   LiveResult on_input(const BrainInput& input, double now);
 

@@ -11,8 +11,14 @@
 // bla.json: {"model_type": "bla", "format_version": 1, "layout": "instruction_first",
 //   "phrasing": "paper", "act_tokens": ["<ACT_0>", "<ACT_1>", "<ACT_2>"],
 //   "brain_tokens": 5, "token_dim": 128, "encoder": "encoder", "lm": "lm",
-//   "projector": "projector.safetensors", "training": {...}}   ("training" is free-form:
-//   data, subject, protocol, seed, the split, the held-out mappings and phrasings).
+//   "projector": "projector.safetensors", "brain_input": "tokens_and_probabilities",
+//   "training": {...}}   ("training" is free-form: data, subject, protocol, seed, the split,
+//   the held-out mappings and phrasings).
+// brain_input says what the LM reads at the brain positions: the projected tokens
+// ("tokens", the default of older folders), or the projected tokens plus the class embedding
+// of the encoder head's probabilities ("tokens_and_probabilities": projector.safetensors then
+// also holds class_embedding.weight [hidden, 4]). "oracle_class" marks a training diagnostic
+// that read the true class instead of the EEG; the runtime refuses it.
 #pragma once
 
 #include <array>
@@ -32,6 +38,11 @@ namespace bla::policy {
 
 using bla::lm::LmError;
 
+// What the LM reads at the brain positions (see the folder format above).
+enum class BrainInput { Tokens, TokensAndProbabilities, OracleClass };
+const char* to_string(BrainInput input);  // "tokens", "tokens_and_probabilities", "oracle_class"
+BrainInput brain_input_from_string(const std::string& name);  // throws std::invalid_argument
+
 struct BlaManifest {
   int format_version = 1;
   actions::PromptLayout layout = actions::PromptLayout::InstructionFirst;
@@ -40,6 +51,8 @@ struct BlaManifest {
   std::array<std::string, actions::kTokenValues> act_tokens{"<ACT_0>", "<ACT_1>", "<ACT_2>"};
   int brain_tokens = 5;
   int token_dim = 128;
+  BrainInput brain_input = BrainInput::Tokens;
+  int num_classes = 4;                                 // rows of the class embedding's input
   std::string encoder = "encoder";                    // relative to the folder
   std::string lm = "lm";
   std::string projector = "projector.safetensors";
@@ -52,24 +65,32 @@ BlaManifest read_manifest(const std::string& dir);
 void write_manifest(const std::string& dir, const BlaManifest& manifest);
 std::string manifest_json(const BlaManifest& manifest);
 
-// The projector's tensor names and shapes, defined once (the LibTorch Projector has the same).
-std::vector<std::pair<std::string, std::vector<std::int64_t>>> projector_tensors(int token_dim,
-                                                                                int hidden);
+// The projector's tensor names and shapes for a brain input, defined once (the LibTorch
+// Projector has the same names).
+std::vector<std::pair<std::string, std::vector<std::int64_t>>> projector_tensors(
+    int token_dim, int hidden, BrainInput input = BrainInput::Tokens, int classes = 4);
 
-// LayerNorm(token_dim) -> Linear(token_dim, hidden) -> GELU (exact erf) -> Linear(hidden, hidden).
+// LayerNorm(token_dim) -> Linear(token_dim, hidden) -> GELU (exact erf) -> Linear(hidden, hidden),
+// plus class_embedding.weight (hidden, classes) times the class probabilities when the brain
+// input has them.
 class Projector {
  public:
   // `path`: projector.safetensors (F32/F16/BF16). Throws LmError naming file and tensor.
-  static Projector load(const std::string& path, int token_dim, int hidden);
+  static Projector load(const std::string& path, int token_dim, int hidden,
+                        BrainInput input = BrainInput::Tokens, int classes = 4);
   int token_dim() const { return token_dim_; }
   int hidden() const { return hidden_; }
-  // tokens (n, token_dim) row-major -> out (n, hidden) row-major.
-  void apply(const float* tokens, int n, float* out) const;
+  int classes() const { return classes_; }
+  bool uses_probabilities() const { return !class_embedding_.empty(); }
+  // tokens (n, token_dim) row-major -> out (n, hidden) row-major; `probabilities` (classes)
+  // is added through the class embedding to every row (required when uses_probabilities()).
+  void apply(const float* tokens, int n, float* out, const float* probabilities = nullptr) const;
   double layer_norm_eps = 1e-5;  // torch's LayerNorm default
 
  private:
-  int token_dim_ = 0, hidden_ = 0;
+  int token_dim_ = 0, hidden_ = 0, classes_ = 0;
   std::vector<float> norm_weight_, norm_bias_, fc1_weight_, fc1_bias_, fc2_weight_, fc2_bias_;
+  std::vector<float> class_embedding_;  // (hidden, classes) row-major; empty: tokens only
 };
 
 struct PolicyOptions {
@@ -120,13 +141,17 @@ class BlaPolicy {
   void set_restrict_to_mapping(bool restrict);
   bool restrict_to_mapping() const;
 
-  // brain_tokens: (brain_tokens, token_dim) row-major, the encoder's output. Throws
-  // LmError when no mapping is set. Greedy over the ACT ids (or the mapping's trie).
-  PolicyDecision decide(const float* brain_tokens);
+  // brain_tokens: (brain_tokens, token_dim) row-major, the encoder's output;
+  // class_probabilities: (4) the encoder head's softmax, required when the manifest's
+  // brain_input reads them. Throws LmError when no mapping is set or the probabilities are
+  // missing. Greedy over the ACT ids (or the mapping's trie).
+  PolicyDecision decide(const float* brain_tokens, const float* class_probabilities = nullptr);
+  // Whether decide() needs the class probabilities.
+  bool uses_probabilities() const;
 
   // The prompt for these brain tokens (for tests and the LibTorch comparison): token ids and
   // projected embedding rows in order, as the LM reads them.
-  bla::lm::Prompt build_prompt(const float* brain_tokens) const;
+  bla::lm::Prompt build_prompt(const float* brain_tokens, const float* class_probabilities = nullptr) const;
 
   struct Impl;
 
@@ -134,6 +159,11 @@ class BlaPolicy {
   explicit BlaPolicy(std::unique_ptr<Impl> impl);
   std::unique_ptr<Impl> impl_;
 };
+
+// The bundled policy of synthetic subject `subject` (1..9): models/bla_tiny/A0<s> (one LM and
+// projector shared by the nine, each with its own encoder). Throws std::invalid_argument for
+// another subject.
+std::string bundled_model_dir(int subject = 1);
 
 // DIR/<manifest.encoder>, the encoder the BLA model was fine-tuned with.
 bla::encoder::EegInceptionEncoder load_encoder(const std::string& bla_dir, int threads = 1);

@@ -37,16 +37,21 @@ struct RebuiltSplit {
 };
 RebuiltSplit rebuild_split(const TrainingSplit& split, const std::vector<eval::TrialId>& trials);
 
-// One encoded trial: brain tokens (5 x 128, row-major) and the encoder head's class.
+// One encoded trial: brain tokens (5 x 128, row-major), the encoder head's probabilities
+// and class.
 struct EncodedTrial {
   std::vector<float> tokens;
+  std::vector<float> probabilities;  // (4)
   int decoded_class = -1;
 };
 
 // Decides every sample (trial found in `encoded`; std::out_of_range naming a missing one).
 // Samples are visited grouped by instruction so the policy's prefix cache is used;
 // decisions come back in the order of `samples`.
+// `instruction`, when not empty, is the text of every sample's instruction (a user's own
+// phrasing of one mapping) instead of the sample's rendered (mapping, phrasing, seed).
 std::vector<eval::Decision> decide_samples(BlaPolicy& policy, const std::vector<eval::Sample>& samples,
-                                           const std::map<eval::TrialId, EncodedTrial>& encoded);
+                                           const std::map<eval::TrialId, EncodedTrial>& encoded,
+                                           const std::string& instruction = "");
 
 }  // namespace bla::policy

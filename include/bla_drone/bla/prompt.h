@@ -53,4 +53,9 @@ Phrasing phrasing_from_string(const std::string& name);  // throws std::invalid_
 // from `seed`: the same (mapping, style, seed) gives the same text on every machine.
 std::string render_instruction(const Mapping& m, Phrasing p, std::uint64_t seed = 0);
 
+// Only the clauses of the classes in `clauses` (bit c = class c; kAllClauses = the whole
+// instruction, the same text as above): partial instructions for a training curriculum.
+constexpr unsigned kAllClauses = 0xF;
+std::string render_instruction(const Mapping& m, Phrasing p, std::uint64_t seed, unsigned clauses);
+
 }  // namespace bla::actions

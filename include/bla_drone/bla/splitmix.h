@@ -21,6 +21,8 @@ class SplitMix64 {
   }
   // Uniform enough for the small n used here (modulo bias below 2^-50).
   std::size_t below(std::size_t n) { return static_cast<std::size_t>(next() % n); }
+  // In [0, 1), from the top 53 bits.
+  double uniform() { return static_cast<double>(next() >> 11) * 0x1.0p-53; }
   template <class T>
   const T& pick(const std::vector<T>& v) { return v[below(v.size())]; }
   // Fisher-Yates.

@@ -23,6 +23,8 @@
 #include <string>
 #include <vector>
 
+#include "bla_drone/bla/live_score.h"
+
 namespace bla::dashboard {
 
 class DashboardError : public std::runtime_error {
@@ -63,6 +65,7 @@ struct ActionView {
   int mapping_index = -1;
   double policy_ms = 0;
   double end_to_end_ms = -1;  // acquisition of the window's last sample -> now; < 0 unknown
+  std::uint64_t window_end_sample = 0;  // of the EEG window decided on (0: the watchdog's hover)
 };
 
 // Mean power (uV^2) of a band, over the last band_seconds.
@@ -86,6 +89,8 @@ class Dashboard {
   void set_tokens(const TokensView& tokens);
   void set_mapping(const MappingView& mapping);
   void set_action(const ActionView& action);
+  // The live exact accuracy and fidelity of the decisions so far (bla/live_policy.h).
+  const live::LiveScore& score() const { return score_; }
   // A line shown in the status bar (e.g. "waiting for eeg/raw").
   void set_status(const std::string& status);
 
@@ -120,6 +125,7 @@ class Dashboard {
   std::optional<TokensView> tokens_;
   std::optional<MappingView> mapping_;
   std::optional<ActionView> action_;
+  live::LiveScore score_;
   std::string status_;
 };
 

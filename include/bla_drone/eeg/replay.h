@@ -48,6 +48,9 @@ struct ReplaySource {
 // write_synthetic_dataset writes it, so "synthetic:A04T" and that A04T.gdf agree. Throws ReplayError for a missing file, EegError (naming the file)
 // for a truncated or malformed one, ReplayError for a file with no channels or samples.
 Recording load_source(const ReplaySource& source, std::uint64_t seed = 2025);
+// The same, with true labels attached as ReplayConfig::true_labels says ("auto", "none" or a
+// path).
+Recording load_source(const ReplaySource& source, std::uint64_t seed, const std::string& true_labels);
 
 // "max" (any case) -> 0, else a number >= 0. Throws ReplayError otherwise.
 double parse_speed(const std::string& text);
@@ -229,7 +232,17 @@ struct ReplayConfig {
   std::vector<std::string> channels;  // empty = all
   std::uint64_t seed = 2025;      // of synthetic sources
   QualityOptions quality;
+  // The true classes of an evaluation session's trials, whose cues the recording does not
+  // name (783): "auto" (a synthetic E session's own labels, or true_labels/<name>.mat next to
+  // a file when it exists), "none", or the path of a BNCI true-labels .mat file. Attached
+  // labels turn the 783 cues into 769..772, so every later stage knows each cue window's class.
+  std::string true_labels = "auto";
 };
+
+// Replaces the unknown cues (783) of `rec`, in order, by the cue codes of `labels` (1..4, one
+// per trial); returns how many were replaced. Throws ReplayError naming `where` when the
+// counts differ or a label is outside 1..4.
+int attach_true_labels(Recording& rec, const std::vector<int>& labels, const std::string& where);
 
 // What one step of the replay produces: a chunk and the quality warnings it completed.
 struct ReplayStep {

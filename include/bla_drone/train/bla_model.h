@@ -15,18 +15,23 @@
 #include <memory>
 #include <vector>
 
+#include "bla_drone/bla/policy.h"
 #include "bla_drone/train/encoders.h"
 #include "bla_drone/train/qwen3.h"
 
 namespace bla::train {
 
-// LayerNorm(token_dim) -> Linear(token_dim, hidden) -> GELU -> Linear(hidden, hidden).
-// Parameter names: norm.{weight,bias}, fc1.{weight,bias}, fc2.{weight,bias}.
+// LayerNorm(token_dim) -> Linear(token_dim, hidden) -> GELU -> Linear(hidden, hidden), and
+// the class embedding Linear(classes, hidden, no bias) that adds the encoder's class
+// probabilities (or, for the oracle diagnostic, the one-hot true class) to every brain row.
+// Parameter names: norm.{weight,bias}, fc1.{weight,bias}, fc2.{weight,bias},
+// class_embedding.weight (bla::policy::projector_tensors lists those a brain input uses).
 struct ProjectorImpl : torch::nn::Module {
-  ProjectorImpl(int token_dim, int hidden);
+  ProjectorImpl(int token_dim, int hidden, int classes = 4);
   torch::Tensor forward(const torch::Tensor& tokens);  // (..., token_dim) -> (..., hidden)
   torch::nn::LayerNorm norm{nullptr};
   torch::nn::Linear fc1{nullptr}, fc2{nullptr};
+  torch::nn::Linear class_embedding{nullptr};
 };
 TORCH_MODULE(Projector);
 
@@ -50,6 +55,15 @@ class BlaModelImpl : public torch::nn::Module {
   // windows (B, 875, 22); examples.size() == B.
   BlaOutput forward(const torch::Tensor& windows, const std::vector<BlaExample>& examples);
 
+  // The rows the LM reads in place of the brain tokens, (B, patches, hidden) in the LM dtype:
+  // tokens (B, patches, token_dim) the encoder's, probabilities (B, classes) its head's
+  // softmax, labels (B) int64 the true classes (read by OracleClass only; the others ignore
+  // an undefined tensor).
+  torch::Tensor brain_rows(const torch::Tensor& tokens, const torch::Tensor& probabilities,
+                           const torch::Tensor& labels);
+
+  // What the LM sees of the brain (bla/policy.h); Tokens unless set.
+  bla::policy::BrainInput brain_input = bla::policy::BrainInput::Tokens;
   std::shared_ptr<BrainEncoder> encoder;
   Projector projector{nullptr};
   Qwen3ForCausalLM lm{nullptr};

@@ -63,6 +63,19 @@ struct BlaTrainOptions {
   // per distinct trial of a batch: the encoder (EEG-Inception above all) dominates the cost of
   // a step, so this divides it by up to the group size. 1: every sample on its own.
   int trial_group = 4;
+  // Cached training (train_bla_cached) only: each example's cached head logits are divided
+  // by a temperature drawn uniformly from [1, max_temperature] before the softmax, so the
+  // LM meets the flatter probabilities of unseen trials (the encoder is sure of its own
+  // training trials). 1: no augmentation.
+  double max_temperature = 1.0;
+  // Cached training only: training examples come in groups of up to this many trials that
+  // share one instruction, whose prompt prefix the LM computes once for the group.
+  int instruction_group = 8;
+  // Cached training only, a curriculum: during the first curriculum_epochs epochs the
+  // training instructions name only some classes (1, then 2, then 3 clauses, in equal
+  // shares of those epochs; the group's trials are of those classes), so the LM learns to
+  // read an action before it learns to pick the clause of the brain's class. 0: off.
+  int curriculum_epochs = 0;
   bool progress = true;        // a progress bar on stderr
   // Data-parallel group (null: this process alone); each global batch is shared out.
   DataParallel* parallel = nullptr;
@@ -86,7 +99,9 @@ struct BlaTrainResult {
   std::size_t samples_per_epoch = 0;  // training examples of an epoch
 };
 
-// Trains every parameter (encoder, projector, LM) with AdamW on split.train expanded with
+// Stage 2b. Trains every parameter (encoder, projector, LM) with AdamW, on the action tokens
+// loss plus the encoder head's cross-entropy (which keeps the decoder from decaying), on
+// split.train expanded with
 // eval::expand_training(split.train, mappings, per_trial, seed + epoch) (fresh draws every
 // epoch; check_no_leak on each), selects the epoch by exact accuracy on split.validation
 // (expand_test, fixed seed) and leaves the selected weights in `model` (eval mode).
@@ -122,6 +137,15 @@ std::vector<eval::Decision> evaluate_bla(BlaModel& model, const SubjectData& dat
 void export_bla(BlaModel& model, const std::string& dir, const std::string& tokenizer_json_path,
                 policy::BlaManifest manifest, bla::lm::DType lm_dtype = bla::lm::DType::BF16);
 
+// The two halves of export_bla, for one LM and projector shared by per-subject encoders:
+// DIR/<lm_folder> (LM + tokenizer) and DIR/<projector_file>; and a subject's folder DIR
+// (encoder/ and bla.json, whose lm and projector may point elsewhere, e.g. "../lm").
+void export_bla_language_part(BlaModel& model, const std::string& dir, const std::string& lm_folder,
+                              const std::string& projector_file, const std::string& tokenizer_json_path,
+                              bla::lm::DType lm_dtype = bla::lm::DType::BF16);
+void export_bla_subject(BrainEncoder& encoder, const BlaModel& model, const std::string& dir,
+                        policy::BlaManifest manifest);
+
 // A stage-1 encoder of family `arch`: `path` is a train-encoder EEG-Inception model folder
 // (config.json with model_type eeg_inception + model.safetensors) or, for any family, an
 // encoder.safetensors with the architecture in its metadata. Throws std::invalid_argument
@@ -136,7 +160,9 @@ void check_stage1_split(const std::string& path, eval::Protocol protocol, int su
 // The LM: "tiny" -> a new qwen3_tiny (vocabulary = the tokenizer's, rounded up to 64)
 // initialised under torch::manual_seed(seed); otherwise a Hugging Face checkpoint folder
 // (load_qwen3). Throws std::invalid_argument when the embedding rows do not cover the ACT ids.
+// For "tiny", layers > 0 and hidden > 0 replace the preset's 2 layers and width 128 (heads of
+// 32 dimensions, half as many key/value heads, MLP twice the width).
 Qwen3ForCausalLM make_bla_lm(const std::string& lm, const bla::lm::Tokenizer& tokenizer, const ActIds& act_ids,
-                             std::uint64_t seed);
+                             std::uint64_t seed, int layers = 0, int hidden = 0);
 
 }  // namespace bla::train

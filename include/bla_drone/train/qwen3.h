@@ -65,9 +65,18 @@ class Qwen3KvCache {
   // Called once per forward after every layer has been updated with t new positions.
   void advance(std::int64_t t);
 
+  // Training: update() concatenates instead of writing into preallocated storage, so that
+  // gradients flow from later positions into the cached keys and values (a shared prefix
+  // computed once for several continuations).
+  void set_differentiable(bool on) { differentiable_ = on; }
+  // Keeps batch rows `rows` (int64 [N], repeats allowed) of every layer: row i of the new
+  // batch is old row rows[i] (one prefix continued by several suffixes).
+  void select_batch(const torch::Tensor& rows);
+
  private:
   std::int64_t reserve_ = 0;
   std::int64_t length_ = 0;
+  bool differentiable_ = false;
   std::vector<torch::Tensor> keys_, values_;  // [batch, kv_heads, capacity, head_dim]
 };
 

@@ -1,0 +1,465 @@
+#include "bla_drone/train/brain_cache.h"
+#include "bla_drone/train/threads.h"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <map>
+#include <stdexcept>
+
+#include "bla_drone/bla/splitmix.h"
+#include "train_util.h"
+
+namespace bla::train {
+
+using detail::draw_progress;
+using detail::restore;
+using detail::snapshot;
+
+namespace {
+
+using Clock = std::chrono::steady_clock;
+constexpr std::int64_t kEncodeBatch = 64;
+constexpr std::size_t kDecodeBatch = 256;
+// Validation samples are drawn with their own stream (as train_bla's).
+constexpr std::uint64_t kValidationSeedOffset = 0x5eed0000ULL;
+
+std::string trial_name(const eval::TrialId& t) {
+  return "A0" + std::to_string(t.subject) + std::string(1, t.session) + " trial " + std::to_string(t.index);
+}
+
+torch::Tensor act_index(const ActIds& act_ids) {
+  return torch::tensor(std::vector<std::int64_t>(act_ids.begin(), act_ids.end()), torch::kInt64);  // (3)
+}
+
+}  // namespace
+
+torch::Tensor BrainCache::rows(const std::vector<eval::TrialId>& trials) const {
+  std::vector<std::int64_t> out;
+  out.reserve(trials.size());
+  for (const auto& t : trials) {
+    const auto it = row.find(t);
+    if (it == row.end()) throw std::out_of_range(trial_name(t) + " is not in the brain-token cache");
+    out.push_back(it->second);
+  }
+  return torch::tensor(out, torch::kInt64);
+}
+
+void BrainCache::append(const BrainCache& other) {
+  if (other.size() == 0) return;
+  if (size() == 0) {
+    *this = other;
+    return;
+  }
+  if (other.tokens.sizes().slice(1) != tokens.sizes().slice(1) || other.logits.size(1) != logits.size(1))
+    throw std::invalid_argument("brain-token cache: rows of another shape cannot be appended");
+  const std::int64_t offset = size();
+  for (const auto& [t, r] : other.row)
+    if (!row.emplace(t, offset + r).second) throw std::invalid_argument(trial_name(t) + " is cached twice");
+  tokens = torch::cat({tokens, other.tokens}, 0);
+  logits = torch::cat({logits, other.logits}, 0);
+  labels = torch::cat({labels, other.labels}, 0);
+}
+
+double BrainCache::class_accuracy(const std::vector<eval::TrialId>& trials) const {
+  if (trials.empty()) return 0;
+  const auto r = rows(trials);
+  const auto hits = logits.index_select(0, r).argmax(1).eq(labels.index_select(0, r)).sum().item<double>();
+  return hits / static_cast<double>(trials.size());
+}
+
+BrainCache cache_brain_tokens(BrainEncoder& encoder, const SubjectData& data,
+                              const std::vector<eval::TrialId>& trials) {
+  BrainCache cache;
+  if (trials.empty()) return cache;
+  torch::NoGradGuard no_grad;
+  const bool was_training = encoder.is_training();
+  encoder.eval();
+  const auto [windows, labels] = data.gather(trials);  // (N, 875, 22), (N)
+  std::vector<torch::Tensor> token_parts, logit_parts;
+  for (std::int64_t b = 0; b < windows.size(0); b += kEncodeBatch) {
+    const auto e = std::min<std::int64_t>(b + kEncodeBatch, windows.size(0));
+    const EncoderOutput out = encoder.forward(windows.slice(0, b, e));
+    token_parts.push_back(out.tokens.to(torch::kFloat32).contiguous());  // (n, patches, token_dim)
+    logit_parts.push_back(out.logits.to(torch::kFloat32).contiguous());  // (n, classes)
+  }
+  encoder.train(was_training);
+  cache.tokens = torch::cat(token_parts, 0);
+  cache.logits = torch::cat(logit_parts, 0);
+  cache.labels = labels.to(torch::kInt64);
+  for (std::size_t i = 0; i < trials.size(); ++i) cache.row.emplace(trials[i], static_cast<std::int64_t>(i));
+  return cache;
+}
+
+PackedPrompts pack_prompts(const std::vector<BlaExample>& examples, int patches,
+                           const std::vector<std::vector<std::int64_t>>& appended, int first, int count) {
+  const auto batch = static_cast<std::int64_t>(examples.size());
+  if (!appended.empty() && appended.size() != examples.size())
+    throw std::invalid_argument("pack_prompts: " + std::to_string(appended.size()) + " appended lists for " +
+                                std::to_string(examples.size()) + " examples");
+  std::int64_t longest = 0;
+  for (std::size_t b = 0; b < examples.size(); ++b) {
+    const auto& ex = examples[b];
+    const auto len = static_cast<std::int64_t>(ex.before_brain.size() + ex.after_brain.size() +
+                                               (appended.empty() ? 0 : appended[b].size())) +
+                     patches;
+    longest = std::max(longest, len);
+  }
+  PackedPrompts p;
+  p.ids = torch::zeros({batch, longest}, torch::kInt64);
+  p.brain_at = torch::empty({batch, patches}, torch::kInt64);
+  p.predict_at = torch::empty({batch, count}, torch::kInt64);
+  auto ids = p.ids.accessor<std::int64_t, 2>();
+  auto brain = p.brain_at.accessor<std::int64_t, 2>();
+  auto predict = p.predict_at.accessor<std::int64_t, 2>();
+  for (std::int64_t b = 0; b < batch; ++b) {
+    const auto& ex = examples[static_cast<std::size_t>(b)];
+    std::int64_t t = 0;
+    for (auto id : ex.before_brain) ids[b][t++] = id;
+    for (int k = 0; k < patches; ++k) brain[b][k] = t++;
+    for (auto id : ex.after_brain) ids[b][t++] = id;
+    const std::int64_t last_prompt = t - 1;
+    if (!appended.empty())
+      for (auto id : appended[static_cast<std::size_t>(b)]) ids[b][t++] = id;
+    for (int k = 0; k < count; ++k) predict[b][k] = last_prompt + first + k;
+  }
+  return p;
+}
+
+torch::Tensor act_logits(BlaModel& model, const PackedPrompts& packed, const torch::Tensor& brain_rows,
+                         const ActIds& act_ids) {
+  const auto batch = packed.ids.size(0);
+  const auto hidden_size = brain_rows.size(2);
+  auto embeds = model->lm->embed(packed.ids);  // (B, T, hidden)
+  embeds = embeds.scatter(1, packed.brain_at.unsqueeze(-1).expand({batch, packed.brain_at.size(1), hidden_size}),
+                          brain_rows.to(embeds.scalar_type()));
+  const auto hidden = model->lm->forward_hidden(embeds);  // (B, T, hidden)
+  const auto count = packed.predict_at.size(1);
+  const auto picked =
+      hidden.gather(1, packed.predict_at.unsqueeze(-1).expand({batch, count, hidden_size}));  // (B, count, hidden)
+  const auto head = model->lm->head_weight().index_select(0, act_index(act_ids));             // (3, hidden)
+  return torch::matmul(picked, head.t()).to(torch::kFloat32);                                  // (B, count, 3)
+}
+
+namespace {
+
+// Index of each target among the ACT ids: (B, 3) values 0..2, row-major in `out`.
+void act_targets(const BlaExample& ex, const ActIds& act_ids, std::vector<std::int64_t>& out) {
+  for (int k = 0; k < 3; ++k) {
+    const auto at = std::find(act_ids.begin(), act_ids.end(), ex.targets[static_cast<std::size_t>(k)]);
+    if (at == act_ids.end()) throw std::invalid_argument("BLA example: a target is not an ACT id");
+    out.push_back(at - act_ids.begin());
+  }
+}
+
+// Brain rows (B, patches, hidden) for cache rows `rows`, the logits divided by `temperature`.
+torch::Tensor cached_brain_rows(BlaModel& model, const BrainCache& cache, const torch::Tensor& rows,
+                                const torch::Tensor& temperature) {
+  auto logits = cache.logits.index_select(0, rows);  // (B, classes)
+  if (temperature.defined()) logits = logits / temperature.unsqueeze(1);
+  return model->brain_rows(cache.tokens.index_select(0, rows), torch::softmax(logits, 1),
+                           cache.labels.index_select(0, rows));
+}
+
+}  // namespace
+
+torch::Tensor cached_loss(BlaModel& model, const BrainCache& cache, const torch::Tensor& rows,
+                          const std::vector<BlaExample>& examples, const ActIds& act_ids,
+                          const torch::Tensor& temperature) {
+  const auto batch = static_cast<std::int64_t>(examples.size());
+  const auto brain = cached_brain_rows(model, cache, rows, temperature);  // (B, patches, hidden)
+  std::vector<std::vector<std::int64_t>> appended;
+  std::vector<std::int64_t> targets;
+  for (const auto& ex : examples) {
+    appended.push_back({ex.targets[0], ex.targets[1]});  // teacher forcing: a0, a1 are inputs
+    act_targets(ex, act_ids, targets);
+  }
+  const auto packed = pack_prompts(examples, static_cast<int>(brain.size(1)), appended, 0, 3);
+  const auto out = act_logits(model, packed, brain, act_ids);  // (B, 3, 3)
+  return torch::nn::functional::cross_entropy(out.reshape({batch * 3, 3}), torch::tensor(targets, torch::kInt64));
+}
+
+torch::Tensor shared_prefix_loss(BlaModel& model, const BrainCache& cache, const std::vector<std::int64_t>& group_of,
+                                 const torch::Tensor& rows, const std::vector<BlaExample>& examples,
+                                 const ActIds& act_ids, const torch::Tensor& temperature) {
+  const auto n = static_cast<std::int64_t>(examples.size());
+  if (group_of.size() != examples.size())
+    throw std::invalid_argument("shared_prefix_loss: a group index per example is needed");
+  const std::size_t prefix_len = examples.front().before_brain.size();
+  std::vector<std::int64_t> prefix_ids;  // (G, P) row-major, one row per group
+  std::int64_t groups = 0;
+  for (std::size_t i = 0; i < examples.size(); ++i) {
+    if (examples[i].before_brain.size() != prefix_len)
+      throw std::invalid_argument("shared_prefix_loss: the prefixes of a batch must have one length");
+    if (group_of[i] == groups) {
+      prefix_ids.insert(prefix_ids.end(), examples[i].before_brain.begin(), examples[i].before_brain.end());
+      ++groups;
+    } else if (group_of[i] > groups || group_of[i] < 0) {
+      throw std::invalid_argument("shared_prefix_loss: groups must be numbered 0, 1, ... in order of appearance");
+    }
+  }
+  const auto brain = cached_brain_rows(model, cache, rows, temperature);  // (N, patches, hidden)
+  Qwen3KvCache kv;
+  kv.set_differentiable(true);
+  Qwen3ForwardOptions with_cache;
+  with_cache.cache = &kv;
+  if (prefix_len > 0) {
+    const auto ids = torch::tensor(prefix_ids, torch::kInt64).view({groups, static_cast<std::int64_t>(prefix_len)});
+    model->lm->forward_hidden(model->lm->embed(ids), with_cache);  // fills kv with (G, kv_heads, P, head_dim)
+    kv.select_batch(torch::tensor(group_of, torch::kInt64));        // -> (N, kv_heads, P, head_dim)
+  }
+  // The suffixes: brain rows | after_brain | a0 a1, right-padded, continuing the prefixes.
+  std::vector<BlaExample> suffixes = examples;
+  std::vector<std::vector<std::int64_t>> appended;
+  std::vector<std::int64_t> targets;
+  for (auto& ex : suffixes) {
+    ex.before_brain.clear();
+    appended.push_back({ex.targets[0], ex.targets[1]});
+    act_targets(ex, act_ids, targets);
+  }
+  const auto packed = pack_prompts(suffixes, static_cast<int>(brain.size(1)), appended, 0, 3);
+  const auto hidden_size = brain.size(2);
+  auto embeds = model->lm->embed(packed.ids);  // (N, S, hidden)
+  embeds = embeds.scatter(1, packed.brain_at.unsqueeze(-1).expand({n, packed.brain_at.size(1), hidden_size}),
+                          brain.to(embeds.scalar_type()));
+  const auto hidden = model->lm->forward_hidden(embeds, prefix_len > 0 ? with_cache : Qwen3ForwardOptions{});
+  const auto picked = hidden.gather(1, packed.predict_at.unsqueeze(-1).expand({n, 3, hidden_size}));  // (N, 3, hidden)
+  const auto head = model->lm->head_weight().index_select(0, act_index(act_ids));                   // (3, hidden)
+  const auto logits = torch::matmul(picked, head.t()).to(torch::kFloat32);                          // (N, 3, 3)
+  return torch::nn::functional::cross_entropy(logits.reshape({n * 3, 3}), torch::tensor(targets, torch::kInt64));
+}
+
+std::vector<eval::Decision> decide_bla_cached(BlaModel& model, const BrainCache& cache,
+                                              const std::vector<eval::Sample>& samples, ExampleBuilder& builder,
+                                              const ActIds& act_ids) {
+  std::vector<eval::Decision> decisions(samples.size());
+  if (samples.empty()) return decisions;
+  torch::NoGradGuard no_grad;
+  model->eval();
+  const auto patches = static_cast<int>(cache.tokens.size(1));
+  // Prompts of one length decode together with a KV cache: the whole prompt once, then one
+  // position per chosen token.
+  std::vector<BlaExample> examples;
+  std::map<std::size_t, std::vector<std::size_t>> by_length;
+  for (std::size_t i = 0; i < samples.size(); ++i) {
+    examples.push_back(builder.make(samples[i]));
+    by_length[examples.back().before_brain.size() + examples.back().after_brain.size()].push_back(i);
+  }
+  const auto act = act_index(act_ids);
+  const auto head = model->lm->head_weight().index_select(0, act);  // (3, hidden)
+  for (const auto& [length, members] : by_length) {
+    for (std::size_t begin = 0; begin < members.size(); begin += kDecodeBatch) {
+      const std::size_t end = std::min(members.size(), begin + kDecodeBatch);
+      std::vector<BlaExample> chunk;
+      std::vector<eval::TrialId> trials;
+      for (std::size_t j = begin; j < end; ++j) {
+        chunk.push_back(examples[members[j]]);
+        trials.push_back(samples[members[j]].trial);
+      }
+      const auto n = static_cast<std::int64_t>(chunk.size());
+      const auto rows = cache.rows(trials);
+      const auto brain = cached_brain_rows(model, cache, rows, {});             // (n, patches, hidden)
+      const auto decoded = cache.logits.index_select(0, rows).argmax(1).contiguous();  // (n)
+      const auto packed = pack_prompts(chunk, patches, {}, 0, 1);
+      auto embeds = model->lm->embed(packed.ids);  // (n, L, hidden)
+      embeds = embeds.scatter(1, packed.brain_at.unsqueeze(-1).expand({n, patches, brain.size(2)}),
+                              brain.to(embeds.scalar_type()));
+      Qwen3KvCache kv;
+      Qwen3ForwardOptions with_cache;
+      with_cache.cache = &kv;
+      auto hidden = model->lm->forward_hidden(embeds, with_cache).select(1, embeds.size(1) - 1);  // (n, hidden)
+      std::vector<actions::Tokens> values(static_cast<std::size_t>(n));
+      for (int step = 0; step < actions::kNumTokens; ++step) {
+        const auto best = torch::matmul(hidden, head.t()).argmax(1).contiguous();  // (n)
+        const auto* v = best.data_ptr<std::int64_t>();
+        for (std::int64_t b = 0; b < n; ++b)
+          values[static_cast<std::size_t>(b)][static_cast<std::size_t>(step)] = static_cast<std::uint8_t>(v[b]);
+        if (step + 1 < actions::kNumTokens)
+          hidden = model->lm->forward_hidden(model->lm->embed(act.index_select(0, best).unsqueeze(1)), with_cache)
+                       .select(1, 0);  // (n, hidden)
+      }
+      const auto* dec = decoded.data_ptr<std::int64_t>();
+      for (std::size_t j = begin; j < end; ++j) {
+        const std::size_t i = members[j];
+        const eval::Sample& s = samples[i];
+        eval::Decision& d = decisions[i];
+        d.true_class = s.trial.label;
+        d.decoded_class = static_cast<int>(dec[j - begin]);
+        d.predicted = values[j - begin];
+        d.mapping = s.mapping;
+        d.held_out_mapping = s.held_out_mapping;
+        d.held_out_phrasing = s.held_out_phrasing;
+      }
+    }
+  }
+  return decisions;
+}
+
+BlaTrainResult train_bla_cached(BlaModel& model, const BrainCache& cache, const eval::TrialSplit& split,
+                                const eval::MappingSplit& mappings, const bla::lm::Tokenizer& tokenizer,
+                                const ActIds& act_ids, actions::PromptLayout layout, const BlaTrainOptions& options) {
+  if (split.train.empty()) throw std::invalid_argument("no training trials");
+  if (options.epochs < 1 || options.batch < 1 || options.per_trial < 1 || options.validation_per_trial < 1 ||
+      options.instruction_group < 1)
+    throw std::invalid_argument("epochs, batch, samples per trial and the instruction group must be >= 1");
+  if (!(options.max_temperature >= 1)) throw std::invalid_argument("the maximum temperature must be >= 1");
+  set_training_threads(options.threads);
+  torch::manual_seed(options.seed);
+  // The encoder is frozen: only the projector (with the class embedding) and the LM learn.
+  std::vector<torch::Tensor> params;
+  for (auto& p : model->projector->parameters()) params.push_back(p);
+  for (auto& p : model->lm->parameters()) params.push_back(p);
+  if (options.parallel) {
+    options.parallel->broadcast_module(*model->projector);
+    options.parallel->broadcast_module(*model->lm);
+  }
+  torch::optim::AdamW optimizer(params, torch::optim::AdamWOptions(options.lr).weight_decay(options.weight_decay));
+  ExampleBuilder builder(tokenizer, act_ids, layout);
+  const auto validation = split.validation.empty()
+                              ? std::vector<eval::Sample>{}
+                              : eval::expand_test(split.validation, mappings, options.validation_per_trial,
+                                                  options.seed + kValidationSeedOffset);
+  // Steps per epoch, for the schedule: batches are whole groups of one prefix length, so the
+  // count is known only per epoch; the estimate from the example count is close.
+  const double per_epoch = static_cast<double>(split.train.size()) * options.per_trial;
+  const double total_steps = std::max(1.0, std::ceil(per_epoch / options.batch) * options.epochs);
+  const double warmup = std::max(1.0, 0.05 * total_steps);
+  BlaTrainResult result;
+  std::vector<torch::Tensor> best;
+  double best_val = -1;
+  bla::actions::SplitMix64 rng(options.seed);  // shuffles and temperatures, independent of torch
+  double train_seconds = 0;
+  std::size_t trained = 0, step = 0;
+  for (int epoch = 1; epoch <= options.epochs; ++epoch) {
+    // Clauses per training instruction: 1, 2, 3 during the curriculum, then all four.
+    const int clauses = epoch <= options.curriculum_epochs
+                            ? 1 + (3 * (epoch - 1)) / std::max(1, options.curriculum_epochs)
+                            : actions::kNumClasses;
+    const auto groups = eval::expand_training_groups(split.train, mappings, options.per_trial,
+                                                     options.instruction_group,
+                                                     options.seed + static_cast<std::uint64_t>(epoch), clauses);
+    std::vector<eval::Sample> flat;
+    for (const auto& g : groups) flat.insert(flat.end(), g.begin(), g.end());
+    eval::check_no_leak(split, flat, mappings);
+    // Batches: groups of one prefix length, up to `batch` examples, in shuffled order.
+    std::map<std::size_t, std::vector<std::size_t>> by_prefix;
+    std::vector<std::vector<BlaExample>> group_examples(groups.size());
+    for (std::size_t g = 0; g < groups.size(); ++g) {
+      for (const auto& s : groups[g]) group_examples[g].push_back(builder.make(s));
+      by_prefix[group_examples[g].front().before_brain.size()].push_back(g);
+    }
+    std::vector<std::vector<std::size_t>> batches;
+    for (auto& [length, members] : by_prefix) {
+      rng.shuffle(members);
+      batches.emplace_back();
+      std::size_t filled = 0;
+      for (std::size_t g : members) {
+        if (filled >= static_cast<std::size_t>(options.batch)) {
+          batches.emplace_back();
+          filled = 0;
+        }
+        batches.back().push_back(g);
+        filled += groups[g].size();
+      }
+    }
+    rng.shuffle(batches);
+    model->train();
+    const auto t0 = Clock::now();
+    double loss_sum = 0;
+    std::size_t done = 0;
+    const std::size_t n = flat.size();
+    for (const auto& batch : batches) {
+      std::size_t global = 0;
+      for (std::size_t g : batch) global += groups[g].size();
+      // This process's share of the batch's groups (all of them when alone).
+      std::vector<std::size_t> mine;
+      if (options.parallel) {
+        for (std::size_t k : options.parallel->shard(batch.size())) mine.push_back(k);
+      } else {
+        for (std::size_t k = 0; k < batch.size(); ++k) mine.push_back(k);
+      }
+      ++step;
+      const double lr = step <= warmup ? options.lr * static_cast<double>(step) / warmup
+                                       : options.lr * 0.5 *
+                                             (1.0 + std::cos(M_PI * std::min(1.0, (static_cast<double>(step) - warmup) /
+                                                                                      std::max(1.0, total_steps - warmup))));
+      for (auto& group : optimizer.param_groups()) static_cast<torch::optim::AdamWOptions&>(group.options()).lr(lr);
+      optimizer.zero_grad();
+      // Temperatures for every example of the batch, drawn on every rank alike.
+      std::vector<std::vector<float>> temperatures;
+      for (std::size_t g : batch) {
+        temperatures.emplace_back(groups[g].size(), 1.0f);
+        if (options.max_temperature > 1)
+          for (auto& t : temperatures.back())
+            t = static_cast<float>(1.0 + (options.max_temperature - 1.0) * rng.uniform());
+      }
+      double batch_loss = 0;
+      std::size_t mine_examples = 0;
+      if (!mine.empty()) {
+        std::vector<BlaExample> examples;
+        std::vector<eval::TrialId> trials;
+        std::vector<std::int64_t> group_of;
+        std::vector<float> temps;
+        for (std::size_t j = 0; j < mine.size(); ++j) {
+          const std::size_t g = batch[mine[j]];
+          for (std::size_t e = 0; e < groups[g].size(); ++e) {
+            examples.push_back(group_examples[g][e]);
+            trials.push_back(groups[g][e].trial);
+            group_of.push_back(static_cast<std::int64_t>(j));
+            temps.push_back(temperatures[mine[j]][e]);
+          }
+        }
+        mine_examples = examples.size();
+        const auto temperature = options.max_temperature > 1 ? torch::tensor(temps) : torch::Tensor();
+        const auto loss =
+            shared_prefix_loss(model, cache, group_of, cache.rows(trials), examples, act_ids, temperature);
+        const double share = static_cast<double>(mine_examples) / static_cast<double>(global);
+        (loss * share).backward();
+        batch_loss = loss.item<double>() * static_cast<double>(mine_examples);
+      }
+      if (options.parallel) {
+        options.parallel->allreduce_gradients(params);
+        batch_loss = options.parallel->allreduce_sum(batch_loss);
+      }
+      // Clipped at norm 1: the loss spikes of a small LM learning to route otherwise undo epochs.
+      torch::nn::utils::clip_grad_norm_(params, 1.0);
+      optimizer.step();
+      loss_sum += batch_loss;
+      done += global;
+      if (options.progress) draw_progress(epoch, options.epochs, done, n, loss_sum / static_cast<double>(done));
+    }
+    const double seconds = std::chrono::duration<double>(Clock::now() - t0).count();
+    train_seconds += seconds;
+    trained += n;
+    BlaEpochLog log;
+    log.epoch = epoch;
+    log.train_loss = loss_sum / static_cast<double>(n);
+    log.seconds = seconds;
+    if (!validation.empty()) {
+      const auto m = eval::compute_metrics(decide_bla_cached(model, cache, validation, builder, act_ids));
+      log.validation_exact = m.exact_accuracy;
+      log.validation_token = m.token_accuracy;
+    }
+    result.epochs.push_back(log);
+    if (options.progress)
+      std::fprintf(stderr, "  val exact %.3f  token %.3f  %.1f s%s\n", log.validation_exact, log.validation_token,
+                   seconds, clauses < actions::kNumClasses ? ("  (curriculum: " + std::to_string(clauses) +
+                                                              " clauses)").c_str() : "");
+    if (options.on_epoch) options.on_epoch(epoch, log.train_loss, log.validation_exact, seconds);
+    // Curriculum epochs train on partial instructions: the selection starts after them.
+    if (epoch > options.curriculum_epochs && (validation.empty() || log.validation_exact >= best_val)) {
+      best_val = log.validation_exact;
+      result.best_epoch = epoch;
+      best = snapshot(*model);
+    }
+    result.samples_per_epoch = n;
+  }
+  restore(*model, best);
+  model->eval();
+  result.windows_per_second = train_seconds > 0 ? static_cast<double>(trained) / train_seconds : 0;
+  result.seconds_per_epoch = train_seconds / static_cast<double>(options.epochs);
+  return result;
+}
+
+}  // namespace bla::train
