@@ -264,4 +264,49 @@ TEST(BrainCache, TheRuntimeRefusesAnOracleFolder) {
   }
 }
 
+TEST(BrainCacheCli, SeveralSubjectsShareOneLmAndEachFolderLoads) {
+  const fs::path data = scratch() / "data";
+  bla::eeg::SynthFormats formats;
+  formats.mat = false;
+  bla::eeg::write_synthetic_dataset(data.string(), {2, 3}, 2025, nullptr, formats);
+  // Compact EEG-Inception "stage-1" folders as train-encoder writes them, one per subject.
+  for (int s : {2, 3}) {
+    torch::manual_seed(2025 + s);
+    EncoderOptions o;
+    o.inception_preset = "compact";
+    auto enc = make_encoder(EncoderArch::Inception, o);
+    export_eeg_inception(*inception_network(*enc),
+                         (scratch() / "stage1" / "inception" / ("A0" + std::to_string(s)) / "model").string());
+  }
+  const fs::path out = scratch() / "shared";
+  const auto r = bla::test::run_bla("train-bla --data " + data.string() + " --subjects 2,3 --encoder '" +
+                                    (scratch() / "stage1" / "inception" / "A0{s}" / "model").string() +
+                                    "' --epochs 2 --curriculum 1 --per-trial 1 --test-per-trial 1 --lm-layers 1 "
+                                    "--quiet --out " + out.string());
+  ASSERT_EQ(r.status, 0) << r.output;
+  EXPECT_NE(r.output.find("A03: head"), std::string::npos) << r.output;
+  for (const char* f : {"lm/config.json", "lm/model.safetensors", "lm/tokenizer.json", "projector.safetensors",
+                        "README.md", "metrics.json", "A02/bla.json", "A02/encoder/config.json", "A03/bla.json"})
+    EXPECT_TRUE(fs::is_regular_file(out / f)) << f;
+  const auto manifest = bla::policy::read_manifest((out / "A03").string());
+  EXPECT_EQ(manifest.lm, "../lm");
+  EXPECT_EQ(manifest.projector, "../projector.safetensors");
+  EXPECT_EQ(manifest.brain_input, bla::policy::BrainInput::TokensAndProbabilities);
+  EXPECT_EQ(nlohmann::json::parse(manifest.training_json).at("subject"), 3);
+  auto policy = bla::policy::BlaPolicy::load((out / "A03").string());
+  EXPECT_TRUE(policy.uses_probabilities());
+  std::ifstream in(out / "metrics.json");
+  const auto metrics = nlohmann::json::parse(in);
+  ASSERT_EQ(metrics.at("per_subject").size(), 2u);
+  // Stage 2a leaves the encoder head as stage 1 left it.
+  for (const auto& s : metrics.at("per_subject"))
+    EXPECT_EQ(s.at("head_accuracy_stage1").get<double>(), s.at("head_accuracy_after").get<double>());
+  // One encoder for several subjects is refused with the reason.
+  const auto bad = bla::test::run_bla("train-bla --data " + data.string() + " --subjects 2,3 --encoder " +
+                                      (scratch() / "stage1" / "inception" / "A02" / "model").string() + " --out " +
+                                      (scratch() / "bad").string());
+  EXPECT_NE(bad.status, 0);
+  EXPECT_NE(bad.output.find("{s}"), std::string::npos) << bad.output;
+}
+
 }  // namespace
