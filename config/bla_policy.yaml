@@ -2,7 +2,7 @@
 # <node> and sets `model` from its arg).
 
 # model: the BLA folder (bla.json, encoder/, lm/, projector.safetensors); unset = the
-# bundled models/bla_tiny_A01.
+# bundled models/bla_tiny/A01.
 format: f32                 # weights of the LM: f32, bf16 or q8 (Q8_0)
 threads: 1                  # LM threads; the decision computes only 5 brain positions + 2 steps
 restrict_to_mapping: false  # true: decode only the active mapping's four action triples

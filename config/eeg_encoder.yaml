@@ -1,6 +1,6 @@
 # Defaults of the eeg_encoder node (private parameters). `model` is set by the launch file:
 # a BLA model folder (its encoder/ is used) or an EEG-Inception folder (config.json with
-# model_type eeg_inception); without it the node loads the bundled models/bla_tiny_A01.
+# model_type eeg_inception); without it the node loads the bundled models/bla_tiny/A01.
 mode: "cue"              # "cue": 2.5-6.0 s after each trial start | "sliding": the last 3.5 s every `hop`
 hop: 0.5                 # s between sliding windows
 threads: 1               # encoder threads

@@ -6,6 +6,9 @@ loop: false
 start_offset: 0.0
 channels: ""
 seed: 2025
+# True classes of an evaluation session (cues 783): "auto" (a synthetic E session's own, or
+# true_labels/<name>.mat beside the file), "none", or a BNCI true-labels .mat path.
+true_labels: "auto"
 # Data-quality warnings (eeg/events with WARNING_NAN / WARNING_FLAT)
 flat_seconds: 0.2     # a channel constant for this long is reported as a flat line
 frame_id: ""

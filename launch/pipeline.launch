@@ -17,8 +17,8 @@
 <launch>
   <arg name="subject" default="1" doc="BCI IV 2a subject 1..9 of the synthetic session"/>
   <arg name="source" default="synthetic:A0$(arg subject)E" doc="file path (.gdf .edf .bdf .mat) or synthetic:A0[1-9][TE]"/>
-  <arg name="model" default="$(eval optenv('BLA_MODEL', find('bla_drone') + '/models/bla_tiny_A01'))"
-       doc="BLA model folder (encoder, LM, projector); default $BLA_MODEL or the bundled one"/>
+  <arg name="model" default="$(eval optenv('BLA_MODEL', find('bla_drone') + '/models/bla_tiny/A0' + str(arg('subject'))))"
+       doc="BLA model folder (encoder, LM, projector); default $BLA_MODEL or the bundled one of the subject"/>
   <arg name="speed" default="1.0" doc="EEG replay speed: 1 = real time, 4 = four times faster"/>
   <arg name="rviz" default="true" doc="start rviz with config/pipeline.rviz"/>
   <arg name="rviz_config" default="$(find bla_drone)/config/pipeline.rviz"/>

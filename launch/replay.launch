@@ -6,7 +6,7 @@
        roslaunch bla_drone replay.launch bag:=/tmp/run.bag -->
 <launch>
   <arg name="bag" doc="bag file written by record.launch"/>
-  <arg name="model" default="$(find bla_drone)/models/bla_tiny_A01"/>
+  <arg name="model" default="$(find bla_drone)/models/bla_tiny/A01"/>
   <arg name="rate" default="1.0" doc="playback rate"/>
   <arg name="instruction" default="left hand: fly forward; right hand: ascend; feet: hover; tongue: turn left"
        doc="mapping at start; must be the recorded run's (its later instructions are in the bag)"/>
