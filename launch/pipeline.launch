@@ -32,6 +32,8 @@
   <arg name="policy_respawn" default="false" doc="restart bla_policy if it dies"/>
   <arg name="restrict_to_mapping" default="false" doc="decode only the mapping's four actions"/>
   <arg name="dashboard" default="true" doc="render bla/dashboard"/>
+  <arg name="alignment" default="running"
+       doc="eeg_encoder input alignment: running (re-centred on the windows seen) or trained"/>
 
   <include file="$(find bla_drone)/launch/eeg_replay.launch">
     <arg name="source" value="$(arg source)"/>
@@ -47,6 +49,7 @@
   <node pkg="bla_drone" type="eeg_encoder" name="eeg_encoder" output="screen">
     <rosparam command="load" file="$(find bla_drone)/config/eeg_encoder.yaml"/>
     <param name="model" value="$(arg model)"/>
+    <param name="alignment" value="$(arg alignment)"/>
   </node>
 
   <node pkg="bla_drone" type="mapping_server" name="mapping_server" output="screen">

@@ -35,23 +35,33 @@ SessionWindows load_session_windows(const std::string& dir, int subject, char se
   if (!fs::exists(path)) path = (fs::path(dir) / (stem + ".mat")).string();
   if (!fs::exists(path)) throw EegError("no " + stem + ".gdf or " + stem + ".mat in " + dir);
   const Recording rec = read_recording(path);
-  TrialOptions options;
+  std::vector<int> true_labels;
   if (session == 'E') {
     const fs::path labels = fs::path(dir) / "true_labels" / (stem + ".mat");
-    if (fs::exists(labels)) options.true_labels = read_true_labels(labels.string());
+    if (fs::exists(labels)) true_labels = read_true_labels(labels.string());
   }
+  return session_windows(rec, subject, session, true_labels, path, context_seconds);
+}
+
+SessionWindows session_windows(const Recording& rec, int subject, char session, const std::vector<int>& true_labels,
+                               const std::string& where, double context_seconds) {
+  TrialOptions options;
+  options.true_labels = true_labels;
   SessionWindows out;
   out.subject = subject;
   out.session = session;
-  out.path = path;
+  out.path = where;
+  // The cue window's last sample: 2.5 s + 3.5 s after the trial start, minus one.
+  const auto end_offset = static_cast<std::int64_t>(std::llround(6.0 * rec.sample_rate)) - 1;
   for (const auto& t : extract_trials(rec, options)) {
     if (t.label < 0) continue;
     out.windows.push_back(context_seconds > 0 ? widened_window(rec, t, context_seconds) : trial_window(rec, t));
     out.labels.push_back(t.label);
     out.trial_index.push_back(t.index_in_session);
+    out.window_end_sample.push_back(t.start_sample + end_offset);
   }
   if (out.windows.empty())
-    throw EegError(path + ": no labelled trials (is the true-label file missing?)");
+    throw EegError(where + ": no labelled trials (is the true-label file missing?)");
   return out;
 }
 

@@ -20,6 +20,7 @@
 #include "bla_drone/bla/policy.h"
 #include "bla_drone/bla/policy_eval.h"
 #include "bla_drone/eeg/dataset.h"
+#include "bla_drone/eeg/synthetic.h"
 #include "cli.h"
 #include "eval_report.h"
 
@@ -60,7 +61,8 @@ BLA_COMMAND(run_eval, "eval", "held-out evaluation of a BLA model folder with th
       "accuracy (next to the 0.714 floor of always answering ACT_1) and mapping fidelity, overall\n"
       "and on held-out mappings / phrasings, beside the paper's figures.");
   args.option("model", "DIR", "BLA model folder (bla.json, encoder/, lm/, projector.safetensors)", "", true)
-      .option("data", "DIR", "data folder with A0<s>T/E (default: the one in bla.json)")
+      .option("data", "DIR", "data folder with A0<s>T/E (default: the one in bla.json), or synthetic[:SEED]: the\n"
+                             "sessions generated in memory as eeg_replay's synthetic sources are (seed 2025)")
       .option("subject", "N", "subject (default: the model's)")
       .option("per-trial", "K", "test samples per trial (default: the model's test_per_trial)")
       .option("format", "f32|bf16|q8", "LM weight format", "f32")
@@ -148,8 +150,21 @@ BLA_COMMAND(run_eval, "eval", "held-out evaluation of a BLA model folder with th
   // Every labelled trial of both sessions; the test trials are encoded once each.
   std::vector<bla::eeg::SessionWindows> sessions;
   std::vector<bla::eval::TrialId> trials;
+  const bool synthetic = data_dir == "synthetic" || data_dir.rfind("synthetic:", 0) == 0;
   for (char session : {'T', 'E'}) {
-    sessions.push_back(bla::eeg::load_session_windows(data_dir, split.subject, session));
+    if (synthetic) {
+      // The generator of eeg_replay's synthetic:A0<s><T|E> sources, unquantised (a GDF file
+      // stores int16), so live decisions on a synthetic replay can be compared one for one.
+      bla::eeg::SyntheticOptions so;
+      so.seed = data_dir == "synthetic" ? 2025 : std::stoull(data_dir.substr(10));
+      if (split.subject == 4 && session == 'T') so.n_eog_runs = 1;
+      std::vector<int> labels;
+      const auto rec = bla::eeg::synthesize_session(split.subject, session, so, &labels);
+      sessions.push_back(bla::eeg::session_windows(rec, split.subject, session, session == 'E' ? labels : std::vector<int>{},
+                                                   rec.source));
+    } else {
+      sessions.push_back(bla::eeg::load_session_windows(data_dir, split.subject, session));
+    }
     const auto& s = sessions.back();
     for (std::size_t i = 0; i < s.windows.size(); ++i)
       trials.push_back({split.subject, session, s.trial_index[i], s.labels[i]});
@@ -201,7 +216,11 @@ BLA_COMMAND(run_eval, "eval", "held-out evaluation of a BLA model folder with th
   if (args.has("decisions")) {
     std::ofstream csv(args.get("decisions"));
     if (!csv) throw std::runtime_error(args.get("decisions") + ": cannot write");
-    csv << "session,trial,true_class,decoded_class,mapping,tokens,action,matched_class\n";
+    std::map<bla::eval::TrialId, std::int64_t> window_end;
+    for (const auto& s : sessions)
+      for (std::size_t i = 0; i < s.windows.size(); ++i)
+        window_end[{split.subject, s.session, s.trial_index[i], s.labels[i]}] = s.window_end_sample[i];
+    csv << "session,trial,window_end_sample,true_class,decoded_class,mapping,tokens,action,matched_class\n";
     for (std::size_t i = 0; i < samples.size(); ++i) {
       const auto& d = decisions[i];
       const auto action = bla::actions::action_from_tokens(d.predicted);
@@ -209,7 +228,8 @@ BLA_COMMAND(run_eval, "eval", "held-out evaluation of a BLA model folder with th
       const auto m = bla::actions::mapping_at(d.mapping);
       for (int c = 0; c < bla::actions::kNumClasses; ++c)
         if (action && m[static_cast<std::size_t>(c)] == *action) matched = c;
-      csv << samples[i].trial.session << "," << samples[i].trial.index << "," << d.true_class << ","
+      csv << samples[i].trial.session << "," << samples[i].trial.index << "," << window_end.at(samples[i].trial) << ","
+          << d.true_class << ","
           << d.decoded_class << "," << d.mapping << "," << int(d.predicted[0]) << int(d.predicted[1])
           << int(d.predicted[2]) << "," << (action ? bla::actions::action_name(*action) : "unlisted") << ","
           << matched << "\n";

@@ -127,7 +127,7 @@ BLA_COMMAND(run_train_bla, "train-bla",
       .option("batch", "N", "batch size", "32")
       .option("lr", "X", "AdamW peak learning rate", "1e-3")
       .option("max-temperature", "X",
-              "cached training: the encoder's logits are divided by a temperature drawn from [1, X]", "3")
+              "cached training: the encoder's logits are divided by a temperature drawn from [1, X]", "2")
       .option("curriculum", "N",
               "cached training: the first N epochs show instructions naming 1, then 2, then 3 classes", "0")
       .option("instruction-group", "N", "cached training: trials that share one instruction (computed once)", "8")
@@ -262,6 +262,14 @@ BLA_COMMAND(run_train_bla, "train-bla",
                                     lm_name == "tiny" ? lm_hidden : 0);
   bla::train::BlaModel model(runs.front().encoder, lm);
   model->brain_input = brain_input;
+  if (brain_input == bla::policy::BrainInput::TokensAndProbabilities) {
+    // The token path starts silent (fc2 = 0), so the LM first learns to route on the class
+    // probabilities and the tokens add what they know later: from a random projector the
+    // 5 x 128 tokens swamp the four probabilities.
+    torch::NoGradGuard no_grad;
+    model->projector->fc2->weight.zero_();
+    model->projector->fc2->bias.zero_();
+  }
 
   bla::train::DataParallel parallel(dist);
   const bool writer = dist.rank == 0;

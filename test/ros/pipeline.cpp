@@ -22,6 +22,9 @@
 #include <cmath>
 #include <cstdio>
 #include <functional>
+#include <cstdlib>
+#include <sstream>
+#include <fstream>
 #include <map>
 #include <mutex>
 #include <string>
@@ -265,6 +268,60 @@ TEST(Pipeline, FlyWithTheInstructedMapping) {
       EXPECT_NE(std::find(kMapping.begin(), kMapping.end(), *got), kMapping.end())
           << "window " << rec.msg.window_end_sample << ": " << rec.msg.action << " is not in the new mapping";
     }
+  }
+
+  // 2b. The live decisions on session E equal, one for one, what `bla eval` decides offline
+  // for the same trials, mapping and phrasing (the runtime on the generator's unquantised
+  // session, the encoder on the training session's alignment reference as the live one).
+  if (param("compare_with_eval", 0.0) > 0.5) {
+    std::string model;
+    ASSERT_TRUE(ros::param::get("~model", model)) << "compare_with_eval needs ~model";
+    const std::string csv = "/tmp/bla_pipeline_eval_" + std::to_string(::getpid()) + ".csv";
+    const std::string command = std::string(BLA_TOOL) + " eval --model " + model +
+                                " --data synthetic --alignment trained --mapping '" + kInstruction + "'" +
+                                (param("restricted", 0.0) > 0.5 ? " --restrict" : "") + " --decisions " + csv +
+                                " > " + csv + ".log 2>&1";
+    ASSERT_EQ(std::system(command.c_str()), 0) << command;
+    std::map<std::int64_t, std::string> offline;  // window_end_sample -> action
+    {
+      std::ifstream in(csv);
+      std::string line;
+      std::getline(in, line);  // header
+      while (std::getline(in, line)) {
+        std::vector<std::string> f;
+        std::stringstream ss(line);
+        for (std::string item; std::getline(ss, item, ',');) f.push_back(item);
+        if (f.size() >= 8 && f[0] == "E") offline[std::stoll(f[2])] = f[7];
+      }
+    }
+    ASSERT_GT(offline.size(), 200u) << "bla eval wrote " << offline.size() << " session-E decisions";
+    std::size_t joined = 0, equal = 0, exact = 0;
+    std::string first_mismatch;
+    for (const auto& rec : actions) {
+      const auto& a = rec.msg;
+      const auto w = windows.find(a.window_end_sample);
+      if (a.window_end_sample == 0 || w == windows.end() || w->second.kind != "cue") continue;
+      // The live window ends on the same sample (a sample of slack for rounding).
+      auto it = offline.lower_bound(static_cast<std::int64_t>(a.window_end_sample) - 1);
+      if (it == offline.end() || std::llabs(it->first - static_cast<std::int64_t>(a.window_end_sample)) > 1) continue;
+      ++joined;
+      if (a.action == it->second) {
+        ++equal;
+      } else if (first_mismatch.empty()) {
+        first_mismatch = "window " + std::to_string(a.window_end_sample) + ": live " + a.action + ", bla eval " +
+                         it->second;
+      }
+      exact += w->second.true_class >= 0 && a.action == acts::action_name(kMapping[w->second.true_class]);
+    }
+    const double live_exact = joined ? static_cast<double>(exact) / joined : 0.0;
+    std::printf("pipeline: %zu live cue decisions joined with bla eval's, %zu equal; live exact accuracy %.3f "
+                "(chance 0.25)\n",
+                joined, equal, live_exact);
+    EXPECT_GE(joined, min_windows);
+    EXPECT_EQ(equal, joined) << first_mismatch;
+    EXPECT_GE(live_exact, param("min_exact", 0.0));
+    std::remove(csv.c_str());
+    std::remove((csv + ".log").c_str());
   }
 
   // 3. Motion: each decided command is held for quadrotor_sim's command_timeout (0.5 s), and

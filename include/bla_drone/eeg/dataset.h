@@ -17,6 +17,7 @@ struct SessionWindows {
   std::vector<SampleMatrix> windows;    // each (875, 22): 2.5-6.0 s after trial start, EEG only
   std::vector<int> labels;              // class 0..3
   std::vector<int> trial_index;         // Trial::index_in_session of each window
+  std::vector<std::int64_t> window_end_sample;  // the window's last sample in the recording
 };
 
 // Non-rejected, labelled trials. Throws EegError naming the folder when no file is found,
@@ -26,5 +27,10 @@ struct SessionWindows {
 // standard one at the centre, padded by repeating its edge samples.
 SessionWindows load_session_windows(const std::string& dir, int subject, char session,
                                     double context_seconds = 0);
+
+// The same from a recording in memory (a synthetic session), with `true_labels` (1..4 per
+// trial) for a session whose cues are unknown. `where` names it in errors.
+SessionWindows session_windows(const Recording& rec, int subject, char session, const std::vector<int>& true_labels,
+                               const std::string& where, double context_seconds = 0);
 
 }  // namespace bla::eeg
