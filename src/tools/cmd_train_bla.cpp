@@ -131,6 +131,9 @@ BLA_COMMAND(run_train_bla, "train-bla",
       .option("curriculum", "N",
               "cached training: the first N epochs show instructions naming 1, then 2, then 3 classes", "0")
       .option("instruction-group", "N", "cached training: trials that share one instruction (computed once)", "8")
+      .option("targets", "decoded|true",
+              "cached training: train on the action of the encoder's decoded class (follow the encoder)\n"
+              "or of the trial's true class", "decoded")
       .option("seed", "N", "seed of the splits, the initialisation and the shuffles (as in stage 1)", "2025")
       .option("per-trial", "N", "training (mapping, phrasing) pairs per trial and epoch", "16")
       .option("test-per-trial", "N", "test pairs per test trial (at least half held out)", "8")
@@ -188,6 +191,10 @@ BLA_COMMAND(run_train_bla, "train-bla",
   options.per_trial = static_cast<int>(args.get_int("per-trial"));
   options.max_temperature = args.get_double("max-temperature");
   options.curriculum_epochs = static_cast<int>(args.get_int("curriculum"));
+  if (args.get("targets") != "decoded" && args.get("targets") != "true")
+    throw bla::tools::UsageError("--targets must be decoded or true");
+  // The oracle reads the true class: its targets are the true class's.
+  options.follow_decoded = args.get("targets") == "decoded" && !args.has("oracle-class");
   options.instruction_group = static_cast<int>(args.get_int("instruction-group"));
   if (options.curriculum_epochs < 0 || options.curriculum_epochs >= options.epochs)
     throw bla::tools::UsageError("--curriculum must be >= 0 and below --epochs (the selection needs full instructions)");
@@ -357,6 +364,7 @@ BLA_COMMAND(run_train_bla, "train-bla",
                   {"lm_layers", model->lm->config().num_hidden_layers},
                   {"lm_hidden", model->lm->config().hidden_size},
                   {"brain_input", bla::policy::to_string(brain_input)},
+                  {"targets", finetune ? "true" : options.follow_decoded ? "decoded" : "true"},
                   {"stage", finetune ? "2b (encoder fine-tuned)" : "2a (encoder frozen, cached tokens)"},
                   {"encoder", encoder_pattern},
                   {"arch", bla::train::to_string(arch)},
@@ -478,7 +486,9 @@ BLA_COMMAND(run_train_bla, "train-bla",
        << "| training | " << options.epochs << " epochs (selected: " << result.best_epoch << "), batch "
        << options.batch << ", AdamW peak lr " << options.lr << ", " << options.per_trial << " pairs per trial ("
        << result.samples_per_epoch << " examples an epoch), logits temperature in [1, " << options.max_temperature
-       << "]; " << fixed(train_seconds, 0) << " s in all, " << fixed(result.windows_per_second, 0)
+       << "]; training targets: the action of the "
+       << (!finetune && options.follow_decoded ? "encoder's decoded class" : "true class") << "; "
+       << fixed(train_seconds, 0) << " s in all, " << fixed(result.windows_per_second, 0)
        << " examples/s on " << options.threads << " thread(s) |\n\n"
        << "Held-out test (" << decisions.size() << " examples, " << test_per_trial
        << " per test trial). Chance: class 0.25; exact 1/7 = 0.143 for the action of a random mapping; "

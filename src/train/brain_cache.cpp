@@ -346,7 +346,16 @@ BlaTrainResult train_bla_cached(BlaModel& model, const BrainCache& cache, const 
     std::map<std::size_t, std::vector<std::size_t>> by_prefix;
     std::vector<std::vector<BlaExample>> group_examples(groups.size());
     for (std::size_t g = 0; g < groups.size(); ++g) {
-      for (const auto& s : groups[g]) group_examples[g].push_back(builder.make(s));
+      for (const auto& s : groups[g]) {
+        BlaExample ex = builder.make(s);
+        if (options.follow_decoded) {
+          const auto decoded = cache.logits[cache.row.at(s.trial)].argmax().item<std::int64_t>();
+          const auto tokens =
+              actions::action_tokens(actions::mapping_at(s.mapping)[static_cast<std::size_t>(decoded)]);
+          for (std::size_t k = 0; k < ex.targets.size(); ++k) ex.targets[k] = act_ids[tokens[k]];
+        }
+        group_examples[g].push_back(ex);
+      }
       by_prefix[group_examples[g].front().before_brain.size()].push_back(g);
     }
     std::vector<std::vector<std::size_t>> batches;

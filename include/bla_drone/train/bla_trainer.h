@@ -76,6 +76,12 @@ struct BlaTrainOptions {
   // shares of those epochs; the group's trials are of those classes), so the LM learns to
   // read an action before it learns to pick the clause of the brain's class. 0: off.
   int curriculum_epochs = 0;
+  // Cached training only: the target of a training example is the action the mapping gives
+  // the encoder's decoded class (its argmax on the trial) instead of the trial's true class,
+  // so the LM learns to follow the encoder, the one thing it can do better than chance
+  // (exact accuracy = fidelity x the encoder's accuracy); the true labels of training trials
+  // then only select the epoch. Uses no test trial.
+  bool follow_decoded = false;
   bool progress = true;        // a progress bar on stderr
   // Data-parallel group (null: this process alone); each global batch is shared out.
   DataParallel* parallel = nullptr;
