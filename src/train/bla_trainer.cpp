@@ -325,33 +325,42 @@ BlaTrainResult train_bla(BlaModel& model, const SubjectData& data, const eval::T
     const double seconds = std::chrono::duration<double>(Clock::now() - t0).count();
     train_seconds += seconds;
     trained += n;
-    BlaEpochLog log;
-    log.epoch = epoch;
-    log.train_loss = loss_sum / static_cast<double>(n);
-    log.seconds = seconds;
-    if (!validation.empty()) {
-      const auto m = eval::compute_metrics(decide_bla(model, data, validation, builder, act_ids));
-      log.validation_exact = m.exact_accuracy;
-      log.validation_token = m.token_accuracy;
-    }
-    result.epochs.push_back(log);
-    if (options.progress)
-      std::fprintf(stderr, "  val exact %.3f  token %.3f  %.1f s\n", log.validation_exact, log.validation_token,
-                   seconds);
-    if (options.on_epoch) options.on_epoch(epoch, log.train_loss, log.validation_exact, seconds);
-    // Model selection by validation only; ties keep the later (longer-trained) epoch.
-    if (validation.empty() || log.validation_exact >= best_val) {
-      best_val = log.validation_exact;
-      result.best_epoch = epoch;
-      best = snapshot(*model);
-    }
-    result.samples_per_epoch = n;
+    std::optional<eval::Metrics> val;
+    if (!validation.empty()) val = eval::compute_metrics(decide_bla(model, data, validation, builder, act_ids));
+    detail::finish_bla_epoch(model, options, epoch, loss_sum, n, seconds, val ? &*val : nullptr, true, "", result,
+                             best_val, best);
   }
   restore(*model, best);
   model->eval();
   result.windows_per_second = train_seconds > 0 ? static_cast<double>(trained) / train_seconds : 0;
   result.seconds_per_epoch = train_seconds / static_cast<double>(options.epochs);
   return result;
+}
+
+void detail::finish_bla_epoch(BlaModel& model, const BlaTrainOptions& options, int epoch, double loss_sum,
+                              std::size_t n, double seconds, const eval::Metrics* validation, bool selectable,
+                              const std::string& note, BlaTrainResult& result, double& best_val,
+                              std::vector<torch::Tensor>& best) {
+  BlaEpochLog log;
+  log.epoch = epoch;
+  log.train_loss = loss_sum / static_cast<double>(n);
+  log.seconds = seconds;
+  if (validation) {
+    log.validation_exact = validation->exact_accuracy;
+    log.validation_token = validation->token_accuracy;
+  }
+  result.epochs.push_back(log);
+  if (options.progress)
+    std::fprintf(stderr, "  val exact %.3f  token %.3f  %.1f s%s\n", log.validation_exact, log.validation_token,
+                 seconds, note.c_str());
+  if (options.on_epoch) options.on_epoch(epoch, log.train_loss, log.validation_exact, seconds);
+  // Model selection by validation only; ties keep the later (longer-trained) epoch.
+  if (selectable && (!validation || log.validation_exact >= best_val)) {
+    best_val = log.validation_exact;
+    result.best_epoch = epoch;
+    best = snapshot(*model);
+  }
+  result.samples_per_epoch = n;
 }
 
 void export_bla_language_part(BlaModel& model, const std::string& dir, const std::string& lm_folder,

@@ -6,6 +6,7 @@
 #include <cmath>
 #include <cstdio>
 #include <map>
+#include <optional>
 #include <stdexcept>
 
 #include "bla_drone/bla/splitmix.h"
@@ -441,28 +442,15 @@ BlaTrainResult train_bla_cached(BlaModel& model, const BrainCache& cache, const 
     const double seconds = std::chrono::duration<double>(Clock::now() - t0).count();
     train_seconds += seconds;
     trained += n;
-    BlaEpochLog log;
-    log.epoch = epoch;
-    log.train_loss = loss_sum / static_cast<double>(n);
-    log.seconds = seconds;
-    if (!validation.empty()) {
-      const auto m = eval::compute_metrics(decide_bla_cached(model, cache, validation, builder, act_ids));
-      log.validation_exact = m.exact_accuracy;
-      log.validation_token = m.token_accuracy;
-    }
-    result.epochs.push_back(log);
-    if (options.progress)
-      std::fprintf(stderr, "  val exact %.3f  token %.3f  %.1f s%s\n", log.validation_exact, log.validation_token,
-                   seconds, clauses < actions::kNumClasses ? ("  (curriculum: " + std::to_string(clauses) +
-                                                              " clauses)").c_str() : "");
-    if (options.on_epoch) options.on_epoch(epoch, log.train_loss, log.validation_exact, seconds);
+    std::optional<eval::Metrics> val;
+    if (!validation.empty())
+      val = eval::compute_metrics(decide_bla_cached(model, cache, validation, builder, act_ids));
     // Curriculum epochs train on partial instructions: the selection starts after them.
-    if (epoch > options.curriculum_epochs && (validation.empty() || log.validation_exact >= best_val)) {
-      best_val = log.validation_exact;
-      result.best_epoch = epoch;
-      best = snapshot(*model);
-    }
-    result.samples_per_epoch = n;
+    detail::finish_bla_epoch(model, options, epoch, loss_sum, n, seconds, val ? &*val : nullptr,
+                             epoch > options.curriculum_epochs,
+                             clauses < actions::kNumClasses ? "  (curriculum: " + std::to_string(clauses) + " clauses)"
+                                                            : std::string(),
+                             result, best_val, best);
   }
   restore(*model, best);
   model->eval();

@@ -105,6 +105,16 @@ struct BlaTrainResult {
   std::size_t samples_per_epoch = 0;  // training examples of an epoch
 };
 
+namespace detail {
+// What both BLA trainers do at the end of an epoch: the epoch's log (validation figures from
+// `validation` when given), the progress line (with `note`), on_epoch, and the selection by
+// validation exact accuracy (ties keep the later epoch; skipped when not `selectable`), whose
+// weights go into `best`.
+void finish_bla_epoch(BlaModel& model, const BlaTrainOptions& options, int epoch, double loss_sum, std::size_t n,
+                      double seconds, const eval::Metrics* validation, bool selectable, const std::string& note,
+                      BlaTrainResult& result, double& best_val, std::vector<torch::Tensor>& best);
+}  // namespace detail
+
 // Stage 2b. Trains every parameter (encoder, projector, LM) with AdamW, on the action tokens
 // loss plus the encoder head's cross-entropy (which keeps the decoder from decaying), on
 // split.train expanded with
