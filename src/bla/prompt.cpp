@@ -51,6 +51,50 @@ const std::vector<std::string>& terse_action(Action a) {
   return table[static_cast<std::size_t>(a)];
 }
 
+// The composed style's pieces. None of them uses a word of the verbose style's frame ("when",
+// "you", "your", "imagine", "moving", "should"), so that a model trained without the verbose
+// style has never read its frame (a test checks this).
+const std::vector<std::string>& composed_class(int c) {
+  static const std::array<std::vector<std::string>, kNumClasses> table = {{
+      {"left hand", "left-hand", "left fist", "left arm", "LH", "Left hand", "left palm", "lefthand"},
+      {"right hand", "right-hand", "right fist", "right arm", "RH", "Right hand", "right palm", "righthand"},
+      {"feet", "both feet", "foot", "legs", "toes", "Feet", "leg"},
+      {"tongue", "the tongue", "Tongue", "mouth"},
+  }};
+  return table[static_cast<std::size_t>(c)];
+}
+
+const std::vector<std::string>& composed_action(Action a) {
+  static const std::array<std::vector<std::string>, kNumActions> table = {{
+      {"fly forward", "go forward", "move ahead", "advance", "forward", "forwards", "ahead", "onward"},
+      {"fly backward", "go back", "reverse", "retreat", "back", "backwards", "move back"},
+      {"turn left", "yaw left", "rotate to the left", "counterclockwise", "turn to the left", "left turn"},
+      {"turn right", "yaw right", "rotate to the right", "clockwise", "turn to the right", "right turn"},
+      {"ascend", "go up", "climb", "rise", "gain altitude", "up", "take off", "upward"},
+      {"descend", "go down", "sink", "lose altitude", "drop", "down", "lower", "downward"},
+      {"hover", "stay put", "hold position", "hold still", "stand still", "do nothing", "wait", "stop"},
+  }};
+  return table[static_cast<std::size_t>(a)];
+}
+
+// Between a class and its action ("feet -> hover"), and between an action and its class
+// ("hover for the feet").
+const std::vector<std::string> kComposedClassFirst = {
+    ": ", " -> ", " => ", " = ", " means ", " makes it ", " to ", " - ", " is ", " maps to ",
+    " will ", " must ", ": please ", " lets it ", " gets it to ", " ", ": just "};
+const std::vector<std::string> kComposedActionFirst = {
+    " with ", " on ", " for ", " by ", " = ", ": ", " with the ", " for my ", " if i think of ",
+    " is mapped to ", " on the "};
+const std::vector<std::string> kComposedJoiners = {", ", "; ", ". ", "\n", " and ", " then ", " & ", ",\n"};
+const std::vector<std::string> kComposedLead = {"please ", "now ", "then ", "so ", "just ", "i think of "};
+const std::vector<std::string> kComposedPreamble = {"Mapping:\n", "Map my imagined movements as follows:\n",
+                                                   "Motor imagery commands:\n", "Commands:\n"};
+
+std::string capitalised(std::string s) {
+  if (!s.empty() && s[0] >= 'a' && s[0] <= 'z') s[0] = static_cast<char>(s[0] - 'a' + 'A');
+  return s;
+}
+
 const std::array<const char*, kNumClasses> kTerseClass = {"LH", "RH", "feet", "tongue"};
 const std::array<const char*, kNumClasses> kPaperClass = {"Left-hand", "Right-hand", "Feet",
                                                           "Tongue"};
@@ -88,7 +132,8 @@ PromptText prompt_text(PromptLayout layout, const std::string& instruction) {
 
 const std::vector<Phrasing>& all_phrasings() {
   static const std::vector<Phrasing> all = {Phrasing::Paper, Phrasing::Canonical, Phrasing::Arrows,
-                                            Phrasing::Terse, Phrasing::Verbose,   Phrasing::Means};
+                                            Phrasing::Terse, Phrasing::Verbose,   Phrasing::Means,
+                                            Phrasing::Composed};
   return all;
 }
 
@@ -100,6 +145,7 @@ const char* to_string(Phrasing p) {
     case Phrasing::Terse: return "terse";
     case Phrasing::Verbose: return "verbose";
     case Phrasing::Means: return "means";
+    case Phrasing::Composed: return "composed";
   }
   return "?";
 }
@@ -108,7 +154,7 @@ Phrasing phrasing_from_string(const std::string& name) {
   for (Phrasing p : all_phrasings())
     if (name == to_string(p)) return p;
   throw std::invalid_argument("unknown phrasing '" + name +
-                              "' (paper, canonical, arrows, terse, verbose, means)");
+                              "' (paper, canonical, arrows, terse, verbose, means, composed)");
 }
 
 std::string render_instruction(const Mapping& m, Phrasing p, std::uint64_t seed) {
@@ -163,6 +209,25 @@ std::string render_instruction(const Mapping& m, Phrasing p, std::uint64_t seed,
           out += (out.empty() ? "" : " and ") + rng.pick(class_synonyms(c)) + " means " +
                rng.pick(action_synonyms(action_of(c)));
       return out;
+    case Phrasing::Composed: {
+      if (rng.below(3) == 0) out = rng.pick(kComposedPreamble);
+      const std::string joiner = rng.pick(kComposedJoiners);
+      bool first = true;
+      for (int c : shuffled_classes(rng)) {
+        if (!rendered(c)) continue;
+        std::string clause;
+        if (rng.below(5) == 0) clause = rng.pick(kComposedLead);
+        const std::string& who = rng.pick(composed_class(c));
+        const std::string& what = rng.pick(composed_action(action_of(c)));
+        clause += rng.below(10) < 7 ? who + rng.pick(kComposedClassFirst) + what
+                                    : what + rng.pick(kComposedActionFirst) + who;
+        if (rng.below(4) == 0) clause = capitalised(clause);
+        out += (first ? "" : joiner) + clause;
+        first = false;
+      }
+      if (rng.below(4) == 0) out += ".";
+      return out;
+    }
   }
   return out;
 }

@@ -2,6 +2,11 @@
 // reasons for rejected instructions), the generated paraphrases and the prompt layouts.
 #include <gtest/gtest.h>
 
+#include <cctype>
+#include <set>
+#include <string>
+#include <vector>
+
 #include "bla_drone/bla/instruction.h"
 #include "bla_drone/bla/prompt.h"
 
@@ -106,8 +111,8 @@ TEST(Phrasing, EveryStyleOfEveryMappingParsesBack) {
       }
     }
   }
-  // The random styles really vary with the seed (4 of 6 styles draw order or synonyms).
-  EXPECT_GT(distinct_texts, 840 * 4);
+  // The random styles really vary with the seed (5 of 7 styles draw order or synonyms).
+  EXPECT_GT(distinct_texts, 840 * 5);
 }
 
 TEST(Phrasing, DeterministicAndPaperTemplateExact) {
@@ -119,9 +124,48 @@ TEST(Phrasing, DeterministicAndPaperTemplateExact) {
             "- Left-hand imagery: fly forward\n- Right-hand imagery: ascend\n"
             "- Feet imagery: hover\n- Tongue imagery: turn left\n"
             "Execute the action associated with the current brain signal.");
-  for (const char* name : {"paper", "canonical", "arrows", "terse", "verbose", "means"})
+  for (const char* name : {"paper", "canonical", "arrows", "terse", "verbose", "means", "composed"})
     EXPECT_STREQ(bla::actions::to_string(bla::actions::phrasing_from_string(name)), name);
   EXPECT_THROW(bla::actions::phrasing_from_string("poem"), std::invalid_argument);
+}
+
+// The composed style is what a model trained without the verbose style reads instead: it
+// must never contain the verbose style's frame, or "held out" would be a fiction. It also
+// has to vary in the ways it claims: both clause orders, several joiners, preambles.
+TEST(Phrasing, ComposedVariesAndNeverUsesTheVerboseFrame) {
+  using bla::actions::Phrasing;
+  const std::vector<std::string> frame = {"when", "you", "your", "imagine", "moving", "should"};
+  std::set<std::string> texts;
+  int action_first = 0, with_preamble = 0, multi_line = 0;
+  for (int i = 0; i < bla::actions::kNumMappings; ++i) {
+    const Mapping m = bla::actions::mapping_at(static_cast<std::uint16_t>(i));
+    for (std::uint64_t seed = 0; seed < 20; ++seed) {
+      const std::string text = bla::actions::render_instruction(m, Phrasing::Composed, seed);
+      texts.insert(text);
+      std::string lower;
+      for (char ch : text) lower += static_cast<char>(std::tolower(static_cast<unsigned char>(ch)));
+      std::string word;
+      for (char ch : lower + " ") {
+        if (std::isalpha(static_cast<unsigned char>(ch))) {
+          word += ch;
+          continue;
+        }
+        for (const auto& f : frame) ASSERT_NE(word, f) << text;
+        word.clear();
+      }
+      // Connectors that only ever follow an action ("hover if i think of the feet").
+      if (lower.find(" if i think of ") != std::string::npos || lower.find(" is mapped to ") != std::string::npos)
+        ++action_first;
+      if (lower.find("mapping:") != std::string::npos || lower.find("commands:") != std::string::npos ||
+          lower.find("follows:") != std::string::npos)
+        ++with_preamble;
+      if (text.find('\n') != std::string::npos) ++multi_line;
+    }
+  }
+  EXPECT_GT(texts.size(), 840u * 19);  // practically every seed gives a new text
+  EXPECT_GT(action_first, 840 * 20 / 10);
+  EXPECT_GT(with_preamble, 840 * 20 / 5);
+  EXPECT_GT(multi_line, 840 * 20 / 5);
 }
 
 TEST(PromptLayout, InstructionFirstPutsTheInstructionInThePrefix) {

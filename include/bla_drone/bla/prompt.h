@@ -43,10 +43,12 @@ enum class Phrasing {
   Terse,      // "LH forward, RH up, feet hover, tongue left" style, synonyms drawn at random
   Verbose,    // "When you imagine moving your left hand, the drone should fly forward. ..."
   Means,      // "feet means hover and left hand means go ahead and ..." (shuffled, synonyms)
+  Composed,   // composed at random: clause order, class or action first, connectors, joiners,
+              // fillers, a preamble; "Mapping: hover for the legs; Left fist makes it climb, ..."
 };
-constexpr int kNumPhrasings = 6;
+constexpr int kNumPhrasings = 7;
 const std::vector<Phrasing>& all_phrasings();
-const char* to_string(Phrasing p);  // "paper", "canonical", "arrows", "terse", "verbose", "means"
+const char* to_string(Phrasing p);  // "paper", "canonical", "arrows", "terse", "verbose", "means", "composed"
 Phrasing phrasing_from_string(const std::string& name);  // throws std::invalid_argument
 
 // Renders `m` in style `p`. Styles with random choices (class order, synonyms) draw them
