@@ -47,15 +47,18 @@ const char* to_string(BrainInput input) {
   switch (input) {
     case BrainInput::Tokens: return "tokens";
     case BrainInput::TokensAndProbabilities: return "tokens_and_probabilities";
+    case BrainInput::TokensAndDecodedClass: return "tokens_and_decoded_class";
     case BrainInput::OracleClass: return "oracle_class";
   }
   return "?";
 }
 
 BrainInput brain_input_from_string(const std::string& name) {
-  for (BrainInput b : {BrainInput::Tokens, BrainInput::TokensAndProbabilities, BrainInput::OracleClass})
+  for (BrainInput b : {BrainInput::Tokens, BrainInput::TokensAndProbabilities, BrainInput::TokensAndDecodedClass,
+                       BrainInput::OracleClass})
     if (name == to_string(b)) return b;
-  throw std::invalid_argument("unknown brain input '" + name + "' (tokens, tokens_and_probabilities, oracle_class)");
+  throw std::invalid_argument("unknown brain input '" + name +
+                              "' (tokens, tokens_and_probabilities, tokens_and_decoded_class, oracle_class)");
 }
 
 std::string manifest_json(const BlaManifest& m) {
@@ -145,6 +148,7 @@ Projector Projector::load(const std::string& path, int token_dim, int hidden, Br
   p.token_dim_ = token_dim;
   p.hidden_ = hidden;
   p.classes_ = classes;
+  p.input_ = input;
   std::vector<float>* targets[] = {&p.norm_weight_, &p.norm_bias_, &p.fc1_weight_, &p.fc1_bias_,
                                    &p.fc2_weight_,  &p.fc2_bias_,  &p.class_embedding_};
   const auto specs = projector_tensors(token_dim, hidden, input, classes);
@@ -161,6 +165,16 @@ void Projector::apply(const float* tokens, int n, float* out, const float* proba
   const Eigen::Map<const Mat> w1(fc1_weight_.data(), hidden_, token_dim_);
   const Eigen::Map<const Mat> w2(fc2_weight_.data(), hidden_, hidden_);
   Eigen::VectorXf normed(token_dim_), mid(hidden_);
+  Eigen::VectorXf class_row;  // (classes): the probabilities, or the decoded class's one-hot row
+  if (uses_probabilities()) {
+    class_row = Vec(probabilities, classes_);
+    if (input_ == BrainInput::TokensAndDecodedClass) {
+      Eigen::Index decoded = 0;
+      class_row.maxCoeff(&decoded);  // the first of equal maxima, as torch's argmax
+      class_row.setZero();
+      class_row[decoded] = 1.0f;
+    }
+  }
   for (int t = 0; t < n; ++t) {
     const Vec x(tokens + static_cast<std::ptrdiff_t>(t) * token_dim_, token_dim_);
     // LayerNorm in double for the statistics (128 values: cheap, and matches torch closely).
@@ -183,7 +197,7 @@ void Projector::apply(const float* tokens, int n, float* out, const float* proba
     y += Vec(fc2_bias_.data(), hidden_);
     if (uses_probabilities()) {
       const Eigen::Map<const Mat> wc(class_embedding_.data(), hidden_, classes_);
-      y.noalias() += wc * Vec(probabilities, classes_);
+      y.noalias() += wc * class_row;
     }
   }
 }

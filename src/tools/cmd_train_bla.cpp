@@ -90,7 +90,7 @@ BLA_COMMAND(run_train_bla, "train-bla",
       "those only, among the three ACT ids; AdamW with warm-up and cosine decay, seeded), so a\n"
       "step costs the LM alone and the encoder head stays exactly as stage 1 left it. What the\n"
       "LM reads at the brain positions is --brain-input: the projected tokens, plus by default\n"
-      "the class embedding of the encoder's probabilities. --finetune-encoder instead trains the\n"
+      "the class embedding of the encoder's decoded class. --finetune-encoder instead trains the\n"
       "encoder jointly (one subject, its head kept in the loss). --oracle-class is a diagnostic:\n"
       "the true class replaces the EEG, which measures the instruction routing alone; its folder\n"
       "is marked so and the runtime refuses it.\n"
@@ -112,8 +112,10 @@ BLA_COMMAND(run_train_bla, "train-bla",
               "{s} is replaced by the subject number (e.g. stage1/inception/A0{s}/model)",
               "", true)
       .option("arch", "NAME", "family of the encoder (only inception exports to the runtime)", "inception")
-      .option("brain-input", "tokens|tokens_and_probabilities",
-              "what the LM reads at the brain positions", "tokens_and_probabilities")
+      .option("brain-input", "tokens|tokens_and_probabilities|tokens_and_decoded_class",
+              "what the LM reads at the brain positions: the projected tokens, each plus the class\n"
+              "embedding of the encoder's probabilities or of its decoded class (their argmax)",
+              "tokens_and_decoded_class")
       .flag("oracle-class", "diagnostic: the LM reads a learned embedding of the TRUE class instead of the EEG")
       .flag("finetune-encoder", "stage 2b: train the encoder jointly (one subject; its head stays in the loss)")
       .option("lm", "tiny|DIR", "tiny (a new qwen3_tiny) or a Hugging Face Qwen3 checkpoint folder", "tiny")
@@ -269,10 +271,11 @@ BLA_COMMAND(run_train_bla, "train-bla",
                                     lm_name == "tiny" ? lm_hidden : 0);
   bla::train::BlaModel model(runs.front().encoder, lm);
   model->brain_input = brain_input;
-  if (brain_input == bla::policy::BrainInput::TokensAndProbabilities) {
+  if (brain_input == bla::policy::BrainInput::TokensAndProbabilities ||
+      brain_input == bla::policy::BrainInput::TokensAndDecodedClass) {
     // The token path starts silent (fc2 = 0), so the LM first learns to route on the class
-    // probabilities and the tokens add what they know later: from a random projector the
-    // 5 x 128 tokens swamp the four probabilities.
+    // embedding and the tokens add what they know later: from a random projector the
+    // 5 x 128 tokens swamp the class row.
     torch::NoGradGuard no_grad;
     model->projector->fc2->weight.zero_();
     model->projector->fc2->bias.zero_();
@@ -463,6 +466,9 @@ BLA_COMMAND(run_train_bla, "train-bla",
            : brain_input == bla::policy::BrainInput::TokensAndProbabilities
                ? "the projected brain tokens (5 x 128), each plus a learned embedding of the encoder head's four "
                  "class probabilities."
+           : brain_input == bla::policy::BrainInput::TokensAndDecodedClass
+               ? "the projected brain tokens (5 x 128), each plus a learned embedding of the encoder head's decoded "
+                 "class (the argmax of its four probabilities, as a one-hot row)."
                : "the learned embedding of the true class (diagnostic).")
        << "\n\nTrained " << utc_now() << " with\n\n```\n" << command_line(argc, argv) << "\n```\n\n"
        << "| | |\n|---|---|\n"

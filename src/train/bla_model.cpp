@@ -38,9 +38,13 @@ torch::Tensor BlaModelImpl::brain_rows(const torch::Tensor& tokens, const torch:
     return row.expand({labels.size(0), tokens.size(1), row.size(2)}).to(dtype);         // (B, patches, hidden)
   }
   auto rows = projector->forward(tokens);  // (B, patches, hidden)
-  if (brain_input == BrainInput::TokensAndProbabilities) {
-    if (!probabilities.defined()) throw std::invalid_argument("BLA tokens+probabilities input needs the probabilities");
-    rows = rows + projector->class_embedding->forward(probabilities).unsqueeze(1);  // + (B, 1, hidden)
+  if (brain_input == BrainInput::TokensAndProbabilities || brain_input == BrainInput::TokensAndDecodedClass) {
+    if (!probabilities.defined()) throw std::invalid_argument("BLA tokens+class input needs the probabilities");
+    const auto classes = probabilities.size(1);
+    const auto class_row = brain_input == BrainInput::TokensAndDecodedClass
+                               ? torch::one_hot(probabilities.argmax(1), classes).to(torch::kFloat32)  // (B, classes)
+                               : probabilities;
+    rows = rows + projector->class_embedding->forward(class_row).unsqueeze(1);  // + (B, 1, hidden)
   }
   return rows.to(dtype);
 }

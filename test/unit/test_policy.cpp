@@ -160,6 +160,47 @@ TEST(BlaPolicy, ClassProbabilitiesReachTheLmThroughTheClassEmbedding) {
   EXPECT_CONTAINS(e, "telepathy");
 }
 
+// The decoded-class input reads only the argmax of the probabilities: two vectors with the
+// same largest class give the same rows, and each row is the token projection plus that
+// class's column of class_embedding.weight.
+TEST(BlaPolicy, DecodedClassInputUsesTheArgmaxOfTheProbabilities) {
+  bla::test::BlaFixtureOptions o;
+  o.brain_input = policy::BrainInput::TokensAndDecodedClass;
+  o.weight_scale = 0.3f;
+  const auto dir = bla::test::write_random_bla(scratch("decoded"), o);
+  EXPECT_EQ(policy::read_manifest(dir).brain_input, policy::BrainInput::TokensAndDecodedClass);
+  auto policy = policy::BlaPolicy::load(dir);
+  EXPECT_TRUE(policy.uses_probabilities());
+  policy.set_mapping(kMapping);
+  const auto tokens = bla::test::random_tokens(6);
+  const auto w = lm::ModelWeights::open(dir + "/projector.safetensors");
+  const auto wc = lm::to_float(w.at("class_embedding.weight"));  // (64, 4)
+  const std::vector<float> sure = {0.02f, 0.9f, 0.04f, 0.04f}, unsure = {0.3f, 0.34f, 0.2f, 0.16f},
+                           other = {0.3f, 0.2f, 0.16f, 0.34f}, none = {0, 0, 0, 0};
+  std::vector<float> rows_sure(5 * 64), rows_unsure(5 * 64), rows_other(5 * 64), rows_tokens(5 * 64);
+  policy.projector().apply(tokens.data(), 5, rows_sure.data(), sure.data());
+  policy.projector().apply(tokens.data(), 5, rows_unsure.data(), unsure.data());
+  policy.projector().apply(tokens.data(), 5, rows_other.data(), other.data());
+  // All-zero probabilities: argmax 0, so the rows carry class 0's column.
+  policy.projector().apply(tokens.data(), 5, rows_tokens.data(), none.data());
+  double same = 0, column = 0;
+  for (int t = 0; t < 5; ++t)
+    for (int h = 0; h < 64; ++h) {
+      const auto i = static_cast<std::size_t>(t * 64 + h);
+      same = std::max(same, static_cast<double>(std::abs(rows_sure[i] - rows_unsure[i])));
+      // other - tokens-with-class-0 = column 3 - column 0.
+      column = std::max(column, std::abs(static_cast<double>(rows_other[i] - rows_tokens[i]) -
+                                         (wc[static_cast<std::size_t>(h * 4 + 3)] - wc[static_cast<std::size_t>(h * 4)])));
+    }
+  EXPECT_EQ(same, 0.0) << "two probability vectors with the same argmax gave different rows";
+  EXPECT_LT(column, 1e-5);
+  const auto a = policy.decide(tokens.data(), sure.data());
+  const auto b = policy.decide(tokens.data(), unsure.data());
+  // Equal up to the order of the sums: the second decision reuses the first one's KV cache.
+  for (int k = 0; k < 3; ++k)
+    for (int v = 0; v < 3; ++v) EXPECT_NEAR(a.step_logits[k][v], b.step_logits[k][v], 1e-5f);
+}
+
 TEST(BlaPolicy, InstructionFirstReusesTheTextPrefixAndGivesTheSameDecisions) {
   const auto dir = bla::test::write_random_bla(scratch("prefix"));
   auto cached = policy::BlaPolicy::load(dir);

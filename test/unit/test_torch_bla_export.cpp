@@ -42,13 +42,15 @@ struct Exported {
 
 // The tiny preset with the compact EEG-Inception, a few AdamW steps away from its
 // initialisation (so that the weights are not the symmetric ones), exported in `dtype`.
-Exported& exported(bla::lm::DType dtype) {
-  static std::map<bla::lm::DType, Exported> cache;
-  auto it = cache.find(dtype);
+Exported& exported(bla::lm::DType dtype,
+                   bla::policy::BrainInput input = bla::policy::BrainInput::TokensAndDecodedClass) {
+  static std::map<std::pair<bla::lm::DType, bla::policy::BrainInput>, Exported> cache;
+  auto it = cache.find({dtype, input});
   if (it != cache.end()) return it->second;
   Exported e;
   e.dir = fs::temp_directory_path() /
-          ("bla_export_" + std::to_string(::getpid()) + "_" + bla::lm::to_string(dtype));
+          ("bla_export_" + std::to_string(::getpid()) + "_" + bla::lm::to_string(dtype) + "_" +
+           bla::policy::to_string(input));
   const auto tokenizer = bla::lm::Tokenizer::from_file(kTokenizer);
   e.act = act_token_ids(tokenizer, kTokenizer);
   torch::manual_seed(2025);
@@ -56,8 +58,8 @@ Exported& exported(bla::lm::DType dtype) {
   eo.inception_preset = "compact";
   auto encoder = make_encoder(EncoderArch::Inception, eo);
   e.model = BlaModel(encoder, make_bla_lm("tiny", tokenizer, e.act, 2025));
-  // The default brain input: tokens plus the class embedding of the head's probabilities.
-  e.model->brain_input = bla::policy::BrainInput::TokensAndProbabilities;
+  // Tokens plus the class embedding of the head's decoded class (the default) or probabilities.
+  e.model->brain_input = input;
   bla::eval::TrialSplit split;
   const auto data = random_subject(32, split);
   const auto mappings = bla::eval::split_mappings(0.1, {bla::actions::Phrasing::Verbose}, 2025);
@@ -69,7 +71,7 @@ Exported& exported(bla::lm::DType dtype) {
   bla::policy::BlaManifest manifest;
   manifest.training_json = R"({"note": "export test"})";
   export_bla(e.model, e.dir.string(), kTokenizer, manifest, dtype);
-  return cache.emplace(dtype, std::move(e)).first->second;
+  return cache.emplace(std::make_pair(dtype, input), std::move(e)).first->second;
 }
 
 struct Comparison {
@@ -129,7 +131,7 @@ TEST(BlaExport, RuntimeMatchesLibTorchInF32) {
   const auto manifest = bla::policy::read_manifest(e.dir.string());
   EXPECT_EQ(manifest.token_dim, 128);
   EXPECT_EQ(manifest.brain_tokens, 5);
-  EXPECT_EQ(manifest.brain_input, bla::policy::BrainInput::TokensAndProbabilities);
+  EXPECT_EQ(manifest.brain_input, bla::policy::BrainInput::TokensAndDecodedClass);
   EXPECT_EQ(manifest.num_classes, 4);
   const auto c = compare(e, 4, {0, 17, 423, 839});
   EXPECT_EQ(c.decisions, 16);
@@ -137,6 +139,15 @@ TEST(BlaExport, RuntimeMatchesLibTorchInF32) {
             << c.max_token_diff << ", " << c.agreeing << "/" << c.decisions << " decisions agree" << std::endl;
   // f32 everywhere: only the order of the sums differs between the two implementations.
   EXPECT_LT(c.max_token_diff, 1e-3) << "encoder tokens";
+  EXPECT_LT(c.max_rel_diff, 1e-4) << "step logits";
+  EXPECT_EQ(c.agreeing, c.decisions);
+}
+
+// The soft variant: the class embedding of the probabilities themselves.
+TEST(BlaExport, RuntimeMatchesLibTorchWithProbabilities) {
+  auto& e = exported(bla::lm::DType::F32, bla::policy::BrainInput::TokensAndProbabilities);
+  EXPECT_EQ(bla::policy::read_manifest(e.dir.string()).brain_input, bla::policy::BrainInput::TokensAndProbabilities);
+  const auto c = compare(e, 3, {3, 611});
   EXPECT_LT(c.max_rel_diff, 1e-4) << "step logits";
   EXPECT_EQ(c.agreeing, c.decisions);
 }

@@ -39,8 +39,12 @@ namespace bla::policy {
 using bla::lm::LmError;
 
 // What the LM reads at the brain positions (see the folder format above).
-enum class BrainInput { Tokens, TokensAndProbabilities, OracleClass };
-const char* to_string(BrainInput input);  // "tokens", "tokens_and_probabilities", "oracle_class"
+// TokensAndDecodedClass: each projected token plus the class embedding of the encoder's
+// decoded class (the argmax of its probabilities, as a one-hot row), so the LM routes on a
+// clean class signal however sure or unsure the encoder is on a new session.
+enum class BrainInput { Tokens, TokensAndProbabilities, TokensAndDecodedClass, OracleClass };
+// "tokens", "tokens_and_probabilities", "tokens_and_decoded_class", "oracle_class"
+const char* to_string(BrainInput input);
 BrainInput brain_input_from_string(const std::string& name);  // throws std::invalid_argument
 
 struct BlaManifest {
@@ -78,17 +82,20 @@ class Projector {
   // `path`: projector.safetensors (F32/F16/BF16). Throws LmError naming file and tensor.
   static Projector load(const std::string& path, int token_dim, int hidden,
                         BrainInput input = BrainInput::Tokens, int classes = 4);
+  BrainInput input() const { return input_; }
   int token_dim() const { return token_dim_; }
   int hidden() const { return hidden_; }
   int classes() const { return classes_; }
   bool uses_probabilities() const { return !class_embedding_.empty(); }
   // tokens (n, token_dim) row-major -> out (n, hidden) row-major; `probabilities` (classes)
-  // is added through the class embedding to every row (required when uses_probabilities()).
+  // is added through the class embedding to every row (required when uses_probabilities()):
+  // as given, or for TokensAndDecodedClass as the one-hot row of its largest entry.
   void apply(const float* tokens, int n, float* out, const float* probabilities = nullptr) const;
   double layer_norm_eps = 1e-5;  // torch's LayerNorm default
 
  private:
   int token_dim_ = 0, hidden_ = 0, classes_ = 0;
+  BrainInput input_ = BrainInput::Tokens;
   std::vector<float> norm_weight_, norm_bias_, fc1_weight_, fc1_bias_, fc2_weight_, fc2_bias_;
   std::vector<float> class_embedding_;  // (hidden, classes) row-major; empty: tokens only
 };
