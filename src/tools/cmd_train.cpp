@@ -4,6 +4,7 @@
 
 #include <torch/torch.h>
 
+#include <chrono>
 #include <cstring>
 #include <filesystem>
 #include <unistd.h>
@@ -22,6 +23,9 @@ namespace fs = std::filesystem;
 using nlohmann::json;
 
 namespace {
+
+// Epochs of each phase under --quick: enough to show that every family learns something.
+constexpr int kQuickEpochs = 2;
 
 struct RunResult {
   bla::train::EncoderArch arch;
@@ -103,7 +107,9 @@ BLA_COMMAND(run_train_encoder, "train-encoder",
       .option("threads", "N", "LibTorch threads", "2")
       .option("out", "DIR", "output folder", "", true)
       .option("json", "FILE", "also write the summary JSON here")
-      .flag("quiet", "no progress bar");
+      .flag("quiet", "no progress bar")
+      .flag("quick", "smoke-run preset: 2 pretraining and 2 fine-tuning epochs (flags given\n"
+                     "explicitly still win); with --arch all --subjects 1-9 about 10 minutes here");
   bla::tools::add_distributed_options(args);
   if (!args.parse(argc, argv)) return 0;
 
@@ -153,7 +159,10 @@ BLA_COMMAND(run_train_encoder, "train-encoder",
     throw bla::tools::UsageError("--schedule must be cosine or constant");
   const double crop_seconds = args.get_double("crop");
   const double dropout = args.get_double("dropout");
-  const int pretrain_epochs = static_cast<int>(args.get_int("pretrain-epochs"));
+  // --quick shortens training only: the recipe and the split stay those of the full run.
+  const bool quick = args.has("quick");
+  const int pretrain_epochs =
+      quick && !args.has("pretrain-epochs") ? kQuickEpochs : static_cast<int>(args.get_int("pretrain-epochs"));
   const double finetune_lr = args.get_double("finetune-lr");
   if (pretrain_epochs < 0 || finetune_lr <= 0) throw bla::tools::UsageError("--pretrain-epochs must be >= 0 and --finetune-lr > 0");
   if (dropout < 0 || dropout >= 1) throw bla::tools::UsageError("--dropout must be in [0, 1)");
@@ -165,7 +174,7 @@ BLA_COMMAND(run_train_encoder, "train-encoder",
   options.cosine = args.get("schedule") == "cosine";
   if (options.label_smoothing < 0 || options.label_smoothing >= 1 || options.weight_decay < 0)
     throw bla::tools::UsageError("--label-smoothing must be in [0, 1) and --weight-decay >= 0");
-  options.epochs = static_cast<int>(args.get_int("epochs"));
+  options.epochs = quick && !args.has("epochs") ? kQuickEpochs : static_cast<int>(args.get_int("epochs"));
   options.batch = static_cast<int>(args.get_int("batch"));
   options.lr = args.get_double("lr");
   options.seed = static_cast<std::uint64_t>(args.get_int("seed"));
@@ -186,7 +195,7 @@ BLA_COMMAND(run_train_encoder, "train-encoder",
   std::vector<RunResult> runs;
   std::map<int, double> baseline;
   json summary = {{"protocol", bla::eval::to_string(protocol)}, {"seed", options.seed},
-                  {"epochs", options.epochs}, {"batch", options.batch}, {"lr", options.lr},
+                  {"epochs", options.epochs}, {"quick", quick}, {"batch", options.batch}, {"lr", options.lr},
                   {"band_hz", {band_low, band_high}},
                   {"recipe", {{"preset", args.get("preset")}, {"align", args.get("align")},
                               {"align_shrinkage", inputs.align_shrinkage}, {"standardize", args.get("standardize")},
@@ -213,6 +222,17 @@ BLA_COMMAND(run_train_encoder, "train-encoder",
     splits.push_back(split);
   }
   const bool pretrain = pretrain_epochs > 0 && subjects.size() > 1;
+  // Progress on stderr, one line per family and subject, with the time so far: stdout keeps
+  // the results only.
+  const auto started = std::chrono::steady_clock::now();
+  const std::size_t total_runs = archs.size() * subjects.size();
+  const auto progress_line = [&](const std::string& what) {
+    if (!writer) return;
+    const double minutes =
+        std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count() / 60.0;
+    std::cerr << "[" << runs.size() << "/" << total_runs << " runs, " << std::fixed << std::setprecision(1)
+              << minutes << " min] " << what << std::endl;
+  };
   for (auto arch : archs) {
     // Multi-subject pretraining: one model on the training (and validation) trials of every
     // listed subject, each prepared with its own inputs; no evaluation-session trial.
@@ -231,6 +251,7 @@ BLA_COMMAND(run_train_encoder, "train-encoder",
       pretrained = bla::train::make_encoder(arch, eo);
       auto pre_options = options;
       pre_options.epochs = pretrain_epochs;
+      progress_line(std::string(bla::train::display_name(arch)) + ": pretraining on all subjects");
       std::cout << "  " << bla::train::display_name(arch) << ": pretraining on " << pooled_split.train.size()
                 << " training trials of " << subjects.size() << " subjects" << std::endl;
       const auto r = bla::train::train_encoder(*pretrained, pooled, pooled_split, pre_options);
@@ -258,6 +279,7 @@ BLA_COMMAND(run_train_encoder, "train-encoder",
       epoch_options.on_epoch = [&](int epoch, double loss, double train_acc, double val_acc) {
         log << epoch << "," << loss << "," << train_acc << "," << val_acc << "\n" << std::flush;
       };
+      progress_line(std::string(bla::train::display_name(arch)) + " A0" + std::to_string(s));
       std::cout << "  A0" << s << " " << bla::train::display_name(arch) << std::endl;
       RunResult run{arch, s, bla::train::train_encoder(*model, data, split, epoch_options), ""};
       if (auto* inception = bla::train::inception_network(*model)) {
@@ -283,6 +305,7 @@ BLA_COMMAND(run_train_encoder, "train-encoder",
     }
   }
 
+  progress_line("done");
   // Comparison table and figures.
   std::ofstream csv(out / "comparison.csv");
   csv << "arch";
