@@ -1,5 +1,6 @@
 #include "bla_drone/bla/policy.h"
 
+#include <map>
 #include <Eigen/Core>
 #include <chrono>
 #include <cmath>
@@ -48,6 +49,7 @@ const char* to_string(BrainInput input) {
     case BrainInput::Tokens: return "tokens";
     case BrainInput::TokensAndProbabilities: return "tokens_and_probabilities";
     case BrainInput::TokensAndDecodedClass: return "tokens_and_decoded_class";
+    case BrainInput::DecodedClass: return "decoded_class";
     case BrainInput::OracleClass: return "oracle_class";
   }
   return "?";
@@ -55,10 +57,11 @@ const char* to_string(BrainInput input) {
 
 BrainInput brain_input_from_string(const std::string& name) {
   for (BrainInput b : {BrainInput::Tokens, BrainInput::TokensAndProbabilities, BrainInput::TokensAndDecodedClass,
-                       BrainInput::OracleClass})
+                       BrainInput::DecodedClass, BrainInput::OracleClass})
     if (name == to_string(b)) return b;
   throw std::invalid_argument("unknown brain input '" + name +
-                              "' (tokens, tokens_and_probabilities, tokens_and_decoded_class, oracle_class)");
+                              "' (tokens, tokens_and_probabilities, tokens_and_decoded_class, decoded_class, "
+                              "oracle_class)");
 }
 
 std::string manifest_json(const BlaManifest& m) {
@@ -135,6 +138,7 @@ BlaManifest read_manifest(const std::string& dir) {
 std::vector<std::pair<std::string, std::vector<std::int64_t>>> projector_tensors(int token_dim, int hidden,
                                                                                 BrainInput input, int classes) {
   const std::int64_t d = token_dim, h = hidden;
+  if (input == BrainInput::DecodedClass) return {{"class_embedding.weight", {h, classes}}};
   std::vector<std::pair<std::string, std::vector<std::int64_t>>> out = {
       {"norm.weight", {d}}, {"norm.bias", {d}}, {"fc1.weight", {h, d}},
       {"fc1.bias", {h}},    {"fc2.weight", {h, h}}, {"fc2.bias", {h}}};
@@ -149,11 +153,12 @@ Projector Projector::load(const std::string& path, int token_dim, int hidden, Br
   p.hidden_ = hidden;
   p.classes_ = classes;
   p.input_ = input;
-  std::vector<float>* targets[] = {&p.norm_weight_, &p.norm_bias_, &p.fc1_weight_, &p.fc1_bias_,
-                                   &p.fc2_weight_,  &p.fc2_bias_,  &p.class_embedding_};
-  const auto specs = projector_tensors(token_dim, hidden, input, classes);
-  for (std::size_t i = 0; i < specs.size(); ++i)
-    *targets[i] = lm::to_float(weights.require(specs[i].first, specs[i].second));
+  const std::map<std::string, std::vector<float>*> targets = {
+      {"norm.weight", &p.norm_weight_}, {"norm.bias", &p.norm_bias_},   {"fc1.weight", &p.fc1_weight_},
+      {"fc1.bias", &p.fc1_bias_},       {"fc2.weight", &p.fc2_weight_}, {"fc2.bias", &p.fc2_bias_},
+      {"class_embedding.weight", &p.class_embedding_}};
+  for (const auto& [name, shape] : projector_tensors(token_dim, hidden, input, classes))
+    *targets.at(name) = lm::to_float(weights.require(name, shape));
   return p;
 }
 
@@ -162,6 +167,16 @@ void Projector::apply(const float* tokens, int n, float* out, const float* proba
     throw LmError("projector: this model reads the encoder's class probabilities, and none were given");
   using Mat = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
   using Vec = Eigen::Map<const Eigen::VectorXf>;
+  if (input_ == BrainInput::DecodedClass) {
+    const Vec p(probabilities, classes_);
+    Eigen::Index decoded = 0;
+    p.maxCoeff(&decoded);  // the first of equal maxima, as torch's argmax
+    for (int t = 0; t < n; ++t)
+      for (int h = 0; h < hidden_; ++h)
+        out[static_cast<std::ptrdiff_t>(t) * hidden_ + h] =
+            class_embedding_[static_cast<std::size_t>(h * classes_ + static_cast<int>(decoded))];
+    return;
+  }
   const Eigen::Map<const Mat> w1(fc1_weight_.data(), hidden_, token_dim_);
   const Eigen::Map<const Mat> w2(fc2_weight_.data(), hidden_, hidden_);
   Eigen::VectorXf normed(token_dim_), mid(hidden_);

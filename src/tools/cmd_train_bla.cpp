@@ -89,8 +89,8 @@ BLA_COMMAND(run_train_bla, "train-bla",
       "a class embedding and a Qwen3 LM are trained on them on the three action tokens (loss on\n"
       "those only, among the three ACT ids; AdamW with warm-up and cosine decay, seeded), so a\n"
       "step costs the LM alone and the encoder head stays exactly as stage 1 left it. What the\n"
-      "LM reads at the brain positions is --brain-input: the projected tokens, plus by default\n"
-      "the class embedding of the encoder's decoded class. --finetune-encoder instead trains the\n"
+      "LM reads at the brain positions is --brain-input: by default the class embedding of the\n"
+      "encoder's decoded class, or the projected tokens with it. --finetune-encoder trains the\n"
       "encoder jointly (one subject, its head kept in the loss). --oracle-class is a diagnostic:\n"
       "the true class replaces the EEG, which measures the instruction routing alone; its folder\n"
       "is marked so and the runtime refuses it.\n"
@@ -112,10 +112,11 @@ BLA_COMMAND(run_train_bla, "train-bla",
               "{s} is replaced by the subject number (e.g. stage1/inception/A0{s}/model)",
               "", true)
       .option("arch", "NAME", "family of the encoder (only inception exports to the runtime)", "inception")
-      .option("brain-input", "tokens|tokens_and_probabilities|tokens_and_decoded_class",
+      .option("brain-input", "tokens|tokens_and_probabilities|tokens_and_decoded_class|decoded_class",
               "what the LM reads at the brain positions: the projected tokens, each plus the class\n"
-              "embedding of the encoder's probabilities or of its decoded class (their argmax)",
-              "tokens_and_decoded_class")
+              "embedding of the encoder's probabilities or of its decoded class (their argmax), or\n"
+              "that decoded class's embedding alone",
+              "decoded_class")
       .flag("oracle-class", "diagnostic: the LM reads a learned embedding of the TRUE class instead of the EEG")
       .flag("finetune-encoder", "stage 2b: train the encoder jointly (one subject; its head stays in the loss)")
       .option("lm", "tiny|DIR", "tiny (a new qwen3_tiny) or a Hugging Face Qwen3 checkpoint folder", "tiny")
@@ -127,7 +128,7 @@ BLA_COMMAND(run_train_bla, "train-bla",
       .option("protocol", "session|pooled", "how trials are split (as in stage 1)", "session")
       .option("epochs", "N", "training epochs", "20")
       .option("batch", "N", "batch size", "32")
-      .option("lr", "X", "AdamW peak learning rate", "1e-3")
+      .option("lr", "X", "AdamW peak learning rate (at 1e-3 the tiny LM does not learn to route by content)", "3e-4")
       .option("max-temperature", "X",
               "cached training: the encoder's logits are divided by a temperature drawn from [1, X]", "2")
       .option("curriculum", "N",
@@ -140,7 +141,8 @@ BLA_COMMAND(run_train_bla, "train-bla",
       .option("per-trial", "N", "training (mapping, phrasing) pairs per trial and epoch", "16")
       .option("test-per-trial", "N", "test pairs per test trial (at least half held out)", "8")
       .option("held-out-mappings", "F", "fraction of the 840 mappings never trained on (>= 0.1)", "0.1")
-      .option("held-out-phrasings", "LIST", "phrasing styles never trained on, comma-separated, or none", "verbose")
+      .option("held-out-phrasings", "LIST", "phrasing styles never trained on, comma-separated, or none",
+              "verbose,composed")
       .option("validation", "F", "fraction of training trials held out for model selection", "0.1")
       .option("test-fraction", "F", "pooled protocol: fraction of trials for the test", "0.1")
       .option("threads", "N", "LibTorch threads", "2")
@@ -177,6 +179,12 @@ BLA_COMMAND(run_train_bla, "train-bla",
   if (brain_input == bla::policy::BrainInput::OracleClass)
     throw bla::tools::UsageError("--brain-input oracle_class: use --oracle-class (a diagnostic, not a policy)");
   if (oracle) brain_input = bla::policy::BrainInput::OracleClass;
+  // Stage 2b trains the encoder through the LM's loss, which needs a path from the tokens.
+  if (finetune && brain_input != bla::policy::BrainInput::Tokens &&
+      brain_input != bla::policy::BrainInput::TokensAndProbabilities &&
+      brain_input != bla::policy::BrainInput::TokensAndDecodedClass)
+    throw bla::tools::UsageError("--finetune-encoder needs a brain input that reads the tokens (--brain-input "
+                                 "tokens_and_probabilities, tokens_and_decoded_class or tokens)");
   bla::lm::DType lm_dtype;
   if (args.get("lm-dtype") == "bf16")
     lm_dtype = bla::lm::DType::BF16;
@@ -299,7 +307,11 @@ BLA_COMMAND(run_train_bla, "train-bla",
   }
 
   const std::int64_t params_encoder = count_parameters(*runs.front().encoder);
-  const std::int64_t params_projector = count_parameters(*model->projector);
+  // What the policy keeps: with the decoded class alone that is the class embedding only.
+  const std::int64_t params_projector =
+      brain_input == bla::policy::BrainInput::DecodedClass || brain_input == bla::policy::BrainInput::OracleClass
+          ? model->projector->class_embedding->weight.numel()
+          : count_parameters(*model->projector);
   const std::int64_t params_lm = count_parameters(*model->lm);
   std::string subject_names;
   for (int s : subjects) subject_names += (subject_names.empty() ? "A0" : ", A0") + std::to_string(s);
@@ -469,6 +481,9 @@ BLA_COMMAND(run_train_bla, "train-bla",
            : brain_input == bla::policy::BrainInput::TokensAndDecodedClass
                ? "the projected brain tokens (5 x 128), each plus a learned embedding of the encoder head's decoded "
                  "class (the argmax of its four probabilities, as a one-hot row)."
+           : brain_input == bla::policy::BrainInput::DecodedClass
+               ? "a learned embedding of the encoder head's decoded class (the argmax of its four probabilities) at "
+                 "each of the 5 brain positions; the tokens are not read, so the LM routes the encoder's decision."
                : "the learned embedding of the true class (diagnostic).")
        << "\n\nTrained " << utc_now() << " with\n\n```\n" << command_line(argc, argv) << "\n```\n\n"
        << "| | |\n|---|---|\n"
@@ -491,8 +506,11 @@ BLA_COMMAND(run_train_bla, "train-bla",
        << "| phrasings | trained: " << train_phr.dump() << "; held out: " << held_phr.dump() << " |\n"
        << "| training | " << options.epochs << " epochs (selected: " << result.best_epoch << "), batch "
        << options.batch << ", AdamW peak lr " << options.lr << ", " << options.per_trial << " pairs per trial ("
-       << result.samples_per_epoch << " examples an epoch), logits temperature in [1, " << options.max_temperature
-       << "]; training targets: the action of the "
+       << result.samples_per_epoch << " examples an epoch), "
+       << (brain_input == bla::policy::BrainInput::TokensAndProbabilities
+               ? "logits temperature in [1, " + fixed(options.max_temperature, 1) + "]"
+               : std::string("no logits temperature (the LM does not read the probabilities themselves)"))
+       << "; training targets: the action of the "
        << (!finetune && options.follow_decoded ? "encoder's decoded class" : "true class") << "; "
        << fixed(train_seconds, 0) << " s in all, " << fixed(result.windows_per_second, 0)
        << " examples/s on " << options.threads << " thread(s) |\n\n"

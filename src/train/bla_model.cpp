@@ -30,12 +30,18 @@ torch::Tensor BlaModelImpl::brain_rows(const torch::Tensor& tokens, const torch:
                                        const torch::Tensor& labels) {
   using bla::policy::BrainInput;
   const auto dtype = lm->dtype();
-  if (brain_input == BrainInput::OracleClass) {
-    if (!labels.defined()) throw std::invalid_argument("BLA oracle-class input needs the true labels");
+  if (brain_input == BrainInput::OracleClass || brain_input == BrainInput::DecodedClass) {
+    // One class row per window, the same at every brain position: the true class (the
+    // diagnostic) or the encoder's decoded class.
+    if (brain_input == BrainInput::OracleClass && !labels.defined())
+      throw std::invalid_argument("BLA oracle-class input needs the true labels");
+    if (brain_input == BrainInput::DecodedClass && !probabilities.defined())
+      throw std::invalid_argument("BLA decoded-class input needs the probabilities");
     const auto classes = projector->class_embedding->options.in_features();
-    const auto one_hot = torch::one_hot(labels, classes).to(torch::kFloat32);           // (B, classes)
+    const auto decided = brain_input == BrainInput::OracleClass ? labels : probabilities.argmax(1);  // (B)
+    const auto one_hot = torch::one_hot(decided, classes).to(torch::kFloat32);         // (B, classes)
     const auto row = projector->class_embedding->forward(one_hot).unsqueeze(1);          // (B, 1, hidden)
-    return row.expand({labels.size(0), tokens.size(1), row.size(2)}).to(dtype);         // (B, patches, hidden)
+    return row.expand({decided.size(0), tokens.size(1), row.size(2)}).to(dtype);        // (B, patches, hidden)
   }
   auto rows = projector->forward(tokens);  // (B, patches, hidden)
   if (brain_input == BrainInput::TokensAndProbabilities || brain_input == BrainInput::TokensAndDecodedClass) {

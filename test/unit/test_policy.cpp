@@ -201,6 +201,37 @@ TEST(BlaPolicy, DecodedClassInputUsesTheArgmaxOfTheProbabilities) {
     for (int v = 0; v < 3; ++v) EXPECT_NEAR(a.step_logits[k][v], b.step_logits[k][v], 1e-5f);
 }
 
+// decoded_class: the projector is the class embedding alone, every brain row is the decoded
+// class's column, and the tokens do not matter.
+TEST(BlaPolicy, DecodedClassAloneIgnoresTheTokens) {
+  bla::test::BlaFixtureOptions o;
+  o.brain_input = policy::BrainInput::DecodedClass;
+  o.weight_scale = 0.3f;
+  const auto dir = bla::test::write_random_bla(scratch("decoded_only"), o);
+  const auto w = lm::ModelWeights::open(dir + "/projector.safetensors");
+  EXPECT_THROW(w.at("fc1.weight"), lm::LmError);  // only class_embedding.weight is stored
+  const auto wc = lm::to_float(w.at("class_embedding.weight"));  // (64, 4)
+  auto policy = policy::BlaPolicy::load(dir);
+  EXPECT_TRUE(policy.uses_probabilities());
+  policy.set_mapping(kMapping);
+  const std::vector<float> p = {0.1f, 0.2f, 0.6f, 0.1f};
+  const auto a_tokens = bla::test::random_tokens(1), b_tokens = bla::test::random_tokens(2);
+  std::vector<float> rows(5 * 64);
+  policy.projector().apply(a_tokens.data(), 5, rows.data(), p.data());
+  for (int t = 0; t < 5; ++t)
+    for (int h = 0; h < 64; ++h)
+      ASSERT_EQ(rows[static_cast<std::size_t>(t * 64 + h)], wc[static_cast<std::size_t>(h * 4 + 2)]);
+  const auto a = policy.decide(a_tokens.data(), p.data());
+  const auto b = policy.decide(b_tokens.data(), p.data());
+  EXPECT_EQ(a.tokens, b.tokens);
+  const std::vector<float> q = {0.1f, 0.2f, 0.1f, 0.6f};
+  const auto c = policy.decide(a_tokens.data(), q.data());
+  bool differ = false;
+  for (int k = 0; k < 3; ++k)
+    for (int v = 0; v < 3; ++v) differ = differ || std::abs(a.step_logits[k][v] - c.step_logits[k][v]) > 1e-4f;
+  EXPECT_TRUE(differ) << "another decoded class did not change the LM's logits";
+}
+
 TEST(BlaPolicy, InstructionFirstReusesTheTextPrefixAndGivesTheSameDecisions) {
   const auto dir = bla::test::write_random_bla(scratch("prefix"));
   auto cached = policy::BlaPolicy::load(dir);

@@ -152,6 +152,14 @@ TEST(BlaExport, RuntimeMatchesLibTorchWithProbabilities) {
   EXPECT_EQ(c.agreeing, c.decisions);
 }
 
+TEST(BlaExport, RuntimeMatchesLibTorchWithTheDecodedClassAlone) {
+  auto& e = exported(bla::lm::DType::F32, bla::policy::BrainInput::DecodedClass);
+  EXPECT_EQ(bla::policy::read_manifest(e.dir.string()).brain_input, bla::policy::BrainInput::DecodedClass);
+  const auto c = compare(e, 3, {3, 611});
+  EXPECT_LT(c.max_rel_diff, 1e-4) << "step logits";
+  EXPECT_EQ(c.agreeing, c.decisions);
+}
+
 TEST(BlaExport, Bf16ExportStaysClose) {
   auto& e = exported(bla::lm::DType::BF16);
   const auto c = compare(e, 2, {5, 600});

@@ -325,7 +325,7 @@ TEST(BlaTrainerCli, TrainsAndExportsTheRuntimeFolder) {
   EXPECT_EQ(training.at("subject"), 2);
   EXPECT_EQ(training.at("protocol"), "session");
   EXPECT_EQ(training.at("held_out_mappings").size(), 84u);
-  EXPECT_EQ(training.at("held_out_phrasings"), nlohmann::json::array({"verbose"}));
+  EXPECT_EQ(training.at("held_out_phrasings"), nlohmann::json::array({"verbose", "composed"}));
   EXPECT_EQ(training.at("train_phrasings").size(), 5u);
   for (const char* key : {"data", "seed", "validation_fraction", "test_fraction", "held_out_mapping_fraction",
                           "per_trial", "test_per_trial", "epochs", "batch", "lr", "lm", "encoder", "metrics"})
@@ -337,8 +337,12 @@ TEST(BlaTrainerCli, TrainsAndExportsTheRuntimeFolder) {
   // The LM is bf16 by default and the projector f32.
   const auto lm_weights = bla::lm::SafetensorsFile::open((out / "lm/model.safetensors").string());
   EXPECT_EQ(lm_weights.at("model.embed_tokens.weight").dtype, bla::lm::DType::BF16);
+  // The default brain input is the decoded class: the projector is its class embedding alone.
+  EXPECT_EQ(manifest.brain_input, bla::policy::BrainInput::DecodedClass);
   const auto projector = bla::lm::SafetensorsFile::open((out / "projector.safetensors").string());
-  EXPECT_EQ(projector.at("fc1.weight").shape, (std::vector<std::int64_t>{bla::lm::qwen3_tiny().hidden_size, 128}));
+  EXPECT_EQ(projector.at("class_embedding.weight").shape,
+            (std::vector<std::int64_t>{bla::lm::qwen3_tiny().hidden_size, 4}));
+  EXPECT_EQ(projector.size(), 1u);
   std::ifstream log(out / "log.csv");
   std::string header, line;
   std::getline(log, header);
@@ -355,6 +359,11 @@ TEST(BlaTrainerCli, TrainsAndExportsTheRuntimeFolder) {
   const auto usage = bla::test::run_bla("train-bla " + common + " --lm-dtype f16 --out " + (scratch() / "x").string());
   EXPECT_NE(usage.status, 0);
   EXPECT_NE(usage.output.find("--lm-dtype"), std::string::npos) << usage.output;
+  // Stage 2b trains the encoder through the LM, so a brain input without the tokens is refused.
+  const auto finetune = bla::test::run_bla("train-bla " + common + " --finetune-encoder --brain-input decoded_class --out " +
+                                           (scratch() / "x").string());
+  EXPECT_NE(finetune.status, 0);
+  EXPECT_NE(finetune.output.find("--brain-input"), std::string::npos) << finetune.output;
   const auto help = bla::test::run_bla("train-bla --help");
   EXPECT_EQ(help.status, 0);
   EXPECT_NE(help.output.find("--held-out-phrasings"), std::string::npos);

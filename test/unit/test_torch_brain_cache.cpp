@@ -291,7 +291,7 @@ TEST(BrainCacheCli, SeveralSubjectsShareOneLmAndEachFolderLoads) {
   const auto manifest = bla::policy::read_manifest((out / "A03").string());
   EXPECT_EQ(manifest.lm, "../lm");
   EXPECT_EQ(manifest.projector, "../projector.safetensors");
-  EXPECT_EQ(manifest.brain_input, bla::policy::BrainInput::TokensAndProbabilities);
+  EXPECT_EQ(manifest.brain_input, bla::policy::BrainInput::DecodedClass);
   EXPECT_EQ(nlohmann::json::parse(manifest.training_json).at("subject"), 3);
   auto policy = bla::policy::BlaPolicy::load((out / "A03").string());
   EXPECT_TRUE(policy.uses_probabilities());

@@ -41,9 +41,12 @@ using bla::lm::LmError;
 // What the LM reads at the brain positions (see the folder format above).
 // TokensAndDecodedClass: each projected token plus the class embedding of the encoder's
 // decoded class (the argmax of its probabilities, as a one-hot row), so the LM routes on a
-// clean class signal however sure or unsure the encoder is on a new session.
-enum class BrainInput { Tokens, TokensAndProbabilities, TokensAndDecodedClass, OracleClass };
-// "tokens", "tokens_and_probabilities", "tokens_and_decoded_class", "oracle_class"
+// clean class signal however sure or unsure the encoder is on a new session. DecodedClass:
+// that class embedding alone at every brain position (the tokens are not read): the LM is
+// then an instruction router over the encoder's decision, and the projector holds only
+// class_embedding.weight.
+enum class BrainInput { Tokens, TokensAndProbabilities, TokensAndDecodedClass, DecodedClass, OracleClass };
+// "tokens", "tokens_and_probabilities", "tokens_and_decoded_class", "decoded_class", "oracle_class"
 const char* to_string(BrainInput input);
 BrainInput brain_input_from_string(const std::string& name);  // throws std::invalid_argument
 
@@ -89,7 +92,8 @@ class Projector {
   bool uses_probabilities() const { return !class_embedding_.empty(); }
   // tokens (n, token_dim) row-major -> out (n, hidden) row-major; `probabilities` (classes)
   // is added through the class embedding to every row (required when uses_probabilities()):
-  // as given, or for TokensAndDecodedClass as the one-hot row of its largest entry.
+  // as given, or for TokensAndDecodedClass as the one-hot row of its largest entry. For
+  // DecodedClass every row is that class's embedding and `tokens` is not read.
   void apply(const float* tokens, int n, float* out, const float* probabilities = nullptr) const;
   double layer_norm_eps = 1e-5;  // torch's LayerNorm default
 
