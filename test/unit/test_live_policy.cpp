@@ -385,7 +385,8 @@ TEST(LivePolicy, WithTheBlaPolicyItDecidesAsThePolicyDoes) {
 
 TEST(LivePolicy, EveryBundledModelLoadsAndDecides) {
   // One per synthetic subject: the shared LM and projector (../lm) with the subject's encoder
-  // (../../eeg_inception_A0<s>), reading the class probabilities with the tokens.
+  // (../../eeg_inception_A0<s>), reading the decoded class from the probabilities. Each
+  // routes every class to its action under the default mapping (the live paper template).
   for (int subject = 1; subject <= 9; ++subject) {
     const std::string dir = policy::bundled_model_dir(subject);
     ASSERT_TRUE(fs::exists(fs::path(dir) / "bla.json")) << dir;
@@ -404,6 +405,17 @@ TEST(LivePolicy, EveryBundledModelLoadsAndDecides) {
     ASSERT_EQ(r.outcome, Outcome::Decided) << dir << ": " << r.reason;
     for (auto v : r.decision.tokens) EXPECT_LE(v, 2);
     EXPECT_GT(r.decision.policy_ms, 0.0);
+    for (int c = 0; c < 4; ++c) {
+      std::vector<float> q(4, 0.1f);
+      q[static_cast<std::size_t>(c)] = 0.7f;
+      auto window = input_of(t, 2.0 + c, 875 * static_cast<std::uint64_t>(c + 2));
+      window.probabilities = q.data();
+      window.n_probabilities = q.size();
+      const auto routed = loop.on_input(window, 2.0 + c);
+      ASSERT_EQ(routed.outcome, Outcome::Decided) << dir << ": " << routed.reason;
+      ASSERT_TRUE(routed.decision.action.has_value()) << dir << " class " << c;
+      EXPECT_EQ(*routed.decision.action, kDefaultMapping[static_cast<std::size_t>(c)]) << dir << " class " << c;
+    }
   }
   EXPECT_THROW(policy::bundled_model_dir(10), std::invalid_argument);
 }
