@@ -24,8 +24,10 @@ using nlohmann::json;
 
 namespace {
 
-// Epochs of each phase under --quick: enough to show that every family learns something.
-constexpr int kQuickEpochs = 2;
+// --quick: one epoch of each phase on at most this many windows, enough to show that every
+// family runs end to end (loading, pretraining, fine-tuning, export, test, figures).
+constexpr int kQuickEpochs = 1;
+constexpr int kQuickWindowsPerEpoch = 128;
 
 struct RunResult {
   bla::train::EncoderArch arch;
@@ -108,10 +110,11 @@ BLA_COMMAND(run_train_encoder, "train-encoder",
       .option("out", "DIR", "output folder", "", true)
       .option("json", "FILE", "also write the summary JSON here")
       .flag("quiet", "no progress bar")
-      .flag("quick", "smoke-run preset: 2 pretraining and 2 fine-tuning epochs (flags given\n"
-                     "explicitly still win); with --arch all --subjects 1-9 about 10 minutes here");
+      .flag("quick", "smoke-run preset: 1 pretraining and 1 fine-tuning epoch of at most 128\n"
+                     "windows each (--epochs / --pretrain-epochs given explicitly still win)");
   bla::tools::add_distributed_options(args);
   if (!args.parse(argc, argv)) return 0;
+  const auto started = std::chrono::steady_clock::now();
 
   std::vector<bla::train::EncoderArch> archs;
   try {
@@ -175,6 +178,7 @@ BLA_COMMAND(run_train_encoder, "train-encoder",
   if (options.label_smoothing < 0 || options.label_smoothing >= 1 || options.weight_decay < 0)
     throw bla::tools::UsageError("--label-smoothing must be in [0, 1) and --weight-decay >= 0");
   options.epochs = quick && !args.has("epochs") ? kQuickEpochs : static_cast<int>(args.get_int("epochs"));
+  if (quick) options.max_windows_per_epoch = kQuickWindowsPerEpoch;
   options.batch = static_cast<int>(args.get_int("batch"));
   options.lr = args.get_double("lr");
   options.seed = static_cast<std::uint64_t>(args.get_int("seed"));
@@ -222,9 +226,8 @@ BLA_COMMAND(run_train_encoder, "train-encoder",
     splits.push_back(split);
   }
   const bool pretrain = pretrain_epochs > 0 && subjects.size() > 1;
-  // Progress on stderr, one line per family and subject, with the time so far: stdout keeps
-  // the results only.
-  const auto started = std::chrono::steady_clock::now();
+  // Progress on stderr, one line per family and subject, with the time since the command
+  // started (loading included): stdout keeps the results only.
   const std::size_t total_runs = archs.size() * subjects.size();
   const auto progress_line = [&](const std::string& what) {
     if (!writer) return;

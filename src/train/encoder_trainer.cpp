@@ -289,8 +289,12 @@ EncoderTrainResult train_encoder(BrainEncoder& model, const SubjectData& data,
   bla::actions::SplitMix64 crop_rng(options.seed ^ 0x63726f70ULL);  // training-crop shifts
   double train_seconds = 0;
   std::int64_t trained_windows = 0;
-  const auto n = static_cast<std::size_t>(x_train.size(0));
-  std::vector<std::int64_t> order(n);
+  const auto all = static_cast<std::size_t>(x_train.size(0));
+  // Windows trained per epoch: all of them, or the first max_windows_per_epoch of each shuffle.
+  const std::size_t n = options.max_windows_per_epoch > 0
+                            ? std::min(all, static_cast<std::size_t>(options.max_windows_per_epoch))
+                            : all;
+  std::vector<std::int64_t> order(all);
   std::vector<std::int64_t> train_rows;
   for (const auto& id : split.train) train_rows.push_back(data.row.at(id));
   for (int epoch = 1; epoch <= options.epochs; ++epoch) {

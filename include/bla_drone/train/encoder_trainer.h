@@ -99,6 +99,8 @@ struct EncoderTrainOptions {
   // many samples each way (needs data.context >= crop); 0 = the standard windows.
   int crop = 0;
   std::uint64_t seed = 2025;
+  // > 0: each epoch trains on only this many windows of its shuffle (smoke runs); 0: all.
+  int max_windows_per_epoch = 0;
   int threads = 2;             // at::set_num_threads
   bool progress = true;        // a progress bar on stderr
   // Data-parallel group (null: this process alone). Each global batch of `batch` windows is
