@@ -20,6 +20,7 @@
 #include <atomic>
 #include <cmath>
 #include <condition_variable>
+#include <exception>
 #include <filesystem>
 #include <functional>
 #include <limits>
@@ -54,8 +55,15 @@ class Team {
   void resize(int threads) {
     stop();
     threads = std::max(1, threads);
-    exit_ = false;
-    for (int i = 1; i < threads; ++i) workers_.emplace_back([this, i] { loop(i); });
+    std::uint64_t generation = 0;
+    {
+      std::lock_guard<std::mutex> lock(mu_);
+      exit_ = false;
+      generation = generation_;
+    }
+    // New workers wait for the NEXT run: the counter keeps its value across resizes, and a
+    // worker that started from 0 would take a finished run for a new one.
+    for (int i = 1; i < threads; ++i) workers_.emplace_back([this, i, generation] { loop(i, generation); });
   }
 
   void run(std::int64_t n, const std::function<void(std::int64_t, std::int64_t)>& fn) {
@@ -74,18 +82,26 @@ class Team {
     }
     cv_.notify_all();
     const auto [b, e] = range(0, parts, n);
-    if (e > b) fn(b, e);
+    std::exception_ptr mine;
+    try {
+      if (e > b) fn(b, e);
+    } catch (...) {
+      mine = std::current_exception();
+    }
     std::unique_lock<std::mutex> lock(mu_);
     done_cv_.wait(lock, [this] { return pending_ == 0; });
     fn_ = nullptr;
+    // A throw in any part reaches the caller once every part has finished.
+    std::exception_ptr failed = mine ? mine : error_;
+    error_ = nullptr;
+    if (failed) std::rethrow_exception(failed);
   }
 
  private:
   static std::pair<std::int64_t, std::int64_t> range(int i, int parts, std::int64_t n) {
     return {n * i / parts, n * (i + 1) / parts};
   }
-  void loop(int index) {
-    std::uint64_t seen = 0;
+  void loop(int index, std::uint64_t seen) {
     for (;;) {
       const std::function<void(std::int64_t, std::int64_t)>* fn = nullptr;
       std::int64_t n = 0;
@@ -100,9 +116,15 @@ class Team {
         parts = parts_;
       }
       const auto [b, e] = range(index, parts, n);
-      if (e > b) (*fn)(b, e);
+      std::exception_ptr failed;
+      try {
+        if (e > b) (*fn)(b, e);
+      } catch (...) {
+        failed = std::current_exception();  // a throw must not end the process
+      }
       {
         std::lock_guard<std::mutex> lock(mu_);
+        if (failed && !error_) error_ = failed;
         if (--pending_ == 0) done_cv_.notify_one();
       }
     }
@@ -126,6 +148,7 @@ class Team {
   int parts_ = 1;
   std::uint64_t generation_ = 0;
   bool exit_ = false;
+  std::exception_ptr error_;  // the first throw of a worker in the current run
 };
 
 struct Module {

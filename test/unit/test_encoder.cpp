@@ -292,6 +292,27 @@ TEST(EncoderRuntime, CompactPresetMatchesReference) {
   EXPECT_LT(d.probs, 1e-5);
 }
 
+// The thread team can be resized after it has run: new workers wait for the next run (they
+// used to take the finished one for new and call an empty function), and every size gives
+// the same tokens.
+TEST(EncoderRuntime, ResizingTheThreadsAfterAnEncodeKeepsTheResult) {
+  const auto cfg = EegInceptionConfig::preset_config("compact");
+  const TensorMap w = bla::encoder::random_eeg_inception_weights(cfg, 7);
+  auto enc = EegInceptionEncoder::from_tensors(cfg, w, 2);
+  const auto window = random_windows(cfg, 1, 9);
+  const auto first = enc.encode(window.data());
+  for (int threads : {3, 1, 2, 4, 2}) {
+    enc.set_threads(threads);
+    EXPECT_EQ(enc.threads(), threads);
+    for (int again = 0; again < 3; ++again) {
+      const auto got = enc.encode(window.data());
+      ASSERT_EQ(got.tokens.size(), first.tokens.size());
+      const double diff = (got.tokens - first.tokens).cwiseAbs().maxCoeff();
+      EXPECT_LT(diff, 1e-5) << threads << " threads, encode " << again;
+    }
+  }
+}
+
 TEST(EncoderRuntime, PaperPresetMatchesReferenceOneWindow) {
   const auto cfg = EegInceptionConfig::preset_config("paper");
   const TensorMap w = bla::encoder::random_eeg_inception_weights(cfg, 2025);
