@@ -220,7 +220,7 @@ BLA_COMMAND(run_eval, "eval", "held-out evaluation of a BLA model folder with th
     for (const auto& s : sessions)
       for (std::size_t i = 0; i < s.windows.size(); ++i)
         window_end[{split.subject, s.session, s.trial_index[i], s.labels[i]}] = s.window_end_sample[i];
-    csv << "session,trial,window_end_sample,true_class,decoded_class,mapping,tokens,action,matched_class\n";
+    csv << "session,trial,window_end_sample,true_class,decoded_class,mapping,tokens,action,matched_class,phrasing\n";
     for (std::size_t i = 0; i < samples.size(); ++i) {
       const auto& d = decisions[i];
       const auto action = bla::actions::action_from_tokens(d.predicted);
@@ -232,7 +232,8 @@ BLA_COMMAND(run_eval, "eval", "held-out evaluation of a BLA model folder with th
           << d.true_class << ","
           << d.decoded_class << "," << d.mapping << "," << int(d.predicted[0]) << int(d.predicted[1])
           << int(d.predicted[2]) << "," << (action ? bla::actions::action_name(*action) : "unlisted") << ","
-          << matched << "\n";
+          << matched << ","
+          << (fixed_instruction.empty() ? bla::actions::to_string(samples[i].phrasing) : "instruction") << "\n";
     }
   }
   const auto report = bla::eval::compute_report(decisions);
