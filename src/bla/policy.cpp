@@ -133,12 +133,21 @@ BlaManifest read_manifest(const std::string& dir) {
   return m;
 }
 
+bool reads_tokens(BrainInput input) {
+  return input == BrainInput::Tokens || input == BrainInput::TokensAndProbabilities ||
+         input == BrainInput::TokensAndDecodedClass;
+}
+
+bool reads_decoded_class(BrainInput input) {
+  return input == BrainInput::TokensAndDecodedClass || input == BrainInput::DecodedClass;
+}
+
 // ---------------------------------------------------------------------------- projector
 
 std::vector<std::pair<std::string, std::vector<std::int64_t>>> projector_tensors(int token_dim, int hidden,
                                                                                 BrainInput input, int classes) {
   const std::int64_t d = token_dim, h = hidden;
-  if (input == BrainInput::DecodedClass) return {{"class_embedding.weight", {h, classes}}};
+  if (!reads_tokens(input)) return {{"class_embedding.weight", {h, classes}}};
   std::vector<std::pair<std::string, std::vector<std::int64_t>>> out = {
       {"norm.weight", {d}}, {"norm.bias", {d}}, {"fc1.weight", {h, d}},
       {"fc1.bias", {h}},    {"fc2.weight", {h, h}}, {"fc2.bias", {h}}};
@@ -167,29 +176,26 @@ void Projector::apply(const float* tokens, int n, float* out, const float* proba
     throw LmError("projector: this model reads the encoder's class probabilities, and none were given");
   using Mat = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
   using Vec = Eigen::Map<const Eigen::VectorXf>;
-  if (input_ == BrainInput::DecodedClass) {
-    const Vec p(probabilities, classes_);
-    Eigen::Index decoded = 0;
-    p.maxCoeff(&decoded);  // the first of equal maxima, as torch's argmax
-    for (int t = 0; t < n; ++t)
-      for (int h = 0; h < hidden_; ++h)
-        out[static_cast<std::ptrdiff_t>(t) * hidden_ + h] =
-            class_embedding_[static_cast<std::size_t>(h * classes_ + static_cast<int>(decoded))];
-    return;
-  }
-  const Eigen::Map<const Mat> w1(fc1_weight_.data(), hidden_, token_dim_);
-  const Eigen::Map<const Mat> w2(fc2_weight_.data(), hidden_, hidden_);
-  Eigen::VectorXf normed(token_dim_), mid(hidden_);
-  Eigen::VectorXf class_row;  // (classes): the probabilities, or the decoded class's one-hot row
+  // The class term (hidden), the same for every row: class_embedding x (the probabilities, or
+  // the one-hot row of their argmax).
+  Eigen::VectorXf class_term = Eigen::VectorXf::Zero(hidden_);
   if (uses_probabilities()) {
-    class_row = Vec(probabilities, classes_);
-    if (input_ == BrainInput::TokensAndDecodedClass) {
+    Eigen::VectorXf class_row = Vec(probabilities, classes_);  // (classes)
+    if (reads_decoded_class(input_)) {
       Eigen::Index decoded = 0;
       class_row.maxCoeff(&decoded);  // the first of equal maxima, as torch's argmax
       class_row.setZero();
       class_row[decoded] = 1.0f;
     }
+    class_term.noalias() = Eigen::Map<const Mat>(class_embedding_.data(), hidden_, classes_) * class_row;
   }
+  if (!reads_tokens(input_)) {
+    for (int t = 0; t < n; ++t) Eigen::Map<Eigen::VectorXf>(out + static_cast<std::ptrdiff_t>(t) * hidden_, hidden_) = class_term;
+    return;
+  }
+  const Eigen::Map<const Mat> w1(fc1_weight_.data(), hidden_, token_dim_);
+  const Eigen::Map<const Mat> w2(fc2_weight_.data(), hidden_, hidden_);
+  Eigen::VectorXf normed(token_dim_), mid(hidden_);
   for (int t = 0; t < n; ++t) {
     const Vec x(tokens + static_cast<std::ptrdiff_t>(t) * token_dim_, token_dim_);
     // LayerNorm in double for the statistics (128 values: cheap, and matches torch closely).
@@ -209,11 +215,7 @@ void Projector::apply(const float* tokens, int n, float* out, const float* proba
     }
     Eigen::Map<Eigen::VectorXf> y(out + static_cast<std::ptrdiff_t>(t) * hidden_, hidden_);
     y.noalias() = w2 * mid;
-    y += Vec(fc2_bias_.data(), hidden_);
-    if (uses_probabilities()) {
-      const Eigen::Map<const Mat> wc(class_embedding_.data(), hidden_, classes_);
-      y.noalias() += wc * class_row;
-    }
+    y += Vec(fc2_bias_.data(), hidden_) + class_term;
   }
 }
 

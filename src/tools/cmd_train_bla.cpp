@@ -180,9 +180,7 @@ BLA_COMMAND(run_train_bla, "train-bla",
     throw bla::tools::UsageError("--brain-input oracle_class: use --oracle-class (a diagnostic, not a policy)");
   if (oracle) brain_input = bla::policy::BrainInput::OracleClass;
   // Stage 2b trains the encoder through the LM's loss, which needs a path from the tokens.
-  if (finetune && brain_input != bla::policy::BrainInput::Tokens &&
-      brain_input != bla::policy::BrainInput::TokensAndProbabilities &&
-      brain_input != bla::policy::BrainInput::TokensAndDecodedClass)
+  if (finetune && !bla::policy::reads_tokens(brain_input))
     throw bla::tools::UsageError("--finetune-encoder needs a brain input that reads the tokens (--brain-input "
                                  "tokens_and_probabilities, tokens_and_decoded_class or tokens)");
   bla::lm::DType lm_dtype;
@@ -279,8 +277,7 @@ BLA_COMMAND(run_train_bla, "train-bla",
                                     lm_name == "tiny" ? lm_hidden : 0);
   bla::train::BlaModel model(runs.front().encoder, lm);
   model->brain_input = brain_input;
-  if (brain_input == bla::policy::BrainInput::TokensAndProbabilities ||
-      brain_input == bla::policy::BrainInput::TokensAndDecodedClass) {
+  if (bla::policy::reads_tokens(brain_input) && brain_input != bla::policy::BrainInput::Tokens) {
     // The token path starts silent (fc2 = 0), so the LM first learns to route on the class
     // embedding and the tokens add what they know later: from a random projector the
     // 5 x 128 tokens swamp the class row.
@@ -309,8 +306,7 @@ BLA_COMMAND(run_train_bla, "train-bla",
   const std::int64_t params_encoder = count_parameters(*runs.front().encoder);
   // What the policy keeps: with the decoded class alone that is the class embedding only.
   const std::int64_t params_projector =
-      brain_input == bla::policy::BrainInput::DecodedClass || brain_input == bla::policy::BrainInput::OracleClass
-          ? model->projector->class_embedding->weight.numel()
+      !bla::policy::reads_tokens(brain_input) ? model->projector->class_embedding->weight.numel()
           : count_parameters(*model->projector);
   const std::int64_t params_lm = count_parameters(*model->lm);
   std::string subject_names;

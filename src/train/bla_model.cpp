@@ -30,7 +30,7 @@ torch::Tensor BlaModelImpl::brain_rows(const torch::Tensor& tokens, const torch:
                                        const torch::Tensor& labels) {
   using bla::policy::BrainInput;
   const auto dtype = lm->dtype();
-  if (brain_input == BrainInput::OracleClass || brain_input == BrainInput::DecodedClass) {
+  if (!bla::policy::reads_tokens(brain_input)) {
     // One class row per window, the same at every brain position: the true class (the
     // diagnostic) or the encoder's decoded class.
     if (brain_input == BrainInput::OracleClass && !labels.defined())
@@ -47,7 +47,7 @@ torch::Tensor BlaModelImpl::brain_rows(const torch::Tensor& tokens, const torch:
   if (brain_input == BrainInput::TokensAndProbabilities || brain_input == BrainInput::TokensAndDecodedClass) {
     if (!probabilities.defined()) throw std::invalid_argument("BLA tokens+class input needs the probabilities");
     const auto classes = probabilities.size(1);
-    const auto class_row = brain_input == BrainInput::TokensAndDecodedClass
+    const auto class_row = bla::policy::reads_decoded_class(brain_input)
                                ? torch::one_hot(probabilities.argmax(1), classes).to(torch::kFloat32)  // (B, classes)
                                : probabilities;
     rows = rows + projector->class_embedding->forward(class_row).unsqueeze(1);  // + (B, 1, hidden)

@@ -49,6 +49,10 @@ enum class BrainInput { Tokens, TokensAndProbabilities, TokensAndDecodedClass, D
 // "tokens", "tokens_and_probabilities", "tokens_and_decoded_class", "decoded_class", "oracle_class"
 const char* to_string(BrainInput input);
 BrainInput brain_input_from_string(const std::string& name);  // throws std::invalid_argument
+// Whether the LM's brain rows depend on the projected tokens (the token path of the projector
+// exists), and whether the class row is the one-hot of the probabilities' argmax.
+bool reads_tokens(BrainInput input);
+bool reads_decoded_class(BrainInput input);
 
 struct BlaManifest {
   int format_version = 1;
