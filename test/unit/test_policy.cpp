@@ -121,15 +121,22 @@ TEST(BlaPolicy, DecisionIsTheGreedyChoiceOfTheLmOverTheActTokens) {
   }
 }
 
-TEST(BlaPolicy, ClassProbabilitiesReachTheLmThroughTheClassEmbedding) {
+// A random BLA folder reading `input` (weights scaled down so the logits stay moderate), and
+// its policy loaded with kMapping set.
+std::pair<std::string, policy::BlaPolicy> random_policy(const std::string& name, policy::BrainInput input) {
   bla::test::BlaFixtureOptions o;
-  o.brain_input = policy::BrainInput::TokensAndProbabilities;
+  o.brain_input = input;
   o.weight_scale = 0.3f;
-  const auto dir = bla::test::write_random_bla(scratch("probabilities"), o);
-  EXPECT_EQ(policy::read_manifest(dir).brain_input, policy::BrainInput::TokensAndProbabilities);
+  const auto dir = bla::test::write_random_bla(scratch(name), o);
+  EXPECT_EQ(policy::read_manifest(dir).brain_input, input);
   auto policy = policy::BlaPolicy::load(dir);
   EXPECT_TRUE(policy.uses_probabilities());
   policy.set_mapping(kMapping);
+  return {dir, std::move(policy)};
+}
+
+TEST(BlaPolicy, ClassProbabilitiesReachTheLmThroughTheClassEmbedding) {
+  auto [dir, policy] = random_policy("probabilities", policy::BrainInput::TokensAndProbabilities);
   const auto tokens = bla::test::random_tokens(4);
   auto e = bla::test::error_of([&] { policy.decide(tokens.data()); });
   EXPECT_CONTAINS(e, "class probabilities");
@@ -164,14 +171,7 @@ TEST(BlaPolicy, ClassProbabilitiesReachTheLmThroughTheClassEmbedding) {
 // same largest class give the same rows, and each row is the token projection plus that
 // class's column of class_embedding.weight.
 TEST(BlaPolicy, DecodedClassInputUsesTheArgmaxOfTheProbabilities) {
-  bla::test::BlaFixtureOptions o;
-  o.brain_input = policy::BrainInput::TokensAndDecodedClass;
-  o.weight_scale = 0.3f;
-  const auto dir = bla::test::write_random_bla(scratch("decoded"), o);
-  EXPECT_EQ(policy::read_manifest(dir).brain_input, policy::BrainInput::TokensAndDecodedClass);
-  auto policy = policy::BlaPolicy::load(dir);
-  EXPECT_TRUE(policy.uses_probabilities());
-  policy.set_mapping(kMapping);
+  auto [dir, policy] = random_policy("decoded", policy::BrainInput::TokensAndDecodedClass);
   const auto tokens = bla::test::random_tokens(6);
   const auto w = lm::ModelWeights::open(dir + "/projector.safetensors");
   const auto wc = lm::to_float(w.at("class_embedding.weight"));  // (64, 4)
@@ -204,16 +204,10 @@ TEST(BlaPolicy, DecodedClassInputUsesTheArgmaxOfTheProbabilities) {
 // decoded_class: the projector is the class embedding alone, every brain row is the decoded
 // class's column, and the tokens do not matter.
 TEST(BlaPolicy, DecodedClassAloneIgnoresTheTokens) {
-  bla::test::BlaFixtureOptions o;
-  o.brain_input = policy::BrainInput::DecodedClass;
-  o.weight_scale = 0.3f;
-  const auto dir = bla::test::write_random_bla(scratch("decoded_only"), o);
+  auto [dir, policy] = random_policy("decoded_only", policy::BrainInput::DecodedClass);
   const auto w = lm::ModelWeights::open(dir + "/projector.safetensors");
   EXPECT_THROW(w.at("fc1.weight"), lm::LmError);  // only class_embedding.weight is stored
   const auto wc = lm::to_float(w.at("class_embedding.weight"));  // (64, 4)
-  auto policy = policy::BlaPolicy::load(dir);
-  EXPECT_TRUE(policy.uses_probabilities());
-  policy.set_mapping(kMapping);
   const std::vector<float> p = {0.1f, 0.2f, 0.6f, 0.1f};
   const auto a_tokens = bla::test::random_tokens(1), b_tokens = bla::test::random_tokens(2);
   std::vector<float> rows(5 * 64);

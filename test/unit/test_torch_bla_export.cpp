@@ -143,21 +143,16 @@ TEST(BlaExport, RuntimeMatchesLibTorchInF32) {
   EXPECT_EQ(c.agreeing, c.decisions);
 }
 
-// The soft variant: the class embedding of the probabilities themselves.
-TEST(BlaExport, RuntimeMatchesLibTorchWithProbabilities) {
-  auto& e = exported(bla::lm::DType::F32, bla::policy::BrainInput::TokensAndProbabilities);
-  EXPECT_EQ(bla::policy::read_manifest(e.dir.string()).brain_input, bla::policy::BrainInput::TokensAndProbabilities);
-  const auto c = compare(e, 3, {3, 611});
-  EXPECT_LT(c.max_rel_diff, 1e-4) << "step logits";
-  EXPECT_EQ(c.agreeing, c.decisions);
-}
-
-TEST(BlaExport, RuntimeMatchesLibTorchWithTheDecodedClassAlone) {
-  auto& e = exported(bla::lm::DType::F32, bla::policy::BrainInput::DecodedClass);
-  EXPECT_EQ(bla::policy::read_manifest(e.dir.string()).brain_input, bla::policy::BrainInput::DecodedClass);
-  const auto c = compare(e, 3, {3, 611});
-  EXPECT_LT(c.max_rel_diff, 1e-4) << "step logits";
-  EXPECT_EQ(c.agreeing, c.decisions);
+// The other brain inputs that read the class: the probabilities themselves, and the decoded
+// class alone (no token path).
+TEST(BlaExport, RuntimeMatchesLibTorchForTheOtherClassInputs) {
+  for (auto input : {bla::policy::BrainInput::TokensAndProbabilities, bla::policy::BrainInput::DecodedClass}) {
+    auto& e = exported(bla::lm::DType::F32, input);
+    EXPECT_EQ(bla::policy::read_manifest(e.dir.string()).brain_input, input);
+    const auto c = compare(e, 3, {3, 611});
+    EXPECT_LT(c.max_rel_diff, 1e-4) << bla::policy::to_string(input) << ": step logits";
+    EXPECT_EQ(c.agreeing, c.decisions) << bla::policy::to_string(input);
+  }
 }
 
 TEST(BlaExport, Bf16ExportStaysClose) {
