@@ -37,6 +37,9 @@ const std::vector<Phrase>& class_phrases() {
   return phrases;
 }
 
+// Words that separate clauses inside a sentence ("feet means hover and tongue turn left").
+const std::array<const char*, 4> kClauseSeparatorWords = {"and", "then", "while", "whereas"};
+
 // Words that turn a following/preceding "left"/"right" into a rotation.
 const std::set<std::string> kTurnWords = {"turn", "turns", "turning", "yaw", "yaws", "yawing",
                                           "rotate", "rotates", "rotating", "rotation", "spin",
@@ -132,11 +135,16 @@ std::vector<std::vector<std::string>> split_clauses(const std::string& text) {
     for (;;) {
       const std::string low = lower_ascii(rest);
       std::size_t cut = std::string::npos, len = 0;
-      for (const char* sep : {" and ", " then ", " & ", " while ", " whereas "}) {
+      static const std::vector<std::string> separators = [] {
+        std::vector<std::string> all = {" & "};
+        for (const char* word : kClauseSeparatorWords) all.push_back(std::string(" ") + word + " ");
+        return all;
+      }();
+      for (const std::string& sep : separators) {
         const std::size_t at = low.find(sep);
         if (at != std::string::npos && at < cut) {
           cut = at;
-          len = std::string(sep).size();
+          len = sep.size();
         }
       }
       if (cut == std::string::npos) break;
@@ -279,6 +287,45 @@ std::string action_display_name(Action a) {
     case Action::Hover: return "hover";
   }
   return action_name(a);
+}
+
+std::vector<std::string> class_phrases_of(int c) {
+  std::vector<std::string> out;
+  if (c == 0 || c == 1)
+    for (const std::string& body : kHandWords) out.push_back(std::string(c == 0 ? "left " : "right ") + body);
+  for (const Phrase& p : class_phrases())
+    if (p.value == c) out.push_back(join(p.words));
+  return out;
+}
+
+std::vector<std::string> action_phrases_of(Action a) {
+  std::vector<std::string> out;
+  if (a == Action::TurnLeft || a == Action::TurnRight) {
+    const std::string side = a == Action::TurnLeft ? "left" : "right";
+    for (const std::string& turn : kTurnWords) {
+      out.push_back(turn + " " + side);
+      out.push_back(turn + " to the " + side);
+    }
+    out.push_back(side + " turn");
+  }
+  for (const Phrase& p : action_phrases())
+    if (p.value == static_cast<int>(a)) out.push_back(join(p.words));
+  return out;
+}
+
+std::vector<std::string> instruction_words(const std::string& text) { return words_of(text); }
+
+bool is_instruction_keyword(const std::string& word) {
+  static const std::set<std::string> keywords = [] {
+    std::set<std::string> k = {"left", "right"};
+    k.insert(kClauseSeparatorWords.begin(), kClauseSeparatorWords.end());
+    k.insert(kHandWords.begin(), kHandWords.end());
+    k.insert(kTurnWords.begin(), kTurnWords.end());
+    for (const Phrase& p : class_phrases()) k.insert(p.words.begin(), p.words.end());
+    for (const Phrase& p : action_phrases()) k.insert(p.words.begin(), p.words.end());
+    return k;
+  }();
+  return keywords.count(word) > 0;
 }
 
 std::string canonical_instruction(const Mapping& m) {

@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <array>
+#include <cctype>
 #include <stdexcept>
 
 #include "bla_drone/bla/instruction.h"
@@ -90,6 +91,19 @@ const std::vector<std::string> kComposedLead = {"please ", "now ", "then ", "so 
 const std::vector<std::string> kComposedPreamble = {"Mapping:\n", "Map my imagined movements as follows:\n",
                                                    "Motor imagery commands:\n", "Commands:\n"};
 
+// The free style's pieces: the whole grammar parse_instruction reads, in words of its own
+// (none of the verbose frame's, as for the composed style).
+const std::vector<std::string> kFreeVerbs = {"", "", "", "fly ", "go ", "move ", "head ", "travel "};
+const std::vector<std::string> kFreeClassFirst = {": ", " -> ", " = ", " => ", " ", " means ", " is ", " - ",
+                                                  " to ", " makes it ", " will ", " lets it ", ": please "};
+const std::vector<std::string> kFreeActionFirst = {" with ", " for ", " on ", " by ", " if i think of ",
+                                                   " = ", ": ", " is mapped to ", " with my ", " if "};
+const std::vector<std::string> kFreeJoiners = {", ", "; ", ". ", "\n", " and ", " then ", " | ", " while ", " & "};
+const std::vector<std::string> kFreeStrongJoiners = {"; ", ". ", "\n", ".\n"};
+const std::vector<std::string> kFreePreamble = {"Here is the control scheme. ", "Instructions for this flight:\n",
+                                                "Use this scheme: ", "Brain control setup:\n", "Mental commands. "};
+const std::vector<std::string> kFreeClosing = {" That is all.", "\nThanks.", " Good luck!", "."};
+
 std::string capitalised(std::string s) {
   if (!s.empty() && s[0] >= 'a' && s[0] <= 'z') s[0] = static_cast<char>(s[0] - 'a' + 'A');
   return s;
@@ -118,7 +132,23 @@ PromptLayout prompt_layout_from_string(const std::string& name) {
   throw std::invalid_argument("unknown prompt layout '" + name + "' (paper, instruction_first)");
 }
 
-PromptText prompt_text(PromptLayout layout, const std::string& instruction) {
+std::string instruction_as_read(const std::string& instruction) {
+  std::string out;
+  bool space = false;
+  for (char c : instruction) {
+    if (c == ' ' || c == '\t' || c == '\r') {
+      space = !out.empty() && out.back() != '\n';
+      continue;
+    }
+    if (space && c != '\n') out += ' ';
+    space = false;
+    out += static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+  }
+  return out;
+}
+
+PromptText prompt_text(PromptLayout layout, const std::string& written) {
+  const std::string instruction = instruction_as_read(written);
   if (layout == PromptLayout::Paper) {
     return {"", "Control the drone according to the brain signal and the following instructions:\n" +
                     instruction + "\nDrone action:"};
@@ -133,7 +163,7 @@ PromptText prompt_text(PromptLayout layout, const std::string& instruction) {
 const std::vector<Phrasing>& all_phrasings() {
   static const std::vector<Phrasing> all = {Phrasing::Paper, Phrasing::Canonical, Phrasing::Arrows,
                                             Phrasing::Terse, Phrasing::Verbose,   Phrasing::Means,
-                                            Phrasing::Composed};
+                                            Phrasing::Composed, Phrasing::Free};
   return all;
 }
 
@@ -146,15 +176,21 @@ const char* to_string(Phrasing p) {
     case Phrasing::Verbose: return "verbose";
     case Phrasing::Means: return "means";
     case Phrasing::Composed: return "composed";
+    case Phrasing::Free: return "free";
   }
   return "?";
+}
+
+std::string phrasing_names() {
+  std::string out;
+  for (Phrasing p : all_phrasings()) out += (out.empty() ? "" : ", ") + std::string(to_string(p));
+  return out;
 }
 
 Phrasing phrasing_from_string(const std::string& name) {
   for (Phrasing p : all_phrasings())
     if (name == to_string(p)) return p;
-  throw std::invalid_argument("unknown phrasing '" + name +
-                              "' (paper, canonical, arrows, terse, verbose, means, composed)");
+  throw std::invalid_argument("unknown phrasing '" + name + "' (" + phrasing_names() + ")");
 }
 
 std::string render_instruction(const Mapping& m, Phrasing p, std::uint64_t seed) {
@@ -209,6 +245,38 @@ std::string render_instruction(const Mapping& m, Phrasing p, std::uint64_t seed,
           out += (out.empty() ? "" : " and ") + rng.pick(class_synonyms(c)) + " means " +
                rng.pick(action_synonyms(action_of(c)));
       return out;
+    case Phrasing::Free: {
+      // One clause per class; a clause is one piece ("feet: hover",
+      // "climb with the tongue") or, one time in four, two pieces split by a comma ("left
+      // fist, go ahead"; "hover, feet"), and then the clauses are joined by a stronger mark
+      // (";", ".", a line break), as people write it.
+      std::vector<std::string> clauses_text;
+      bool split_any = false;
+      // People keep one order through an instruction: class first in all clauses (45 %),
+      // action first in all (35 %), or either clause by clause (20 %).
+      const std::size_t order = rng.below(20);
+      for (int c : shuffled_classes(rng)) {
+        if (!rendered(c)) continue;
+        const std::vector<std::string> who_all = class_phrases_of(c);
+        const std::vector<std::string> what_all = action_phrases_of(action_of(c));
+        std::string who = rng.pick(who_all);
+        if (rng.below(4) == 0) who = (rng.below(2) ? "the " : "my ") + who;
+        const std::string what = rng.pick(kFreeVerbs) + rng.pick(what_all);
+        const bool class_first = order < 9 || (order >= 16 && rng.below(2) == 0);
+        const bool split = rng.below(4) == 0;
+        split_any = split_any || split;
+        std::string clause = split ? (class_first ? who + ", " + what : what + ", " + who)
+                                   : class_first ? who + rng.pick(kFreeClassFirst) + what
+                                                 : what + rng.pick(kFreeActionFirst) + who;
+        if (rng.below(4) == 0) clause = capitalised(clause);
+        clauses_text.push_back(clause);
+      }
+      const std::string joiner = rng.pick(split_any ? kFreeStrongJoiners : kFreeJoiners);
+      if (rng.below(4) == 0) out = rng.pick(kFreePreamble);
+      for (std::size_t i = 0; i < clauses_text.size(); ++i) out += (i ? joiner : "") + clauses_text[i];
+      if (rng.below(5) == 0) out += rng.pick(kFreeClosing);
+      return out;
+    }
     case Phrasing::Composed: {
       if (rng.below(3) == 0) out = rng.pick(kComposedPreamble);
       const std::string joiner = rng.pick(kComposedJoiners);
@@ -230,6 +298,38 @@ std::string render_instruction(const Mapping& m, Phrasing p, std::uint64_t seed,
     }
   }
   return out;
+}
+
+std::string insert_distractors(const std::string& instruction, const std::vector<std::string>& words,
+                               std::uint64_t seed, double rate) {
+  if (words.empty() || !(rate > 0)) return instruction;
+  const ParsedInstruction original = parse_instruction(instruction);
+  if (!original.ok()) return instruction;
+  // Gaps: the start and every space (a newline stays inside its piece: "...:\n- Left-hand").
+  std::vector<std::string> pieces;
+  std::size_t begin = 0;
+  for (std::size_t i = 0; i <= instruction.size(); ++i) {
+    if (i == instruction.size() || instruction[i] == ' ') {
+      pieces.push_back(instruction.substr(begin, i - begin));
+      begin = i + 1;
+    }
+  }
+  SplitMix rng(seed * 0x9E3779B97F4A7C15ULL + 0x5851F42D4C957F2DULL);
+  const auto chance = [&](double p) { return rng.uniform() < p; };
+  for (int attempt = 0; attempt < 8; ++attempt) {
+    std::string out;
+    const auto add = [&](const std::string& piece) { out += (out.empty() ? "" : " ") + piece; };
+    for (const std::string& piece : pieces) {
+      if (chance(rate)) {
+        add(rng.pick(words));
+        if (chance(0.25)) add(rng.pick(words));
+      }
+      add(piece);
+    }
+    const ParsedInstruction parsed = parse_instruction(out);
+    if (parsed.ok() && *parsed.mapping == *original.mapping) return out;
+  }
+  return instruction;
 }
 
 }  // namespace bla::actions

@@ -71,8 +71,7 @@ BLA_COMMAND(run_eval, "eval", "held-out evaluation of a BLA model folder with th
       .option("mapping", "TEXT|INDEX",
               "decide every test trial with this one mapping (an instruction or 0..839) instead of\n"
               "--per-trial drawn ones; rendered as the live policy renders it (the model's phrasing)")
-      .option("phrasing", "STYLE", "with --mapping: render it in this style (paper, canonical, arrows, terse,\n"
-                                   "verbose, means)")
+      .option("phrasing", "STYLE", "with --mapping: render it in this style (" + bla::actions::phrasing_names() + ")")
       .option("instruction", "TEXT", "decide every test trial with this exact instruction text (its mapping is\n"
                                      "parsed from it; counted as a held-out phrasing)")
       .option("alignment", "session|trained",

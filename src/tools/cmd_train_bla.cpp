@@ -137,6 +137,10 @@ BLA_COMMAND(run_train_bla, "train-bla",
       .option("targets", "decoded|true",
               "cached training: train on the action of the encoder's decoded class (follow the encoder)\n"
               "or of the trial's true class", "decoded")
+      .option("distractors", "P",
+              "each word gap of a training instruction gets random vocabulary words with probability P\n"
+              "(never a word the instruction parser knows, nor one of a held-out style), so the LM learns\n"
+              "to ignore the words around classes and actions; 0: off", "0.3")
       .option("seed", "N", "seed of the splits, the initialisation and the shuffles (as in stage 1)", "2025")
       .option("per-trial", "N", "training (mapping, phrasing) pairs per trial and epoch", "16")
       .option("test-per-trial", "N", "test pairs per test trial (at least half held out)", "8")
@@ -199,6 +203,9 @@ BLA_COMMAND(run_train_bla, "train-bla",
   options.per_trial = static_cast<int>(args.get_int("per-trial"));
   options.max_temperature = args.get_double("max-temperature");
   options.curriculum_epochs = static_cast<int>(args.get_int("curriculum"));
+  options.distractor_rate = args.get_double("distractors");
+  if (!(options.distractor_rate >= 0 && options.distractor_rate <= 1))
+    throw bla::tools::UsageError("--distractors must be in [0, 1]");
   if (args.get("targets") != "decoded" && args.get("targets") != "true")
     throw bla::tools::UsageError("--targets must be decoded or true");
   // The oracle reads the true class: its targets are the true class's.
@@ -410,6 +417,7 @@ BLA_COMMAND(run_train_bla, "train-bla",
                 {"best_epoch", result.best_epoch},
                 {"batch", options.batch},
                 {"lr", options.lr},
+                {"distractor_rate", options.distractor_rate},
                 {"lm", lm_name},
                 {"brain_input", bla::policy::to_string(brain_input)},
                 {"encoder", fs::absolute(r.encoder_path).lexically_normal().string()},
@@ -506,6 +514,9 @@ BLA_COMMAND(run_train_bla, "train-bla",
        << (brain_input == bla::policy::BrainInput::TokensAndProbabilities
                ? "logits temperature in [1, " + fixed(options.max_temperature, 1) + "]"
                : std::string("no logits temperature (the LM does not read the probabilities themselves)"))
+       << "; " << (options.distractor_rate > 0
+                      ? "distractor words at " + fixed(options.distractor_rate, 2) + " of the word gaps of training instructions"
+                      : std::string("no distractor words"))
        << "; training targets: the action of the "
        << (!finetune && options.follow_decoded ? "encoder's decoded class" : "true class") << "; "
        << fixed(train_seconds, 0) << " s in all, " << fixed(result.windows_per_second, 0)

@@ -14,6 +14,8 @@
 
 #include <nlohmann/json.hpp>
 
+#include "bla_drone/bla/instruction.h"
+#include "bla_drone/bla/prompt.h"
 #include "bla_drone/bla/splitmix.h"
 #include "bla_drone/lm/config.h"
 #include "bla_drone/lm/safetensors.h"
@@ -76,14 +78,61 @@ const std::vector<std::int64_t>& ExampleBuilder::encode(const std::string& text)
 }
 
 BlaExample ExampleBuilder::make(const eval::Sample& s) {
+  return make_from(
+      s, actions::render_instruction(actions::mapping_at(s.mapping), s.phrasing, s.phrasing_seed, s.clauses), true);
+}
+
+BlaExample ExampleBuilder::make_training(const eval::Sample& s) {
   const std::string instruction =
       actions::render_instruction(actions::mapping_at(s.mapping), s.phrasing, s.phrasing_seed, s.clauses);
+  if (!(distractor_rate_ > 0)) return make_from(s, instruction, true);
+  // Texts with distractors rarely recur: tokenized without filling the cache.
+  return make_from(s, actions::insert_distractors(instruction, distractor_words_, s.phrasing_seed, distractor_rate_),
+                   false);
+}
+
+void ExampleBuilder::set_distractors(std::vector<std::string> words, double rate) {
+  if (!(rate >= 0 && rate <= 1)) throw std::invalid_argument("the distractor rate must be in [0, 1]");
+  if (rate > 0 && words.empty()) throw std::invalid_argument("distractors: no words to insert");
+  distractor_words_ = std::move(words);
+  distractor_rate_ = rate;
+}
+
+BlaExample ExampleBuilder::make_from(const eval::Sample& s, const std::string& instruction, bool cache) {
   const actions::PromptText text = actions::prompt_text(layout_, instruction);
+  const auto ids = [&](const std::string& part) -> std::vector<std::int64_t> {
+    if (cache) return encode(part);
+    const auto raw = tokenizer_.encode(part, /*parse_special=*/false);
+    return {raw.begin(), raw.end()};
+  };
   BlaExample ex;
-  ex.before_brain = encode(text.before_brain);
-  ex.after_brain = encode(text.after_brain);
+  ex.before_brain = ids(text.before_brain);
+  ex.after_brain = ids(text.after_brain);
   for (std::size_t k = 0; k < ex.targets.size(); ++k) ex.targets[k] = act_ids_[s.target[k]];
   return ex;
+}
+
+std::vector<std::string> distractor_words(const bla::lm::Tokenizer& tokenizer,
+                                          const std::vector<actions::Phrasing>& excluded) {
+  std::set<std::string> excluded_words;
+  // Every word each excluded style can produce: all 840 mappings, 8 seeds each (a style's
+  // random choices follow the seed, so each rendering gets a seed of its own).
+  for (actions::Phrasing p : excluded)
+    for (int m = 0; m < actions::kNumMappings; ++m)
+      for (std::uint64_t k = 0; k < 8; ++k)
+        for (const std::string& w : actions::instruction_words(
+                 actions::render_instruction(actions::mapping_at(m), p, 8 * static_cast<std::uint64_t>(m) + k)))
+          excluded_words.insert(w);
+  std::vector<std::string> words;
+  for (std::size_t id = 0; id < tokenizer.vocab_size(); ++id) {
+    const std::string text = tokenizer.decode({static_cast<std::int32_t>(id)});
+    if (text.size() < 3 || text[0] != ' ') continue;
+    const std::string word = text.substr(1);
+    if (!std::all_of(word.begin(), word.end(), [](char c) { return c >= 'a' && c <= 'z'; })) continue;
+    if (actions::is_instruction_keyword(word) || excluded_words.count(word)) continue;
+    words.push_back(word);
+  }
+  return words;
 }
 
 BlaOutput bla_forward_shared(BlaModel& model, const torch::Tensor& windows, const std::vector<std::int64_t>& rows,
@@ -245,6 +294,8 @@ BlaTrainResult train_bla(BlaModel& model, const SubjectData& data, const eval::T
   torch::optim::AdamW optimizer(model->parameters(),
                                 torch::optim::AdamWOptions(options.lr).weight_decay(options.weight_decay));
   ExampleBuilder builder(tokenizer, act_ids, layout);
+  if (options.distractor_rate > 0)
+    builder.set_distractors(distractor_words(tokenizer, mappings.held_out_phrasings), options.distractor_rate);
   const auto validation = split.validation.empty()
                               ? std::vector<eval::Sample>{}
                               : eval::expand_test(split.validation, mappings, options.validation_per_trial,
@@ -295,7 +346,7 @@ BlaTrainResult train_bla(BlaModel& model, const SubjectData& data, const eval::T
         std::vector<eval::TrialId> distinct;
         std::vector<std::int64_t> rows;
         for (std::size_t p : mine) {
-          examples.push_back(builder.make(samples[p]));
+          examples.push_back(builder.make_training(samples[p]));
           const auto it = std::find(distinct.begin(), distinct.end(), samples[p].trial);
           rows.push_back(static_cast<std::int64_t>(it - distinct.begin()));
           if (it == distinct.end()) distinct.push_back(samples[p].trial);

@@ -317,6 +317,8 @@ BlaTrainResult train_bla_cached(BlaModel& model, const BrainCache& cache, const 
   }
   torch::optim::AdamW optimizer(params, torch::optim::AdamWOptions(options.lr).weight_decay(options.weight_decay));
   ExampleBuilder builder(tokenizer, act_ids, layout);
+  if (options.distractor_rate > 0)
+    builder.set_distractors(distractor_words(tokenizer, mappings.held_out_phrasings), options.distractor_rate);
   const auto validation = split.validation.empty()
                               ? std::vector<eval::Sample>{}
                               : eval::expand_test(split.validation, mappings, options.validation_per_trial,
@@ -348,7 +350,7 @@ BlaTrainResult train_bla_cached(BlaModel& model, const BrainCache& cache, const 
     std::vector<std::vector<BlaExample>> group_examples(groups.size());
     for (std::size_t g = 0; g < groups.size(); ++g) {
       for (const auto& s : groups[g]) {
-        BlaExample ex = builder.make(s);
+        BlaExample ex = builder.make_training(s);
         if (options.follow_decoded) {
           const auto decoded = cache.logits[cache.row.at(s.trial)].argmax().item<std::int64_t>();
           const auto tokens =

@@ -65,7 +65,7 @@ TEST(MappingSplit, HoldsOutATenthAndWholePhrasings) {
   for (auto x : m.held_out_mappings) EXPECT_TRUE(all.insert(x).second) << x;
   EXPECT_EQ(all.size(), 840u);
   EXPECT_EQ(m.held_out_phrasings, std::vector<bla::actions::Phrasing>{bla::actions::Phrasing::Verbose});
-  EXPECT_EQ(m.train_phrasings.size(), 6u);  // the other six styles, composed among them
+  EXPECT_EQ(m.train_phrasings.size(), 7u);  // the other seven styles, composed and free among them
   EXPECT_NE(std::find(m.train_phrasings.begin(), m.train_phrasings.end(), bla::actions::Phrasing::Composed),
             m.train_phrasings.end());
   EXPECT_THROW(split_mappings(0.05, {}, 1), std::invalid_argument);

@@ -2,6 +2,7 @@
 // reasons for rejected instructions), the generated paraphrases and the prompt layouts.
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cctype>
 #include <set>
 #include <string>
@@ -111,8 +112,8 @@ TEST(Phrasing, EveryStyleOfEveryMappingParsesBack) {
       }
     }
   }
-  // The random styles really vary with the seed (5 of 7 styles draw order or synonyms).
-  EXPECT_GT(distinct_texts, 840 * 5);
+  // The random styles really vary with the seed (6 of 8 styles draw order or synonyms).
+  EXPECT_GT(distinct_texts, 840 * 6);
 }
 
 TEST(Phrasing, DeterministicAndPaperTemplateExact) {
@@ -132,13 +133,32 @@ TEST(Phrasing, DeterministicAndPaperTemplateExact) {
 // The composed style is what a model trained without the verbose style reads instead: it
 // must never contain the verbose style's frame, or "held out" would be a fiction. It also
 // has to vary in the ways it claims: both clause orders, several joiners, preambles.
-TEST(Phrasing, ComposedVariesAndNeverUsesTheVerboseFrame) {
+TEST(Phrasing, ComposedAndFreeVaryAndNeverUseTheVerboseFrame) {
   using bla::actions::Phrasing;
   const std::vector<std::string> frame = {"when", "you", "your", "imagine", "moving", "should"};
   std::set<std::string> texts;
-  int action_first = 0, with_preamble = 0, multi_line = 0;
+  int action_first = 0, with_preamble = 0, multi_line = 0, split = 0;
   for (int i = 0; i < bla::actions::kNumMappings; ++i) {
     const Mapping m = bla::actions::mapping_at(static_cast<std::uint16_t>(i));
+    // Free: a clause split at a comma ("left fist, go ahead") is a piece without an action.
+    for (std::uint64_t k = 0; k < 4; ++k) {
+      // The choices depend on the seed alone: a seed per (mapping, k) for variety.
+      const std::string text = bla::actions::render_instruction(m, Phrasing::Free, 4 * static_cast<std::uint64_t>(i) + k);
+      std::string lower;
+      for (char ch : text) lower += static_cast<char>(std::tolower(static_cast<unsigned char>(ch)));
+      std::string word;
+      for (char ch : lower + " ") {
+        if (std::isalpha(static_cast<unsigned char>(ch))) {
+          word += ch;
+          continue;
+        }
+        for (const auto& f : frame) ASSERT_NE(word, f) << text;
+        word.clear();
+      }
+      for (int c = 0; c < bla::actions::kNumClasses; ++c)
+        for (const std::string& who : bla::actions::class_phrases_of(c))
+          if (lower.find(who + ", ") != std::string::npos) ++split;
+    }
     for (std::uint64_t seed = 0; seed < 20; ++seed) {
       const std::string text = bla::actions::render_instruction(m, Phrasing::Composed, seed);
       texts.insert(text);
@@ -166,6 +186,65 @@ TEST(Phrasing, ComposedVariesAndNeverUsesTheVerboseFrame) {
   EXPECT_GT(action_first, 840 * 20 / 10);
   EXPECT_GT(with_preamble, 840 * 20 / 5);
   EXPECT_GT(multi_line, 840 * 20 / 5);
+  EXPECT_GT(split, 840 * 4 * 4 / 10);  // a quarter of clauses split, a share of them class first
+}
+
+TEST(Instruction, KeywordsAreTheWordsTheParserReads) {
+  using bla::actions::is_instruction_keyword;
+  for (const char* w : {"left", "right", "hand", "fist", "feet", "legs", "tongue", "mouth", "turn", "yaw", "forward",
+                        "back", "up", "down", "altitude", "hover", "still", "and", "then", "lh"})
+    EXPECT_TRUE(is_instruction_keyword(w)) << w;
+  for (const char* w : {"the", "drone", "when", "imagine", "data", "public", "blue", "please", "Left"})
+    EXPECT_FALSE(is_instruction_keyword(w)) << w;
+  // A word that is no keyword changes no parse: the filler of a clause with class and action.
+  EXPECT_EQ(parse_ok("left hand data fly forward; right hand public ascend; feet blue hover; tongue turn left"),
+            kExample);
+}
+
+TEST(Phrasing, DistractorsKeepTheMappingAndLandInWordGaps) {
+  using bla::actions::insert_distractors;
+  using bla::actions::Phrasing;
+  const std::vector<std::string> words = {"data", "public", "blue", "over", "people"};
+  int changed = 0, inserted = 0, gaps = 0;
+  for (int i = 0; i < bla::actions::kNumMappings; i += 7) {
+    const Mapping m = bla::actions::mapping_at(static_cast<std::uint16_t>(i));
+    for (Phrasing p : bla::actions::all_phrasings()) {
+      const std::string text = bla::actions::render_instruction(m, p, static_cast<std::uint64_t>(i));
+      const std::string noisy = insert_distractors(text, words, static_cast<std::uint64_t>(i), 0.2);
+      EXPECT_EQ(parse_ok(noisy), m) << noisy;
+      EXPECT_EQ(noisy, insert_distractors(text, words, static_cast<std::uint64_t>(i), 0.2));  // deterministic
+      // Removing the inserted words gives the text back: nothing else moved.
+      std::string rest, word;
+      std::vector<std::string> kept;
+      for (char ch : noisy + " ") {
+        if (ch != ' ') {
+          word += ch;
+          continue;
+        }
+        if (std::find(words.begin(), words.end(), word) != words.end()) {
+          ++inserted;
+        } else {
+          kept.push_back(word);
+        }
+        word.clear();
+      }
+      for (const auto& k : kept) rest += (rest.empty() ? "" : " ") + k;
+      EXPECT_EQ(rest, text);
+      gaps += static_cast<int>(kept.size());
+      changed += noisy != text;
+    }
+  }
+  EXPECT_GT(changed, 0);
+  // About a fifth of the gaps get one word (a quarter of those a second one).
+  EXPECT_GT(inserted, gaps * 15 / 100);
+  EXPECT_LT(inserted, gaps * 35 / 100);
+  EXPECT_EQ(insert_distractors("left hand: forward", words, 1, 0.5), "left hand: forward");  // no whole mapping
+  const std::string canonical = bla::actions::canonical_instruction(kExample);
+  EXPECT_EQ(insert_distractors(canonical, words, 1, 0.0), canonical);
+  EXPECT_EQ(insert_distractors(canonical, {}, 1, 0.5), canonical);
+  // A draw that breaks a class apart ("left data hand") is drawn again: every text parses.
+  for (std::uint64_t seed = 0; seed < 200; ++seed)
+    EXPECT_EQ(parse_ok(insert_distractors(canonical, words, seed, 0.9)), kExample);
 }
 
 TEST(PromptLayout, InstructionFirstPutsTheInstructionInThePrefix) {
@@ -174,11 +253,16 @@ TEST(PromptLayout, InstructionFirstPutsTheInstructionInThePrefix) {
   EXPECT_EQ(paper.before_brain, "");
   EXPECT_EQ(paper.after_brain,
             "Control the drone according to the brain signal and the following instructions:\n"
-            "INSTR\nDrone action:");
+            "instr\nDrone action:");
   const auto first = bla::actions::prompt_text(PromptLayout::InstructionFirst, "INSTR");
-  EXPECT_NE(first.before_brain.find("INSTR"), std::string::npos);
-  EXPECT_EQ(first.after_brain.find("INSTR"), std::string::npos);
+  EXPECT_NE(first.before_brain.find("instr"), std::string::npos);
+  EXPECT_EQ(first.after_brain.find("instr"), std::string::npos);
   EXPECT_EQ(first.after_brain, "");  // nothing but the brain tokens is new per decision
+  // Case and spacing do not reach the model.
+  EXPECT_EQ(bla::actions::instruction_as_read("  Left Hand:\tFLY  forward \n  - Feet:  Hover  "),
+            "left hand: fly forward\n- feet: hover");
+  EXPECT_EQ(bla::actions::prompt_text(PromptLayout::InstructionFirst, "LEFT HAND:  Forward").before_brain,
+            bla::actions::prompt_text(PromptLayout::InstructionFirst, "left hand: forward").before_brain);
   EXPECT_EQ(bla::actions::prompt_layout_from_string("instruction_first"), PromptLayout::InstructionFirst);
   EXPECT_THROW(bla::actions::prompt_layout_from_string("brain_last"), std::invalid_argument);
 }

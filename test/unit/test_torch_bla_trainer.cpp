@@ -5,12 +5,14 @@
 #include <torch/torch.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <filesystem>
 #include <fstream>
 #include <iostream>
 #include <nlohmann/json.hpp>
 #include <sstream>
 
+#include "bla_drone/bla/instruction.h"
 #include "bla_drone/eeg/synthetic.h"
 #include "bla_drone/lm/config.h"
 #include "bla_drone/lm/safetensors.h"
@@ -119,6 +121,52 @@ TEST(BlaTrainer, TokenizesExamplesOnceAndTargetsTheActTokens) {
       bla::actions::render_instruction(bla::actions::mapping_at(17), bla::actions::Phrasing::Paper, 0));
   const auto expected = tokenizer().encode(text.before_brain, false);
   EXPECT_EQ(a.before_brain, std::vector<std::int64_t>(expected.begin(), expected.end()));
+}
+
+TEST(BlaTrainer, DistractorWordsAreVocabularyWordsOutsideTheLanguageAndTheHeldOutStyles) {
+  using bla::actions::Phrasing;
+  const auto all = distractor_words(tokenizer(), {});
+  const auto strict = distractor_words(tokenizer(), {Phrasing::Verbose});
+  EXPECT_GT(all.size(), 300u);
+  EXPECT_LT(strict.size(), all.size());
+  const auto has = [](const std::vector<std::string>& w, const std::string& x) {
+    return std::find(w.begin(), w.end(), x) != w.end();
+  };
+  for (const auto& w : all) {
+    EXPECT_FALSE(bla::actions::is_instruction_keyword(w)) << w;
+    ASSERT_GE(w.size(), 2u);
+    // Each is one token after a space, as it would be inside a sentence.
+    EXPECT_EQ(tokenizer().encode(" " + w, false).size(), 1u) << w;
+  }
+  EXPECT_TRUE(has(all, "the"));
+  EXPECT_TRUE(has(all, "when"));
+  // The verbose frame ("When you imagine moving your left hand, the drone should ...").
+  for (const char* w : {"when", "you", "your", "should", "the"}) EXPECT_FALSE(has(strict, w)) << w;
+  EXPECT_FALSE(has(all, "left"));
+  EXPECT_FALSE(has(all, "up"));
+}
+
+TEST(BlaTrainer, TrainingExamplesGetDistractorsAndTestExamplesNever) {
+  ExampleBuilder builder(tokenizer(), act_ids(), bla::actions::PromptLayout::InstructionFirst);
+  bla::eval::Sample s;
+  s.mapping = 17;
+  s.phrasing = bla::actions::Phrasing::Canonical;
+  s.target = bla::actions::action_tokens(bla::actions::Action::Ascend);
+  const BlaExample plain = builder.make(s);
+  EXPECT_EQ(builder.make_training(s).before_brain, plain.before_brain);  // no distractors set
+  builder.set_distractors(distractor_words(tokenizer(), {}), 0.5);
+  std::size_t longer = 0;
+  for (std::uint64_t seed = 0; seed < 20; ++seed) {
+    s.phrasing_seed = seed;
+    const BlaExample noisy = builder.make_training(s);
+    EXPECT_EQ(noisy.targets, plain.targets);
+    longer += noisy.before_brain.size() > plain.before_brain.size();
+    EXPECT_EQ(builder.make(s).before_brain, plain.before_brain);
+    EXPECT_EQ(builder.make_training(s).before_brain, noisy.before_brain);  // one text per seed
+  }
+  EXPECT_GE(longer, 18u);
+  EXPECT_THROW(builder.set_distractors({}, 0.5), std::invalid_argument);
+  EXPECT_THROW(builder.set_distractors({"data"}, 1.5), std::invalid_argument);
 }
 
 TEST(BlaTrainer, SharedWindowForwardEqualsTheModelsForward) {

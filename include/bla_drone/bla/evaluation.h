@@ -50,7 +50,7 @@ TrialSplit split_trials(const std::vector<TrialId>& trials, Protocol protocol,
 
 struct MappingSplit {
   std::vector<std::uint16_t> train_mappings, held_out_mappings;  // sorted, disjoint, 840 in all
-  std::vector<Phrasing> train_phrasings, held_out_phrasings;     // disjoint, all six in all
+  std::vector<Phrasing> train_phrasings, held_out_phrasings;     // disjoint, all styles in all
   bool is_held_out(std::uint16_t mapping) const;
   bool is_held_out(Phrasing p) const;
 };

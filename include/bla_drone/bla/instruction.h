@@ -36,4 +36,20 @@ std::string action_display_name(Action a);
 // tongue: turn left". parse_instruction(canonical_instruction(m)) == m for all 840.
 std::string canonical_instruction(const Mapping& m);
 
+// What parse_instruction reads as class `c` ("left hand", "left fist", "lh", "both feet",
+// "tongue", ...) and as action `a` ("fly forward" aside, the bare phrases: "ahead", "turn to
+// the left", "yaw left", "left turn", "gain altitude", "stay in place", ...), as lower-case
+// text: what a renderer draws from to stay inside the language.
+std::vector<std::string> class_phrases_of(int c);
+std::vector<std::string> action_phrases_of(Action a);
+
+// The words parse_instruction reads in `text`: runs of ASCII letters and digits, lower case;
+// everything else separates ("Left-hand: GO up!" -> left, hand, go, up).
+std::vector<std::string> instruction_words(const std::string& text);
+
+// Whether parse_instruction gives `word` (lower case, one word) a meaning: a word of a class
+// or action phrase, a side ("left"), a body part or turn word that makes one, or a word that
+// separates clauses ("and", "then"). Every other word is free text to the parser.
+bool is_instruction_keyword(const std::string& word);
+
 }  // namespace bla::actions

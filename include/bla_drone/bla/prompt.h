@@ -26,8 +26,14 @@ const char* to_string(PromptLayout layout);  // "paper", "instruction_first"
 // Throws std::invalid_argument listing the accepted names.
 PromptLayout prompt_layout_from_string(const std::string& name);
 
+// The instruction as the LM reads it: ASCII lower case, runs of spaces and tabs as one space,
+// none at the ends of a line ("  Left Hand:\tFLY forward " -> "left hand: fly forward"), so
+// that the case and spacing a person types make no difference to the model.
+std::string instruction_as_read(const std::string& instruction);
+
 // The text around the brain tokens: prompt = before_brain + [brain tokens] + after_brain,
-// then the action tokens. Each part is tokenized on its own.
+// then the action tokens. Each part is tokenized on its own; the instruction goes in as
+// instruction_as_read gives it.
 struct PromptText {
   std::string before_brain;
   std::string after_brain;
@@ -45,11 +51,15 @@ enum class Phrasing {
   Means,      // "feet means hover and left hand means go ahead and ..." (shuffled, synonyms)
   Composed,   // composed at random: clause order, class or action first, connectors, joiners,
               // fillers, a preamble; "Mapping: hover for the legs; Left fist makes it climb, ..."
+  Free,       // the instruction language's whole grammar, its every class and action phrase:
+              // either order, a clause in one piece or split at a comma ("Left fist, go ahead.
+              // descend if i think of the tongue. ..."), joiners, a preamble, a closing
 };
-constexpr int kNumPhrasings = 7;
+constexpr int kNumPhrasings = 8;
 const std::vector<Phrasing>& all_phrasings();
-const char* to_string(Phrasing p);  // "paper", "canonical", "arrows", "terse", "verbose", "means", "composed"
+const char* to_string(Phrasing p);  // "paper", "canonical", "arrows", "terse", "verbose", "means", "composed", "free"
 Phrasing phrasing_from_string(const std::string& name);  // throws std::invalid_argument
+std::string phrasing_names();  // "paper, canonical, ..., free": for help texts and messages
 
 // Renders `m` in style `p`. Styles with random choices (class order, synonyms) draw them
 // from `seed`: the same (mapping, style, seed) gives the same text on every machine.
@@ -59,5 +69,15 @@ std::string render_instruction(const Mapping& m, Phrasing p, std::uint64_t seed 
 // instruction, the same text as above): partial instructions for a training curriculum.
 constexpr unsigned kAllClauses = 0xF;
 std::string render_instruction(const Mapping& m, Phrasing p, std::uint64_t seed, unsigned clauses);
+
+// A training augmentation: `instruction` with words drawn from `words` inserted at its word
+// gaps (each gap with probability `rate`: one word, sometimes two), so that a model learns
+// that the words around the classes and actions carry no meaning, whatever they are. The
+// text parses to the same mapping as `instruction` (a draw that does not is drawn again, up
+// to 8 times, then `instruction` is returned unchanged); an `instruction` that is no whole
+// mapping (a curriculum's partial one) is returned unchanged. `words` should hold no word
+// with a meaning to the parser (is_instruction_keyword). Deterministic in `seed`.
+std::string insert_distractors(const std::string& instruction, const std::vector<std::string>& words,
+                               std::uint64_t seed, double rate);
 
 }  // namespace bla::actions

@@ -40,15 +40,30 @@ class ExampleBuilder {
  public:
   ExampleBuilder(const bla::lm::Tokenizer& tokenizer, const ActIds& act_ids, actions::PromptLayout layout);
   BlaExample make(const eval::Sample& sample);
+  // A training example: as make(), with distractor words inserted into the instruction
+  // (actions::insert_distractors, seeded by the sample's phrasing seed, so the samples of an
+  // instruction group keep one text) when set_distractors gave a rate above 0.
+  BlaExample make_training(const eval::Sample& sample);
+  void set_distractors(std::vector<std::string> words, double rate);
   std::size_t cached_texts() const { return cache_.size(); }
 
  private:
+  BlaExample make_from(const eval::Sample& sample, const std::string& instruction, bool cache);
   const std::vector<std::int64_t>& encode(const std::string& text);
   bla::lm::Tokenizer tokenizer_;
   ActIds act_ids_;
   actions::PromptLayout layout_;
   std::map<std::string, std::vector<std::int64_t>> cache_;
+  std::vector<std::string> distractor_words_;
+  double distractor_rate_ = 0;
 };
+
+// The distractor words of a tokenizer: its whole-word tokens (a space and two or more
+// lower-case letters: " the", " data") that the instruction parser gives no meaning
+// (actions::is_instruction_keyword) and that no phrasing style of `excluded` uses in any of
+// its renderings, so a held-out style's words stay unseen in training.
+std::vector<std::string> distractor_words(const bla::lm::Tokenizer& tokenizer,
+                                          const std::vector<actions::Phrasing>& excluded);
 
 struct BlaTrainOptions {
   int epochs = 30;
@@ -82,6 +97,10 @@ struct BlaTrainOptions {
   // (exact accuracy = fidelity x the encoder's accuracy); the true labels of training trials
   // then only select the epoch. Uses no test trial.
   bool follow_decoded = false;
+  // Training instructions get distractor words (distractor_words) inserted at each word gap
+  // with this probability (actions::insert_distractors); validation and test never do.
+  // 0: off.
+  double distractor_rate = 0;
   bool progress = true;        // a progress bar on stderr
   // Data-parallel group (null: this process alone); each global batch is shared out.
   DataParallel* parallel = nullptr;
