@@ -339,11 +339,24 @@ struct Session::State {
   // Computes positions [start, start + n) of `p` (start == pos: the cache holds the ones
   // before), writes their keys/values and leaves the final-norm state of the last one in
   // last_hidden. all_logits (optional) receives [n, vocab].
-  void forward(const Prompt& p, std::int64_t start, std::int64_t n, std::vector<float>* all_logits);
+  //
+  // With tree nodes (start + n == p.size()), the nodes are computed in the same batch: node
+  // i writes its keys/values to cache slot start + n + i (past what the cache will hold, so
+  // they are dropped when pos stays p.size()), attends to every prompt slot plus the slots
+  // of its ancestors and itself, and is rotated at position p.size() + depth - 1.
+  // tree_hidden then receives [1 + nodes, hidden]: the final-norm states of the prompt's
+  // last position and of every node.
+  void forward(const Prompt& p, std::int64_t start, std::int64_t n, std::vector<float>* all_logits,
+               const std::vector<Session::TreeNode>& nodes = {});
+  std::vector<float> tree_hidden;
+  // The number of positions of `prompt` the cache can keep (prefix reuse); at most
+  // prompt.size() - 1 so the last position is always recomputed. Checks the prompt first
+  // (`who` names the caller in the message).
+  std::int64_t reusable_prefix(const Prompt& prompt, const char* who) const;
 };
 
 void Session::State::forward(const Prompt& p, std::int64_t start, std::int64_t n,
-                             std::vector<float>* all_logits) {
+                             std::vector<float>* all_logits, const std::vector<Session::TreeNode>& nodes) {
   const Qwen3Config& c = m->config;
   const std::int64_t H = c.hidden_size, nh = c.num_attention_heads, kvh = c.num_key_value_heads,
                      hd = c.head_dim, ff = c.intermediate_size, half = hd / 2;
@@ -351,28 +364,55 @@ void Session::State::forward(const Prompt& p, std::int64_t start, std::int64_t n
   const std::int64_t group = nh / kvh;
   const double eps = c.rms_norm_eps;
   have_last_logits = false;
-  ensure_alloc(start + n);
-
   auto sz = [](std::int64_t v) { return static_cast<std::size_t>(v); };
-  x.resize(sz(n * H));     // [n, H] residual stream
-  xn.resize(sz(n * H));    // [n, H] normed
-  qkv.resize(sz(n * qkvw));  // [n, nh*hd | kvh*hd | kvh*hd]: q, k, v of each position
-  att.resize(sz(n * qw));    // [n, nh*hd]
-  tmp.resize(sz(n * H));     // [n, H]
-  gu.resize(sz(n * 2 * ff)); // [n, ff | ff]: gate, up
-  act.resize(sz(n * ff));    // [n, ff]
-  cos_t.resize(sz(n * half));  // [n, hd/2]
-  sin_t.resize(sz(n * half));
 
-  for (std::int64_t i = 0; i < n; ++i) {
+  // The batch: n prompt positions, then the tree nodes. Row r is stored in cache slot
+  // start + r either way; a node's slot is not its RoPE position.
+  const std::int64_t tree_n = static_cast<std::int64_t>(nodes.size());
+  const std::int64_t rows = n + tree_n;
+  const std::int64_t prompt_end = start + n;  // == p.size() whenever there are nodes
+  // Per node, its depth and its path from the tree's root: node indices, root first, the
+  // node itself last (paths[path_begin[j] .. + depth[j]]), which is also the order of their
+  // cache slots, so attention sums over keys in the order a sequential decoder appends them.
+  std::vector<std::int64_t> depth(sz(tree_n)), path_begin(sz(tree_n));
+  std::vector<std::int32_t> paths;
+  for (std::int64_t j = 0; j < tree_n; ++j) {
+    const std::int32_t parent = nodes[sz(j)].parent;
+    path_begin[sz(j)] = static_cast<std::int64_t>(paths.size());
+    depth[sz(j)] = 1;
+    if (parent != Session::kPromptParent) {
+      depth[sz(j)] = depth[sz(parent)] + 1;
+      for (std::int64_t k = 0; k < depth[sz(parent)]; ++k) {
+        const std::int32_t ancestor = paths[sz(path_begin[sz(parent)] + k)];
+        paths.push_back(ancestor);
+      }
+    }
+    paths.push_back(static_cast<std::int32_t>(j));
+  }
+
+  ensure_alloc(start + rows);
+  x.resize(sz(rows * H));     // [rows, H] residual stream
+  xn.resize(sz(rows * H));    // [rows, H] normed
+  qkv.resize(sz(rows * qkvw));  // [rows, nh*hd | kvh*hd | kvh*hd]: q, k, v of each row
+  att.resize(sz(rows * qw));    // [rows, nh*hd]
+  tmp.resize(sz(rows * H));     // [rows, H]
+  gu.resize(sz(rows * 2 * ff)); // [rows, ff | ff]: gate, up
+  act.resize(sz(rows * ff));    // [rows, ff]
+  cos_t.resize(sz(rows * half));  // [rows, hd/2]
+  sin_t.resize(sz(rows * half));
+
+  for (std::int64_t i = 0; i < rows; ++i) {
     float* xi = x.data() + i * H;
-    if (const float* e = p.embedding(start + i)) {
+    if (i >= n) {
+      m->embed.row_to_float(nodes[sz(i - n)].token, xi);
+    } else if (const float* e = p.embedding(start + i)) {
       std::memcpy(xi, e, sz(H) * sizeof(float));
     } else {
       m->embed.row_to_float(p.token(start + i), xi);
     }
     // HF: freqs = inv_freq (fp32) x position (fp32), then cos/sin of the fp32 angle.
-    const float fp = static_cast<float>(start + i);
+    const std::int64_t position = i < n ? start + i : prompt_end + depth[sz(i - n)] - 1;
+    const float fp = static_cast<float>(position);
     for (std::int64_t d = 0; d < half; ++d) {
       const float ang = fp * m->inv_freq[sz(d)];
       cos_t[sz(i * half + d)] = std::cos(ang);
@@ -381,17 +421,17 @@ void Session::State::forward(const Prompt& p, std::int64_t start, std::int64_t n
   }
 
   const float scale = static_cast<float>(1.0 / std::sqrt(static_cast<double>(hd)));
-  const std::int64_t total = start + n;
+  const std::int64_t total = start + rows;  // slots a query may read, at most
 
   for (std::size_t l = 0; l < m->layers.size(); ++l) {
     const Qwen3Model::Impl::Layer& L = m->layers[l];
-    rmsnorm(x.data(), n, H, L.input_norm.data(), eps, xn.data());
-    matmul(L.qkv, xn.data(), n, qkv.data(), pool);
+    rmsnorm(x.data(), rows, H, L.input_norm.data(), eps, xn.data());
+    matmul(L.qkv, xn.data(), rows, qkv.data(), pool);
 
     // q_norm / k_norm over each head's hd values, then RoPE (both per position).
     float* kc = k_cache[l].data();
     float* vc = v_cache[l].data();
-    for (std::int64_t i = 0; i < n; ++i) {
+    for (std::int64_t i = 0; i < rows; ++i) {
       const float* ct = cos_t.data() + i * half;
       const float* st = sin_t.data() + i * half;
       for (std::int64_t h = 0; h < nh; ++h) {
@@ -409,9 +449,10 @@ void Session::State::forward(const Prompt& p, std::int64_t start, std::int64_t n
       }
     }
 
-    // Causal attention: work item = (query head h, new position i), h-major so that a
-    // chunk's items share kv heads. Query i sees cached + new keys up to start + i.
-    const std::int64_t items = nh * n;
+    // Causal attention: work item = (query head h, new row i), h-major so that a chunk's
+    // items share kv heads. Prompt row i sees cached + new keys up to slot start + i; node
+    // row i sees every prompt slot, then the slots of its path (ancestors, itself).
+    const std::int64_t items = nh * rows;
     const std::int64_t cost = std::max<std::int64_t>(1, total * hd);
     // A decode step over a short context (16 heads x 64 keys x 128) is ~30 us of work:
     // cheaper inline than dispatched.
@@ -419,49 +460,60 @@ void Session::State::forward(const Prompt& p, std::int64_t start, std::int64_t n
     pool.parallel_for(items, grain, [&](std::int64_t b, std::int64_t e) {
       std::vector<float> s(sz(total));  // scores of one query
       for (std::int64_t it = b; it < e; ++it) {
-        const std::int64_t h = it / n, i = it % n;
+        const std::int64_t h = it / rows, i = it % rows;
         const std::int64_t g = h / group;
         const float* qh = qkv.data() + i * qkvw + h * hd;
         const float* kg = kc + g * alloc * hd;
         const float* vg = vc + g * alloc * hd;
-        const std::int64_t t = start + i + 1;
+        // Slots [0, t), then path_n node slots prompt_end + path[k].
+        const std::int64_t t = i < n ? start + i + 1 : prompt_end;
+        const std::int64_t path_n = i < n ? 0 : depth[sz(i - n)];
+        const std::int32_t* path = i < n ? nullptr : paths.data() + path_begin[sz(i - n)];
+        auto slot = [&](std::int64_t j) { return j < t ? j : prompt_end + path[j - t]; };
+        const std::int64_t seen = t + path_n;
         float mx = -std::numeric_limits<float>::infinity();
-        for (std::int64_t j = 0; j < t; ++j) {
-          s[sz(j)] = dot(qh, kg + j * hd, hd) * scale;
+        for (std::int64_t j = 0; j < seen; ++j) {
+          s[sz(j)] = dot(qh, kg + slot(j) * hd, hd) * scale;
           mx = std::max(mx, s[sz(j)]);
         }
         float sum = 0.0f;
-        for (std::int64_t j = 0; j < t; ++j) {
+        for (std::int64_t j = 0; j < seen; ++j) {
           s[sz(j)] = std::exp(s[sz(j)] - mx);
           sum += s[sz(j)];
         }
         const float inv = 1.0f / sum;
         float* out = att.data() + i * qw + h * hd;
         std::fill(out, out + hd, 0.0f);
-        for (std::int64_t j = 0; j < t; ++j) {
+        for (std::int64_t j = 0; j < seen; ++j) {
           const float w = s[sz(j)] * inv;
-          const float* vj = vg + j * hd;
+          const float* vj = vg + slot(j) * hd;
           for (std::int64_t d = 0; d < hd; ++d) out[d] += w * vj[d];
         }
       }
     });
 
-    matmul(L.o, att.data(), n, tmp.data(), pool);
-    for (std::int64_t i = 0; i < n * H; ++i) x[sz(i)] += tmp[sz(i)];
+    matmul(L.o, att.data(), rows, tmp.data(), pool);
+    for (std::int64_t i = 0; i < rows * H; ++i) x[sz(i)] += tmp[sz(i)];
 
-    rmsnorm(x.data(), n, H, L.post_norm.data(), eps, xn.data());
-    matmul(L.gate_up, xn.data(), n, gu.data(), pool);
-    for (std::int64_t i = 0; i < n; ++i) {
+    rmsnorm(x.data(), rows, H, L.post_norm.data(), eps, xn.data());
+    matmul(L.gate_up, xn.data(), rows, gu.data(), pool);
+    for (std::int64_t i = 0; i < rows; ++i) {
       const float* gi = gu.data() + i * 2 * ff;
       const float* ui = gi + ff;
       float* ai = act.data() + i * ff;
       for (std::int64_t j = 0; j < ff; ++j) ai[j] = gi[j] / (1.0f + std::exp(-gi[j])) * ui[j];  // silu(gate) * up
     }
-    matmul(L.down, act.data(), n, tmp.data(), pool);
-    for (std::int64_t i = 0; i < n * H; ++i) x[sz(i)] += tmp[sz(i)];
+    matmul(L.down, act.data(), rows, tmp.data(), pool);
+    for (std::int64_t i = 0; i < rows * H; ++i) x[sz(i)] += tmp[sz(i)];
   }
 
   last_hidden.resize(sz(H));
+  if (tree_n > 0) {
+    // Rows n - 1 .. rows - 1 are contiguous: the prompt's last position, then the nodes.
+    tree_hidden.resize(sz((1 + tree_n) * H));  // [1 + nodes, H]
+    rmsnorm(x.data() + (n - 1) * H, 1 + tree_n, H, m->final_norm.data(), eps, tree_hidden.data());
+    std::memcpy(last_hidden.data(), tree_hidden.data(), sz(H) * sizeof(float));
+  }
   if (all_logits) {
     rmsnorm(x.data(), n, H, m->final_norm.data(), eps, xn.data());
     all_logits->assign(sz(n * c.vocab_size), 0.0f);  // [n, vocab]
@@ -469,7 +521,7 @@ void Session::State::forward(const Prompt& p, std::int64_t start, std::int64_t n
     std::memcpy(last_hidden.data(), xn.data() + (n - 1) * H, sz(H) * sizeof(float));
     last_logits.assign(all_logits->end() - c.vocab_size, all_logits->end());
     have_last_logits = true;
-  } else {
+  } else if (tree_n == 0) {
     rmsnorm(x.data() + (n - 1) * H, 1, H, m->final_norm.data(), eps, last_hidden.data());
   }
 }
@@ -481,30 +533,36 @@ Session::Session(std::shared_ptr<const Qwen3Model> model) {
 
 Session::~Session() = default;
 
-std::int64_t Session::prefill(const Prompt& prompt, std::vector<float>* all_logits) {
-  State& s = *state_;
-  const Qwen3Config& c = s.m->config;
+std::int64_t Session::State::reusable_prefix(const Prompt& prompt, const char* who) const {
+  const Qwen3Config& c = m->config;
+  const std::string at = std::string(who) + ": ";
   const std::int64_t n = prompt.size();
-  if (n == 0) throw LmError("prefill: empty prompt");
+  if (n == 0) throw LmError(at + "empty prompt");
   if (prompt.hidden_size() != c.hidden_size)
-    throw LmError("prefill: prompt hidden size " + std::to_string(prompt.hidden_size()) +
+    throw LmError(at + "prompt hidden size " + std::to_string(prompt.hidden_size()) +
                   " differs from the model's hidden_size " + std::to_string(c.hidden_size));
-  if (n > s.capacity)
-    throw LmError("prefill: prompt of " + std::to_string(n) + " positions exceeds the context of " +
-                  std::to_string(s.capacity));
+  if (n > capacity)
+    throw LmError(at + "prompt of " + std::to_string(n) + " positions exceeds the context of " +
+                  std::to_string(capacity));
   for (std::int64_t i = 0; i < n; ++i) {
     const std::int32_t id = prompt.token(i);
     if (!prompt.is_embedding(i) && id >= c.vocab_size)
-      throw LmError("prefill: token id " + std::to_string(id) + " at position " + std::to_string(i) +
+      throw LmError(at + "token id " + std::to_string(id) + " at position " + std::to_string(i) +
                     " is outside the vocabulary (vocab_size " + std::to_string(c.vocab_size) + ")");
   }
-
   std::int64_t keep = 0;
-  if (s.reuse) {
-    const std::int64_t lim = std::min(s.pos, n);
-    while (keep < lim && s.held.same_at(keep, prompt, keep)) ++keep;
+  if (reuse) {
+    const std::int64_t lim = std::min(pos, n);
+    while (keep < lim && held.same_at(keep, prompt, keep)) ++keep;
     keep = std::min(keep, n - 1);  // the last position is always recomputed
   }
+  return keep;
+}
+
+std::int64_t Session::prefill(const Prompt& prompt, std::vector<float>* all_logits) {
+  State& s = *state_;
+  const std::int64_t n = prompt.size();
+  const std::int64_t keep = s.reusable_prefix(prompt, "prefill");
   s.pos = keep;
   try {
     s.forward(prompt, keep, n - keep, all_logits);
@@ -589,6 +647,56 @@ Session::Generation Session::generate(const Prompt& prompt, int steps,
     if (step + 1 < steps) append_token(tok);
   }
   return gen;
+}
+
+Session::TreeLogits Session::prefill_tree(const Prompt& prompt, const std::vector<TreeNode>& nodes,
+                                          const std::vector<std::int32_t>& allowed) {
+  State& s = *state_;
+  const std::int64_t vocab = s.m->config.vocab_size;
+  const std::int64_t n = prompt.size();
+  const std::int64_t keep = s.reusable_prefix(prompt, "prefill_tree");
+  const std::int64_t tree_n = static_cast<std::int64_t>(nodes.size());
+  // Node keys sit in the slots after the prompt, so they need room in the cache too.
+  if (n + tree_n > s.capacity)
+    throw LmError("prefill_tree: prompt of " + std::to_string(n) + " positions plus " + std::to_string(tree_n) +
+                  " tree nodes exceeds the context of " + std::to_string(s.capacity));
+  for (std::int64_t j = 0; j < tree_n; ++j) {
+    const TreeNode& node = nodes[static_cast<std::size_t>(j)];
+    if (node.token < 0 || node.token >= vocab)
+      throw LmError("prefill_tree: node " + std::to_string(j) + " has token id " + std::to_string(node.token) +
+                    ", outside the vocabulary (vocab_size " + std::to_string(vocab) + ")");
+    if (node.parent != kPromptParent && (node.parent < 0 || node.parent >= j))
+      throw LmError("prefill_tree: node " + std::to_string(j) + " has parent " + std::to_string(node.parent) +
+                    "; a parent is kPromptParent (-1) or an earlier node");
+  }
+  for (std::int32_t id : allowed)
+    if (id < 0 || id >= vocab)
+      throw LmError("prefill_tree: allowed token id " + std::to_string(id) +
+                    " is outside the vocabulary (vocab_size " + std::to_string(vocab) + ")");
+
+  TreeLogits out;
+  out.reused_positions = keep;
+  out.width = allowed.empty() ? vocab : static_cast<std::int64_t>(allowed.size());
+  s.pos = keep;
+  try {
+    s.forward(prompt, keep, n - keep, nullptr, nodes);
+  } catch (...) {
+    s.clear();
+    throw;
+  }
+  // The cache holds the prompt only: the node slots past pos are overwritten by whatever
+  // comes next, and last_hidden is the prompt's last position, as after prefill(prompt).
+  s.held = prompt;
+  s.pos = n;
+  const std::int64_t heads = 1 + tree_n;
+  out.rows.assign(static_cast<std::size_t>(heads * out.width), 0.0f);  // [1 + nodes, width]
+  const float* hidden = tree_n > 0 ? s.tree_hidden.data() : s.last_hidden.data();  // [1 + nodes, H]
+  if (allowed.empty()) {
+    matmul(s.m->head(), hidden, heads, out.rows.data(), s.pool);
+  } else {
+    matmul_rows(s.m->head(), allowed, hidden, heads, out.rows.data(), s.pool);
+  }
+  return out;
 }
 
 std::int64_t Session::position() const { return state_->pos; }

@@ -756,3 +756,316 @@ TEST_F(Qwen3Test, ThreadsChangeNothingButSpeed) {
     }
   }
 }
+
+// ---------------------------------------------------------------- candidate-tree decoding
+
+namespace {
+
+using TreeNode = Session::TreeNode;
+
+// A tree of `count` nodes with tokens drawn from `tokens`; each node hangs under the prompt
+// or a random earlier node, so depths, sibling sets and subtrees vary.
+std::vector<TreeNode> random_tree(int count, const std::vector<std::int32_t>& tokens, std::mt19937& rng) {
+  std::vector<TreeNode> nodes;
+  for (int j = 0; j < count; ++j) {
+    TreeNode node;
+    node.token = tokens[rng() % tokens.size()];
+    const int pick = static_cast<int>(rng() % static_cast<unsigned>(j + 1));  // j: under the prompt
+    node.parent = pick == j ? Session::kPromptParent : pick;
+    nodes.push_back(node);
+  }
+  return nodes;
+}
+
+// The BLA tree over three action ids: each first value (nodes 0..2), then each first value
+// followed by each second value (nodes 3 + 3 * v + w).
+std::vector<TreeNode> full_action_tree(const std::vector<std::int32_t>& acts) {
+  std::vector<TreeNode> nodes;
+  for (std::int32_t a : acts) nodes.push_back({a, Session::kPromptParent});
+  for (std::int32_t v = 0; v < 3; ++v)
+    for (std::int32_t b : acts) nodes.push_back({b, v});
+  return nodes;
+}
+
+// The tokens from the tree's top down to `node`, itself last.
+std::vector<std::int32_t> path_to(const std::vector<TreeNode>& nodes, std::int32_t node) {
+  std::vector<std::int32_t> path;
+  for (std::int32_t j = node; j != Session::kPromptParent; j = nodes[static_cast<std::size_t>(j)].parent)
+    path.insert(path.begin(), nodes[static_cast<std::size_t>(j)].token);
+  return path;
+}
+
+// Logits over `allowed` (the vocabulary when empty) after prefill(prompt) and decode steps
+// of `path`, on a fresh session: the sequential decoder the tree replaces.
+std::vector<float> sequential_logits(const std::shared_ptr<const Qwen3Model>& model, const Prompt& prompt,
+                                     const std::vector<std::int32_t>& path, const std::vector<std::int32_t>& allowed) {
+  Session s(model);
+  s.prefill(prompt);
+  for (std::int32_t t : path) s.append_token(t);
+  return allowed.empty() ? s.logits() : s.logits(allowed);
+}
+
+std::vector<float> row_of(const Session::TreeLogits& t, const float* row) {
+  return std::vector<float>(row, row + t.width);
+}
+
+// Greedy over `row` as generate() chooses: the largest logit, ties to the lowest id.
+std::int32_t greedy(const std::vector<float>& row, const std::vector<std::int32_t>& allowed) {
+  std::size_t best = 0;
+  for (std::size_t j = 1; j < row.size(); ++j)
+    if (row[j] > row[best] || (row[j] == row[best] && allowed[j] < allowed[best])) best = j;
+  return allowed[best];
+}
+
+// A prompt sharing `instruction` as its prefix, then 1..4 random embedding rows, then 0..2
+// random tokens (the BLA layout, with varying lengths).
+Prompt windowed_prompt(const Qwen3Config& c, const std::vector<std::int32_t>& instruction, std::mt19937& rng) {
+  Prompt p(c.hidden_size);
+  p.add_tokens(instruction);
+  const std::int64_t rows = 1 + static_cast<std::int64_t>(rng() % 4);
+  const auto brain = random_rows(rows, c.hidden_size, static_cast<unsigned>(rng()));
+  p.add_embeddings(brain.data(), rows);
+  p.add_tokens(random_ids(rng() % 3, c.vocab_size, rng));
+  return p;
+}
+
+}  // namespace
+
+// Over 12 random fp32 models (4 shapes: GQA, multi-head, untied, head_dim != hidden/heads,
+// 1-3 layers), prompts of tokens and embeddings with a shared instruction prefix (so the
+// tree pass reuses the cache), the BLA's 3 + 9 action tree and random trees of 10 nodes:
+// every tree row equals the sequential decoder's logits after that node's path, and the
+// greedy walk over the 3 + 9 tree picks the tokens generate() picks. Measured: max
+// |diff| 7.2e-7 of max(1, max |logit|) with the avx512-vnni kernels (their decode kernel
+// sums in another order than the batched one), 0 with BLA_KERNEL_ISA=avx2; asserted below
+// 1e-5.
+TEST_F(Qwen3Test, TreeRowsEqualSequentialDecodingOverRandomModels) {
+  const std::vector<Qwen3Config> shapes = {config_a(), config_b(), tiny_config(64, 32, 64, 1, 2, 1, 16, true),
+                                           tiny_config(96, 64, 96, 2, 8, 2, 8, false)};
+  std::mt19937 rng(31);
+  double worst = 0;
+  int rows_checked = 0, walks = 0;
+  for (std::size_t shape = 0; shape < shapes.size(); ++shape) {
+    for (unsigned seed = 0; seed < 3; ++seed) {
+      const Qwen3Config& c = shapes[shape];
+      const TinyModel m = random_model(c, 100 + 10 * static_cast<unsigned>(shape) + seed);
+      const fs::path dir = dir_ / ("m" + std::to_string(shape) + "_" + std::to_string(seed));
+      write_model(m, dir);
+      RuntimeOptions opt;
+      opt.threads = 1 + static_cast<int>(seed % 2);
+      auto model = Qwen3Model::load(dir.string(), opt);
+      Session tree_session(model), prefill_session(model);
+      const auto instruction = random_ids(4 + rng() % 8, c.vocab_size, rng);
+      for (int window = 0; window < 4; ++window) {
+        const Prompt p = windowed_prompt(c, instruction, rng);
+        std::vector<std::int32_t> acts = random_ids(3, c.vocab_size, rng);
+        std::sort(acts.begin(), acts.end());
+        // The BLA tree, then a random one; both through the same session, prefix reused.
+        for (int kind = 0; kind < 2; ++kind) {
+          const auto nodes = kind == 0 ? full_action_tree(acts) : random_tree(10, acts, rng);
+          const std::vector<std::int32_t> allowed = window == 3 ? std::vector<std::int32_t>{} : acts;
+          const Session::TreeLogits t = tree_session.prefill_tree(p, nodes, allowed);
+          EXPECT_EQ(t.reused_positions, prefill_session.prefill(p));
+          ASSERT_EQ(t.width, allowed.empty() ? c.vocab_size : 3);
+          ASSERT_EQ(t.rows.size(), (1 + nodes.size()) * static_cast<std::size_t>(t.width));
+          EXPECT_EQ(tree_session.position(), p.size());
+          const double d0 = max_rel_diff(row_of(t, t.prompt_row()), sequential_logits(model, p, {}, allowed));
+          EXPECT_LT(d0, 1e-5) << "prompt row";
+          worst = std::max(worst, d0);
+          for (std::size_t j = 0; j < nodes.size(); ++j) {
+            const auto path = path_to(nodes, static_cast<std::int32_t>(j));
+            const double d = max_rel_diff(row_of(t, t.node_row(j)), sequential_logits(model, p, path, allowed));
+            EXPECT_LT(d, 1e-5) << "shape " << shape << " seed " << seed << " node " << j << " depth " << path.size();
+            worst = std::max(worst, d);
+            ++rows_checked;
+          }
+          if (kind == 0 && !allowed.empty()) {
+            // The greedy walk: prompt row, then node v, then node 3 + 3 v + w.
+            const std::int32_t a = greedy(row_of(t, t.prompt_row()), acts);
+            const auto v = static_cast<std::size_t>(std::find(acts.begin(), acts.end(), a) - acts.begin());
+            const std::int32_t b = greedy(row_of(t, t.node_row(v)), acts);
+            const auto w = static_cast<std::size_t>(std::find(acts.begin(), acts.end(), b) - acts.begin());
+            const std::int32_t e = greedy(row_of(t, t.node_row(3 + 3 * v + w)), acts);
+            Session fresh(model);
+            EXPECT_EQ(fresh.generate(p, 3, acts).tokens, (std::vector<std::int32_t>{a, b, e}));
+            ++walks;
+          }
+        }
+      }
+    }
+  }
+  std::printf("tree vs sequential: %d node rows, %d greedy walks, max |diff| / max(1, max |logit|) = %.2e\n",
+              rows_checked, walks, worst);
+}
+
+// An independent check of the tree pass: node rows against the double-precision reference
+// recomputing prompt + path from scratch.
+TEST_F(Qwen3Test, TreeRowsMatchDoubleReference) {
+  const TinyModel m = random_model(config_a(), 41);
+  write_model(m, dir_ / "a");
+  auto model = Qwen3Model::load((dir_ / "a").string());
+  Session s(model);
+  const Prompt p = mixed_prompt(m.config, 42);
+  std::mt19937 rng(43);
+  const auto nodes = random_tree(8, {5, 17, 3, 90}, rng);
+  const Session::TreeLogits t = s.prefill_tree(p, nodes);
+  const std::size_t V = static_cast<std::size_t>(m.config.vocab_size);
+  const Mat want = reference_logits(m, p);
+  EXPECT_LT(max_rel_diff(t.prompt_row(), want.data() + (p.size() - 1) * static_cast<std::int64_t>(V), V), 1e-5);
+  for (std::size_t j = 0; j < nodes.size(); ++j) {
+    Prompt q = p;
+    q.add_tokens(path_to(nodes, static_cast<std::int32_t>(j)));
+    const Mat w = reference_logits(m, q);
+    EXPECT_LT(max_rel_diff(t.node_row(j), w.data() + (q.size() - 1) * static_cast<std::int64_t>(V), V), 1e-5)
+        << "node " << j;
+  }
+}
+
+// After a tree pass the cache holds the prompt and nothing of the nodes: logits(), a longer
+// prefill, a prefill of the next window and a sequential generate() all behave as after
+// prefill(prompt) (compared with a session that did exactly that, and with fresh ones).
+TEST_F(Qwen3Test, TreeLeavesTheCacheHoldingThePromptOnly) {
+  const TinyModel m = random_model(config_b(), 44);
+  write_model(m, dir_ / "b");
+  auto model = Qwen3Model::load((dir_ / "b").string());
+  const Qwen3Config& c = m.config;
+  std::mt19937 rng(45);
+  const auto instruction = random_ids(9, c.vocab_size, rng);
+  const std::vector<std::int32_t> acts = {20, 21, 22};
+  const Prompt p = windowed_prompt(c, instruction, rng);
+  const Prompt next = windowed_prompt(c, instruction, rng);
+  auto tree_then = [&] {
+    auto s = std::make_unique<Session>(model);
+    s->prefill_tree(p, full_action_tree(acts), acts);
+    return s;
+  };
+  auto plain_then = [&] {
+    auto s = std::make_unique<Session>(model);
+    s->prefill(p);
+    return s;
+  };
+  {
+    auto s = tree_then();
+    EXPECT_EQ(s->position(), p.size());
+    EXPECT_LT(max_rel_diff(s->logits(), sequential_logits(model, p, {}, {})), 1e-5);
+  }
+  {  // prompt + tokens: all of the prompt reused, the node slots recomputed as positions
+    auto s = tree_then();
+    Prompt longer = p;
+    longer.add_tokens({21, 7, 22});
+    EXPECT_EQ(s->prefill(longer), p.size());
+    EXPECT_LT(max_rel_diff(s->logits(), sequential_logits(model, longer, {}, {})), 1e-5);
+  }
+  {  // the next window: the instruction prefix reused as after prefill(p)
+    auto s = tree_then();
+    auto r = plain_then();
+    EXPECT_EQ(s->prefill(next), r->prefill(next));
+    EXPECT_LT(max_rel_diff(s->logits(), r->logits()), 1e-5);
+  }
+  {  // a sequential decision afterwards equals one on a fresh session
+    auto s = tree_then();
+    Session fresh(model);
+    const auto a = s->generate(next, 3, acts, true);
+    const auto b = fresh.generate(next, 3, acts, true);
+    EXPECT_EQ(a.tokens, b.tokens);
+    for (std::size_t k = 0; k < 3; ++k) EXPECT_LT(max_rel_diff(a.step_logits[k], b.step_logits[k]), 1e-5);
+    EXPECT_EQ(a.reused_positions, static_cast<std::int64_t>(instruction.size()));
+  }
+  {  // tree after tree, and the same prompt twice: all but its last position reused
+    auto s = tree_then();
+    const auto t = s->prefill_tree(p, full_action_tree(acts), acts);
+    EXPECT_EQ(t.reused_positions, p.size() - 1);
+    const auto u = s->prefill_tree(next, full_action_tree(acts), acts);
+    EXPECT_EQ(u.reused_positions, static_cast<std::int64_t>(instruction.size()));
+    Session fresh(model);
+    const auto f = fresh.prefill_tree(next, full_action_tree(acts), acts);
+    EXPECT_LT(max_rel_diff(u.rows, f.rows), 1e-5);
+  }
+  {  // no nodes: the prompt row alone, as logits(allowed)
+    Session s(model);
+    const auto t = s.prefill_tree(p, {}, acts);
+    ASSERT_EQ(t.rows.size(), 3u);
+    EXPECT_LT(max_rel_diff(t.rows, sequential_logits(model, p, {}, acts)), 1e-5);
+  }
+}
+
+TEST_F(Qwen3Test, TreeErrors) {
+  const TinyModel m = random_model(config_a(), 46);
+  write_model(m, dir_ / "a");
+  RuntimeOptions opt;
+  opt.max_context = 12;
+  Session s(Qwen3Model::load((dir_ / "a").string(), opt));
+  Prompt p(m.config.hidden_size);
+  p.add_tokens({1, 2, 3, 4, 5, 6, 7, 8});
+  EXPECT_CONTAINS(error_of([&] { s.prefill_tree(p, {{3, -1}, {4, 1}}); }), "node 1 has parent 1");
+  EXPECT_CONTAINS(error_of([&] { s.prefill_tree(p, {{3, -2}}); }), "parent -2");
+  EXPECT_CONTAINS(error_of([&] { s.prefill_tree(p, {{128, -1}}); }), "token id 128");
+  EXPECT_CONTAINS(error_of([&] { s.prefill_tree(p, {{1, -1}}, {0, 200}); }), "200");
+  EXPECT_CONTAINS(error_of([&] { s.prefill_tree(p, full_action_tree({1, 2, 3})); }), "12 tree nodes");
+  EXPECT_CONTAINS(error_of([&] { s.prefill_tree(Prompt(m.config.hidden_size), {}); }), "empty prompt");
+  EXPECT_EQ(s.position(), 0);  // nothing ran
+  EXPECT_EQ(s.prefill_tree(p, {{3, -1}, {4, 0}, {5, 0}, {6, 2}}).rows.size(), 5u * 128u);  // 8 + 4 fit
+  EXPECT_EQ(s.position(), 8);
+}
+
+// bf16 and q8 storage: the tree pass batches rows the sequential decoder computes one at a
+// time (matrix product vs matrix-vector kernels), so rows agree to rounding, not bits; the
+// AVX-512 q8 decode kernel (n == 1) has its own activation layout, so q8 rows differ more.
+// Measured over 30 prompts x 13 rows: max |diff| / logit range bf16 2.5e-7, q8 3.2e-3
+// (avx512-vnni; both 0 with BLA_KERNEL_ISA=avx2); asserted below 1e-5 and 1e-2. Greedy walks equal generate() wherever each
+// step's top two logits are further apart than twice that bound.
+TEST_F(Qwen3Test, TreeMatchesSequentialInBf16AndQ8) {
+  const Qwen3Config c = tiny_config(256, 128, 256, 2, 4, 2, 32, true);
+  const TinyModel m = random_model(c, 47);
+  write_model(m, dir_ / "m");
+  std::mt19937 rng(48);
+  for (WeightFormat f : {WeightFormat::BF16, WeightFormat::Q8}) {
+    const double bound = f == WeightFormat::BF16 ? 1e-5 : 1e-2;  // of the logit range
+    RuntimeOptions opt;
+    opt.format = f;
+    opt.threads = 2;
+    auto model = Qwen3Model::load((dir_ / "m").string(), opt);
+    Session s(model);
+    const auto instruction = random_ids(10, c.vocab_size, rng);
+    double worst = 0;
+    int compared = 0;
+    for (int trial = 0; trial < 30; ++trial) {
+      const Prompt p = windowed_prompt(c, instruction, rng);
+      std::vector<std::int32_t> acts = random_ids(3, c.vocab_size, rng);
+      std::sort(acts.begin(), acts.end());
+      const auto nodes = full_action_tree(acts);
+      const auto t = s.prefill_tree(p, nodes, acts);
+      const std::vector<float> full = sequential_logits(model, p, {}, {});
+      const auto [lo, hi] = std::minmax_element(full.begin(), full.end());
+      const double range = *hi - *lo;
+      auto diff = [&](const float* row, const std::vector<float>& want) {
+        double d = 0;
+        for (std::size_t j = 0; j < want.size(); ++j) d = std::max(d, static_cast<double>(std::abs(row[j] - want[j])));
+        return d / range;
+      };
+      worst = std::max(worst, diff(t.prompt_row(), sequential_logits(model, p, {}, acts)));
+      for (std::size_t j = 0; j < nodes.size(); ++j)
+        worst = std::max(worst, diff(t.node_row(j), sequential_logits(model, p, path_to(nodes, static_cast<std::int32_t>(j)), acts)));
+      // The walk, where no step is close to a tie.
+      const Session::Generation g = Session(model).generate(p, 3, acts, true);
+      bool clear = true;
+      for (const auto& l : g.step_logits) {
+        std::vector<float> sorted = l;
+        std::sort(sorted.begin(), sorted.end());
+        clear = clear && sorted[2] - sorted[1] > 2 * bound * range;
+      }
+      if (!clear) continue;
+      const std::int32_t a = greedy(row_of(t, t.prompt_row()), acts);
+      const auto v = static_cast<std::size_t>(std::find(acts.begin(), acts.end(), a) - acts.begin());
+      const std::int32_t b = greedy(row_of(t, t.node_row(v)), acts);
+      const auto w = static_cast<std::size_t>(std::find(acts.begin(), acts.end(), b) - acts.begin());
+      const std::int32_t e = greedy(row_of(t, t.node_row(3 + 3 * v + w)), acts);
+      EXPECT_EQ(g.tokens, (std::vector<std::int32_t>{a, b, e})) << to_string(f) << " trial " << trial;
+      ++compared;
+    }
+    std::printf("%s tree vs sequential: max |diff| / logit range %.2e, %d of 30 walks compared\n", to_string(f),
+                worst, compared);
+    EXPECT_LT(worst, bound) << to_string(f);
+    EXPECT_GE(compared, 20) << to_string(f);
+  }
+}

@@ -118,6 +118,35 @@ class Session {
   Generation generate(const Prompt& prompt, int steps,
                       const std::vector<std::int32_t>& allowed = {}, bool keep_logits = false);
 
+  // Candidate-tree decoding: the logits of several continuations of a prompt in one batched
+  // pass. A node is a token placed after the prompt under a parent: the prompt's last
+  // position (kPromptParent) or an earlier node. A node attends to the whole prompt, its
+  // ancestors and itself (not to its siblings or their subtrees), at RoPE position
+  // prompt.size() + depth - 1 (depth 1: a child of the prompt's last position), so its
+  // logits are those a sequential decoder gets after appending its path.
+  static constexpr std::int32_t kPromptParent = -1;
+  struct TreeNode {
+    std::int32_t token = 0;
+    std::int32_t parent = kPromptParent;  // kPromptParent, or the index of an earlier node
+  };
+  struct TreeLogits {
+    std::int64_t reused_positions = 0;  // prompt positions taken from the cache
+    std::int64_t width = 0;             // allowed.size(), or the vocabulary when it is empty
+    // [1 + nodes, width]: row 0 the prompt's last position, row 1 + i node i.
+    std::vector<float> rows;
+    const float* prompt_row() const { return rows.data(); }
+    const float* node_row(std::size_t node) const {
+      return rows.data() + (node + 1) * static_cast<std::size_t>(width);
+    }
+  };
+  // Computes the prompt positions prefill(prompt) would (same prefix reuse) and every node,
+  // in one pass through the layers, and returns logits over `allowed` (or the vocabulary).
+  // Afterwards the cache holds exactly `prompt` (the nodes' keys and values are dropped), as
+  // after prefill(prompt). Throws LmError for what prefill rejects, a node token outside the
+  // vocabulary, a parent that is not an earlier node, or prompt + nodes beyond the cache.
+  TreeLogits prefill_tree(const Prompt& prompt, const std::vector<TreeNode>& nodes,
+                          const std::vector<std::int32_t>& allowed = {});
+
   std::int64_t position() const;  // positions held in the cache
   std::int64_t capacity() const;
   void reset();                   // empties the cache
