@@ -322,36 +322,106 @@ lm::Prompt BlaPolicy::build_prompt(const float* brain_tokens, const float* class
   return prompt;
 }
 
+namespace {
+
+// Whether the decoder may emit value v at `step` after `chosen` (the values of the steps
+// before): any value when `reachable` is empty, else only one that continues a reachable
+// triple.
+bool continues_reachable(const std::vector<actions::Tokens>& reachable, const actions::Tokens& chosen, int step,
+                         int v) {
+  if (reachable.empty()) return true;
+  for (const auto& t : reachable) {
+    bool prefix = t[static_cast<std::size_t>(step)] == v;
+    for (int k = 0; k < step && prefix; ++k) prefix = t[static_cast<std::size_t>(k)] == chosen[static_cast<std::size_t>(k)];
+    if (prefix) return true;
+  }
+  return false;
+}
+
+// One greedy step, the same for both decoders: `logits` (3) are <ACT_0..2> at this step;
+// `row` receives them with unreachable values masked (-inf), and the choice is the first of
+// equal maxima among the reachable values.
+int choose_step(const float* logits, const std::vector<actions::Tokens>& reachable, const actions::Tokens& chosen,
+                int step, std::array<float, kTokenValues>& row) {
+  constexpr float kMasked = -std::numeric_limits<float>::infinity();
+  int best = -1;
+  for (int v = 0; v < kTokenValues; ++v) {
+    const bool ok = continues_reachable(reachable, chosen, step, v);
+    row[static_cast<std::size_t>(v)] = ok ? logits[v] : kMasked;
+    if (ok && (best < 0 || row[static_cast<std::size_t>(v)] > row[static_cast<std::size_t>(best)])) best = v;
+  }
+  return best;
+}
+
+}  // namespace
+
+const char* to_string(Decoder decoder) { return decoder == Decoder::Tree ? "tree" : "sequential"; }
+
+void BlaPolicy::set_decoder(Decoder decoder) { impl_->options.decoder = decoder; }
+Decoder BlaPolicy::decoder() const { return impl_->options.decoder; }
+
 PolicyDecision BlaPolicy::decide(const float* brain_tokens, const float* class_probabilities) {
   const auto start = std::chrono::steady_clock::now();
   auto& s = *impl_->session;
   PolicyDecision d;
   d.mapping_index = impl_->mapping_index;
-  d.reused_positions = s.prefill(build_prompt(brain_tokens, class_probabilities));
+  const lm::Prompt prompt = build_prompt(brain_tokens, class_probabilities);
   const std::vector<std::int32_t> allowed(impl_->act_ids.begin(), impl_->act_ids.end());
-  // Token triples the decoder may still reach: all 27, or the four of the active mapping.
+  // Token triples the decoder may still reach: all 27 (empty), or the four of the active mapping.
   std::vector<actions::Tokens> reachable;
   if (impl_->options.restrict_to_mapping)
     for (auto a : impl_->mapping) reachable.push_back(actions::action_tokens(a));
-  constexpr float kMasked = -std::numeric_limits<float>::infinity();
-  for (int step = 0; step < kNumTokens; ++step) {
-    const auto logits = s.logits(allowed);  // (3): <ACT_0>, <ACT_1>, <ACT_2>
-    auto& row = d.step_logits[static_cast<std::size_t>(step)];
-    int best = -1;
-    for (int v = 0; v < kTokenValues; ++v) {
-      bool ok = reachable.empty();
-      for (const auto& t : reachable) {
-        bool prefix = t[static_cast<std::size_t>(step)] == v;
-        for (int k = 0; k < step && prefix; ++k) prefix = t[static_cast<std::size_t>(k)] == d.tokens[static_cast<std::size_t>(k)];
-        ok = ok || prefix;
-      }
-      row[static_cast<std::size_t>(v)] = ok ? logits[static_cast<std::size_t>(v)] : kMasked;
-      if (ok && (best < 0 || row[static_cast<std::size_t>(v)] > row[static_cast<std::size_t>(best)])) best = v;
+
+  if (impl_->options.decoder == Decoder::Sequential) {
+    d.reused_positions = s.prefill(prompt);
+    for (int step = 0; step < kNumTokens; ++step) {
+      const auto logits = s.logits(allowed);  // (3): <ACT_0>, <ACT_1>, <ACT_2>
+      const int best = choose_step(logits.data(), reachable, d.tokens, step, d.step_logits[static_cast<std::size_t>(step)]);
+      d.tokens[static_cast<std::size_t>(step)] = static_cast<std::uint8_t>(best);
+      // The last choice is not appended: nothing reads its keys, and the next decision's
+      // prefill reuses the instruction prefix either way.
+      if (step + 1 < kNumTokens) s.append_token(impl_->act_ids[static_cast<std::size_t>(best)]);
     }
-    d.tokens[static_cast<std::size_t>(step)] = static_cast<std::uint8_t>(best);
-    // The last choice is not appended: nothing reads its keys, and the next decision's
-    // prefill reuses the instruction prefix either way.
-    if (step + 1 < kNumTokens) s.append_token(impl_->act_ids[static_cast<std::size_t>(best)]);
+  } else {
+    static_assert(kNumTokens == 3, "the tree below holds the prefixes of length 1 and 2 of a triple");
+    // The tree of every prefix the greedy walk can take before its last step: the first
+    // token's values (depth 1), then each of those followed by the second token's values
+    // (depth 2), kept only where they continue a reachable triple. node_of_first[v] and
+    // node_of_pair[v][w] are node indices (-1: not in the tree).
+    std::vector<lm::Session::TreeNode> nodes;
+    std::array<int, kTokenValues> node_of_first;
+    std::array<std::array<int, kTokenValues>, kTokenValues> node_of_pair;
+    node_of_first.fill(-1);
+    for (auto& r : node_of_pair) r.fill(-1);
+    actions::Tokens path{};
+    for (int v = 0; v < kTokenValues; ++v) {
+      if (!continues_reachable(reachable, path, 0, v)) continue;
+      node_of_first[static_cast<std::size_t>(v)] = static_cast<int>(nodes.size());
+      nodes.push_back({impl_->act_ids[static_cast<std::size_t>(v)], lm::Session::kPromptParent});
+    }
+    for (int v = 0; v < kTokenValues; ++v) {
+      const int parent = node_of_first[static_cast<std::size_t>(v)];
+      if (parent < 0) continue;
+      path[0] = static_cast<std::uint8_t>(v);
+      for (int w = 0; w < kTokenValues; ++w) {
+        if (!continues_reachable(reachable, path, 1, w)) continue;
+        node_of_pair[static_cast<std::size_t>(v)][static_cast<std::size_t>(w)] = static_cast<int>(nodes.size());
+        nodes.push_back({impl_->act_ids[static_cast<std::size_t>(w)], parent});
+      }
+    }
+    const auto tree = s.prefill_tree(prompt, nodes, allowed);  // rows of (3) ACT logits
+    d.reused_positions = tree.reused_positions;
+    // The greedy walk: each step reads the row of the path chosen so far.
+    const float* logits = tree.prompt_row();
+    for (int step = 0; step < kNumTokens; ++step) {
+      const int best = choose_step(logits, reachable, d.tokens, step, d.step_logits[static_cast<std::size_t>(step)]);
+      d.tokens[static_cast<std::size_t>(step)] = static_cast<std::uint8_t>(best);
+      // A reachable choice continues a reachable triple, so its node is in the tree.
+      if (step == 0) logits = tree.node_row(static_cast<std::size_t>(node_of_first[static_cast<std::size_t>(best)]));
+      if (step == 1)
+        logits = tree.node_row(static_cast<std::size_t>(
+            node_of_pair[static_cast<std::size_t>(d.tokens[0])][static_cast<std::size_t>(best)]));
+    }
   }
   d.action = actions::action_from_tokens(d.tokens);
   if (d.action)

@@ -6,6 +6,7 @@
 #include <filesystem>
 #include <fstream>
 #include <random>
+#include <set>
 
 #include "bla_drone/bla/instruction.h"
 #include "bla_drone/bla/policy.h"
@@ -281,6 +282,147 @@ TEST(BlaPolicy, RestrictedDecodingOnlyEmitsTheMappingsFourActions) {
     }
   }
   EXPECT_GT(unrestricted_outside, 0) << "the check above would not have seen a difference";
+}
+
+namespace {
+
+// Both decoders' decisions on the same window, field by field; step logits within `tol` of
+// max(1, |logit|) (masked values are -inf in both).
+void expect_same_decision(const policy::PolicyDecision& tree, const policy::PolicyDecision& seq, float tol,
+                          const std::string& where) {
+  EXPECT_EQ(tree.tokens, seq.tokens) << where;
+  EXPECT_EQ(tree.action, seq.action) << where;
+  EXPECT_EQ(tree.matched_class, seq.matched_class) << where;
+  EXPECT_EQ(tree.mapping_index, seq.mapping_index) << where;
+  EXPECT_EQ(tree.reused_positions, seq.reused_positions) << where;
+  for (int k = 0; k < 3; ++k)
+    for (int v = 0; v < 3; ++v) {
+      const float a = tree.step_logits[k][v], b = seq.step_logits[k][v];
+      if (std::isinf(b)) {
+        EXPECT_EQ(a, b) << where << " step " << k << " value " << v;
+      } else {
+        EXPECT_NEAR(a, b, tol * std::max(1.0f, std::abs(b))) << where << " step " << k << " value " << v;
+      }
+    }
+}
+
+}  // namespace
+
+// Over 6 random policies (three seeds, two weight scales; tokens and tokens + probabilities
+// inputs), 16 windows each under random mappings, restricted and not: the tree decoder's
+// decisions equal the sequential decoder's, through the same cached prefixes; and a
+// sequential decision after tree ones equals a fresh policy's (the cache held the prompt).
+TEST(BlaPolicy, TreeDecoderGivesTheSequentialDecisions) {
+  EXPECT_EQ(policy::PolicyOptions{}.decoder, policy::Decoder::Tree);
+  std::mt19937 rng(17);
+  std::set<actions::Tokens> triples;
+  int decisions = 0, restricted_changed = 0;
+  for (std::uint64_t seed : {3u, 4u, 5u})
+    for (float scale : {0.3f, 0.6f}) {
+      bla::test::BlaFixtureOptions o;
+      o.seed = seed;
+      o.weight_scale = scale;
+      o.brain_input = scale < 0.5f ? policy::BrainInput::Tokens : policy::BrainInput::TokensAndProbabilities;
+      const auto dir = bla::test::write_random_bla(scratch("tree_" + std::to_string(seed) + "_" + std::to_string(scale)), o);
+      policy::PolicyOptions tree_options, seq_options;
+      seq_options.decoder = policy::Decoder::Sequential;
+      auto tree = policy::BlaPolicy::load(dir, tree_options);
+      auto seq = policy::BlaPolicy::load(dir, seq_options);
+      EXPECT_EQ(tree.decoder(), policy::Decoder::Tree);
+      EXPECT_EQ(seq.decoder(), policy::Decoder::Sequential);
+      std::uniform_real_distribution<float> u(0.0f, 1.0f);
+      for (int w = 0; w < 16; ++w) {
+        if (w % 4 == 0) {  // a new mapping every 4 windows: the text prefix changes, then is reused
+          const auto mapping = actions::mapping_at(static_cast<std::uint16_t>(rng() % actions::kNumMappings));
+          tree.set_mapping(mapping);
+          seq.set_mapping(mapping);
+        }
+        const bool restrict = rng() % 2 == 0;
+        tree.set_restrict_to_mapping(restrict);
+        seq.set_restrict_to_mapping(restrict);
+        const auto tokens = bla::test::random_tokens(1000 * seed + static_cast<std::uint64_t>(w), 3.0f);
+        std::vector<float> probabilities = {u(rng), u(rng), u(rng), u(rng)};
+        const float* p = tree.uses_probabilities() ? probabilities.data() : nullptr;
+        const auto a = tree.decide(tokens.data(), p);
+        const auto b = seq.decide(tokens.data(), p);
+        expect_same_decision(a, b, 1e-5f, "seed " + std::to_string(seed) + " window " + std::to_string(w));
+        triples.insert(a.tokens);
+        ++decisions;
+        if (restrict) {
+          seq.set_restrict_to_mapping(false);
+          restricted_changed += seq.decide(tokens.data(), p).tokens != b.tokens;
+        }
+      }
+      // The tree policy's cache holds the last prompt only: a sequential decision now equals
+      // a fresh policy's.
+      tree.set_decoder(policy::Decoder::Sequential);
+      auto fresh = policy::BlaPolicy::load(dir, seq_options);
+      fresh.set_mapping(tree.mapping());
+      fresh.set_restrict_to_mapping(false);
+      tree.set_restrict_to_mapping(false);
+      const auto tokens = bla::test::random_tokens(99);
+      std::vector<float> probabilities = {0.1f, 0.2f, 0.3f, 0.4f};
+      const float* p = tree.uses_probabilities() ? probabilities.data() : nullptr;
+      auto after = tree.decide(tokens.data(), p);
+      const auto ref = fresh.decide(tokens.data(), p);
+      EXPECT_GT(after.reused_positions, 0);
+      after.reused_positions = ref.reused_positions;  // a fresh policy reuses nothing
+      expect_same_decision(after, ref, 1e-5f, "sequential after tree, seed " + std::to_string(seed));
+    }
+  std::printf("tree vs sequential policy: %d decisions, %zu distinct triples, %d restricted ones differ from free\n",
+              decisions, triples.size(), restricted_changed);
+  // The comparison saw varied decisions, and restriction changing them.
+  EXPECT_GE(triples.size(), 6u);
+  EXPECT_GT(restricted_changed, 0);
+}
+
+// bf16 and q8 policies: the tree decoder against the sequential one on the same format. The
+// batched and the one-row kernels round differently (avx512-vnni; with BLA_KERNEL_ISA=avx2
+// they agree bit for bit), so step logits agree to 1e-4 (measured: bf16 5.4e-7, q8 2.3e-6)
+// and the decisions are compared where no step is within 1e-3 of a tie.
+TEST(BlaPolicy, TreeDecoderMatchesSequentialInBf16AndQ8) {
+  bla::test::BlaFixtureOptions o;
+  o.weight_scale = 0.5f;
+  const auto dir = bla::test::write_random_bla(scratch("tree_formats"), o);
+  for (auto format : {lm::WeightFormat::BF16, lm::WeightFormat::Q8}) {
+    policy::PolicyOptions tree_options, seq_options;
+    tree_options.format = seq_options.format = format;
+    seq_options.decoder = policy::Decoder::Sequential;
+    auto tree = policy::BlaPolicy::load(dir, tree_options);
+    auto seq = policy::BlaPolicy::load(dir, seq_options);
+    tree.set_mapping(kMapping);
+    seq.set_mapping(kMapping);
+    int compared = 0;
+    float worst = 0;  // max |diff| of the first step's logits, over max(1, |logit|)
+    for (int w = 0; w < 16; ++w) {
+      tree.set_restrict_to_mapping(w % 2 == 1);
+      seq.set_restrict_to_mapping(w % 2 == 1);
+      const auto tokens = bla::test::random_tokens(300 + static_cast<std::uint64_t>(w), 3.0f);
+      auto a = tree.decide(tokens.data());
+      const auto b = seq.decide(tokens.data());
+      bool clear = true;
+      for (const auto& row : b.step_logits) {
+        std::array<float, 3> sorted = row;
+        std::sort(sorted.begin(), sorted.end());
+        clear = clear && sorted[2] - sorted[1] > 1e-3f * std::max(1.0f, std::abs(sorted[2]));
+      }
+      const std::string where = std::string(lm::to_string(format)) + " window " + std::to_string(w);
+      for (int k = 0; k < 3; ++k)
+        worst = std::max(worst, std::abs(a.step_logits[0][k] - b.step_logits[0][k]) /
+                                    std::max(1.0f, std::abs(b.step_logits[0][k])));
+      if (!clear) {
+        for (int k = 0; k < 3; ++k)  // only the first step is over the same prefix for sure
+          EXPECT_NEAR(a.step_logits[0][k], b.step_logits[0][k], 1e-4f * std::max(1.0f, std::abs(b.step_logits[0][k])))
+              << where;
+        continue;
+      }
+      expect_same_decision(a, b, 1e-4f, where);
+      ++compared;
+    }
+    std::printf("%s policy tree vs sequential: first-step logits max |diff| %.2e, %d of 16 decisions compared\n",
+                lm::to_string(format), static_cast<double>(worst), compared);
+    EXPECT_GE(compared, 12) << lm::to_string(format);
+  }
 }
 
 TEST(BlaPolicy, ErrorsNameTheFileAtFault) {

@@ -108,6 +108,14 @@ class Projector {
   std::vector<float> class_embedding_;  // (hidden, classes) row-major; empty: tokens only
 };
 
+// How decide() computes the three action tokens. Tree: one batched pass over the new prompt
+// positions plus every candidate prefix of the reachable triples (3 + 9 nodes, or at most
+// 4 + 4 restricted to a mapping; lm::Session::prefill_tree), then the greedy walk over those
+// logits. Sequential: prefill, then one decode step per chosen token (the reference). Both
+// give the same decision (tokens, step logits up to rounding, action, matched class).
+enum class Decoder { Tree, Sequential };
+const char* to_string(Decoder decoder);  // "tree", "sequential"
+
 struct PolicyOptions {
   bla::lm::WeightFormat format = bla::lm::WeightFormat::F32;
   int threads = 1;
@@ -117,6 +125,7 @@ struct PolicyOptions {
   // Keep the KV cache of the prompt prefix shared by consecutive decisions (the instruction
   // in the instruction_first layout). Off: every decision computes its whole prompt.
   bool prefix_cache = true;
+  Decoder decoder = Decoder::Tree;
 };
 
 struct PolicyDecision {
@@ -155,6 +164,8 @@ class BlaPolicy {
 
   void set_restrict_to_mapping(bool restrict);
   bool restrict_to_mapping() const;
+  void set_decoder(Decoder decoder);
+  Decoder decoder() const;
 
   // brain_tokens: (brain_tokens, token_dim) row-major, the encoder's output;
   // class_probabilities: (4) the encoder head's softmax, required when the manifest's
