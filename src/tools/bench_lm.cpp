@@ -53,6 +53,22 @@ double median_seconds(double min_seconds, const std::function<double()>& fn) {
   return bla::tools::percentile(v, 50.0);
 }
 
+// Two measurements taken in alternation (a, b, a, b, ...) after one warm-up call of each, so
+// a load change on a shared machine affects both alike; the medians (seconds) of a and of b.
+std::pair<double, double> median_seconds_alternating(double min_seconds, const std::function<double()>& a,
+                                                     const std::function<double()>& b) {
+  a();
+  b();
+  std::vector<double> va, vb;
+  const auto start = Clock::now();
+  while (va.size() < 3 || seconds_since(start) < 2 * min_seconds) {
+    va.push_back(a());
+    vb.push_back(b());
+    if (va.size() >= 1000) break;
+  }
+  return {bla::tools::percentile(va, 50.0), bla::tools::percentile(vb, 50.0)};
+}
+
 std::string cache_root() {
   const char* h = std::getenv("HOME");
   return std::string(h && *h ? h : "/tmp") + "/.cache/bla_drone";
@@ -179,7 +195,9 @@ std::vector<std::int32_t> random_ids(int n, std::int32_t max_id, std::mt19937& r
   return v;
 }
 
-LmBenchResult bench_bla(const LmBenchWorkload& w, std::size_t* weight_bytes) {
+// The runtime's figures; *tree_cached_ms receives the cached decision by candidate-tree
+// decoding (Session::prefill_tree), measured in alternation with the sequential one.
+LmBenchResult bench_bla(const LmBenchWorkload& w, std::size_t* weight_bytes, double* tree_cached_ms) {
   LmBenchResult r;
   r.engine = "bla";
   r.format = w.format;
@@ -227,7 +245,9 @@ LmBenchResult bench_bla(const LmBenchWorkload& w, std::size_t* weight_bytes) {
   }
   // A BLA decision: instruction tokens, brain-token embeddings, suffix, then action tokens
   // restricted to 3 allowed ids. Uncached: a fresh cache. Cached: new brain tokens each time
-  // (a new EEG window), so only the instruction prefix is reused.
+  // (a new EEG window), so only the instruction prefix is reused. Tree (cached): the new
+  // positions plus every candidate prefix of the action tokens (3 + 9 nodes for 3 tokens)
+  // in one pass, then the greedy walk over those rows; same choices as generate().
   {
     const auto instruction = random_ids(w.instruction_tokens, max_id, rng);
     const auto suffix = random_ids(w.suffix_tokens, max_id, rng);
@@ -247,15 +267,66 @@ LmBenchResult bench_bla(const LmBenchWorkload& w, std::size_t* weight_bytes) {
       (void)s.generate(prompts[0], w.action_tokens, allowed);
       return seconds_since(t0);
     });
+    // The candidate tree: level d (0-based) holds every sequence of d + 1 allowed ids, for
+    // d + 1 < action_tokens, each node under its prefix one level up; node_of[d] lists that
+    // level's node indices in lexicographic order of their sequences.
+    const std::int64_t width = static_cast<std::int64_t>(allowed.size());
+    std::vector<bla::lm::Session::TreeNode> nodes;
+    std::vector<std::vector<std::int32_t>> node_of(static_cast<std::size_t>(std::max(0, w.action_tokens - 1)));
+    for (std::size_t level = 0; level < node_of.size(); ++level) {
+      const std::vector<std::int32_t> parents =
+          level == 0 ? std::vector<std::int32_t>{bla::lm::Session::kPromptParent} : node_of[level - 1];
+      for (std::int32_t parent : parents)
+        for (std::int32_t id : allowed) {
+          node_of[level].push_back(static_cast<std::int32_t>(nodes.size()));
+          nodes.push_back({id, parent});
+        }
+    }
+    // Greedy over one tree row; ties to the first (lowest) allowed id, as generate().
+    auto argmax = [&](const float* row) {
+      std::int64_t best = 0;
+      for (std::int64_t j = 1; j < width; ++j)
+        if (row[j] > row[best]) best = j;
+      return best;
+    };
+    // The walk: the prompt row, then the row of the node the choices so far lead to.
+    auto tree_decision = [&](const bla::lm::Prompt& p, std::int64_t* tree_reused) {
+      const auto tree = s.prefill_tree(p, nodes, allowed);
+      std::vector<std::int32_t> tokens;
+      std::int64_t at = argmax(tree.prompt_row());  // index of the choices so far in their level
+      tokens.push_back(allowed[static_cast<std::size_t>(at)]);
+      for (std::size_t level = 0; level < node_of.size(); ++level) {
+        const std::int64_t choice = argmax(tree.node_row(static_cast<std::size_t>(node_of[level][static_cast<std::size_t>(at)])));
+        tokens.push_back(allowed[static_cast<std::size_t>(choice)]);
+        at = at * width + choice;
+      }
+      *tree_reused = tree.reused_positions;
+      return tokens;
+    };
+    // A check that the two decoders agree here, so the figures compare the same decision.
+    std::int64_t reused = 0, tree_reused = 0;
+    const bool same_tokens = tree_decision(prompts[0], &tree_reused) == s.generate(prompts[0], w.action_tokens, allowed).tokens;
+    // One counter for both: each call's prompt differs from the previous call's, so both
+    // decoders reuse only the instruction prefix.
     int k = 0;
-    std::int64_t reused = 0;
-    r.decision_ms_cached = 1000 * median_seconds(w.min_seconds, [&] {
-      const auto t0 = Clock::now();
-      const auto gen = s.generate(prompts[static_cast<std::size_t>(k++ % 2)], w.action_tokens, allowed);
-      reused = gen.reused_positions;
-      return seconds_since(t0);
-    });
-    r.note = "cached decision reused " + std::to_string(reused) + " positions";
+    const auto [seq_s, tree_s] = median_seconds_alternating(
+        w.min_seconds,
+        [&] {
+          const auto t0 = Clock::now();
+          const auto gen = s.generate(prompts[static_cast<std::size_t>(k++ % 2)], w.action_tokens, allowed);
+          reused = gen.reused_positions;
+          return seconds_since(t0);
+        },
+        [&] {
+          const auto t0 = Clock::now();
+          (void)tree_decision(prompts[static_cast<std::size_t>(k++ % 2)], &tree_reused);
+          return seconds_since(t0);
+        });
+    r.decision_ms_cached = 1000 * seq_s;
+    *tree_cached_ms = 1000 * tree_s;
+    r.note = "cached decision reused " + std::to_string(reused) + " positions (tree: " + std::to_string(tree_reused) +
+             ", " + std::to_string(nodes.size()) + " nodes, " +
+             (same_tokens ? "same tokens as sequential" : "TOKENS DIFFER from sequential") + ")";
   }
   return r;
 }
@@ -356,7 +427,9 @@ BLA_BENCH_TARGET(bench_lm, "lm", "Qwen3 runtime vs LibTorch eager vs llama.cpp o
       "brain-token embeddings as in the instruction_first layout, then 3 action tokens from 3\n"
       "allowed ids) for the runtime, LibTorch eager and llama.cpp (node-llama-cpp, on a GGUF\n"
       "export of the same weights), with ratios to the runtime and the bandwidth floor of a\n"
-      "decode step. Without --model, Qwen3-0.6B shapes with random weights are written once to\n"
+      "decode step. The runtime's cached decision is also timed by candidate-tree decoding (the\n"
+      "new positions and every action-token prefix in one pass: column tree). Without\n"
+      "--model, Qwen3-0.6B shapes with random weights are written once to\n"
       "~/.cache/bla_drone/bench/ (BF16).");
   args.option("model", "DIR", "model folder (config.json + safetensors); default: random Qwen3-0.6B")
       .option("tokenizer", "FILE", "tokenizer.json for the GGUF export (default DIR/tokenizer.json)")
@@ -412,6 +485,7 @@ BLA_BENCH_TARGET(bench_lm, "lm", "Qwen3 runtime vs LibTorch eager vs llama.cpp o
     std::string model, format;
     double floor_ms;
     std::vector<LmBenchResult> results;
+    double tree_cached_ms = -1;  // the runtime's cached decision by candidate-tree decoding
   };
   std::vector<Row> rows;
   for (const auto& [label, dir] : models) {
@@ -430,7 +504,7 @@ BLA_BENCH_TARGET(bench_lm, "lm", "Qwen3 runtime vs LibTorch eager vs llama.cpp o
       w.prefill_lengths = lengths;
       w.decode_steps = static_cast<int>(args.get_int("decode-steps"));
       w.min_seconds = min_time;
-      Row row{label, format, -1, {}};
+      Row row{label, format, -1, {}, -1};
       std::size_t weight_bytes = 0;
       for (const auto& e : engines) {
         std::cout << "bench lm: " << label << " " << format << " " << e << " ..." << std::endl;
@@ -439,7 +513,7 @@ BLA_BENCH_TARGET(bench_lm, "lm", "Qwen3 runtime vs LibTorch eager vs llama.cpp o
         r.format = format;
         try {
           if (e == "bla") {
-            r = bench_bla(w, &weight_bytes);
+            r = bench_bla(w, &weight_bytes, &row.tree_cached_ms);
           } else if (e == "libtorch") {
 #ifdef BLA_HAVE_TORCH
             r = bla::tools::bench_lm_libtorch(w);
@@ -459,6 +533,7 @@ BLA_BENCH_TARGET(bench_lm, "lm", "Qwen3 runtime vs LibTorch eager vs llama.cpp o
         row.results.push_back(r);
         json jr = to_json(r);
         jr["model"] = label;
+        if (e == "bla") jr["decision_ms_cached_tree"] = row.tree_cached_ms < 0 ? json(nullptr) : json(row.tree_cached_ms);
         report["results"].push_back(jr);
       }
       if (weight_bytes > 0) {
@@ -478,8 +553,9 @@ BLA_BENCH_TARGET(bench_lm, "lm", "Qwen3 runtime vs LibTorch eager vs llama.cpp o
   head << std::left << std::setw(18) << "model" << std::setw(6) << "fmt" << std::setw(10) << "engine";
   for (int n : lengths) head << std::right << std::setw(9) << ("pf" + std::to_string(n));
   head << std::setw(10) << "decode" << std::setw(9) << "x" << std::setw(10) << "decide" << std::setw(9) << "x"
-       << std::setw(10) << "cached" << std::setw(9) << "x";
-  std::cout << "pfN: prefill tokens/s at N; decode: ms/token; decide/cached: ms per BLA decision\n"
+       << std::setw(10) << "cached" << std::setw(9) << "x" << std::setw(10) << "tree" << std::setw(9) << "seq/tree";
+  std::cout << "pfN: prefill tokens/s at N; decode: ms/token; decide/cached: ms per BLA decision;\n"
+            << "tree: the cached decision by candidate-tree decoding (runtime only), seq/tree: cached / tree\n"
             << head.str() << "\n";
   for (const auto& row : rows) {
     const LmBenchResult* bla = nullptr;
@@ -497,7 +573,13 @@ BLA_BENCH_TARGET(bench_lm, "lm", "Qwen3 runtime vs LibTorch eager vs llama.cpp o
                 << fmt_auto(r.decision_ms_uncached) << std::setw(9)
                 << (bla ? ratio(r.decision_ms_uncached, bla->decision_ms_uncached) : "-") << std::setw(10)
                 << fmt_auto(r.decision_ms_cached) << std::setw(9)
-                << (bla ? ratio(r.decision_ms_cached, bla->decision_ms_cached) : "-") << "\n";
+                << (bla ? ratio(r.decision_ms_cached, bla->decision_ms_cached) : "-");
+      if (r.engine == "bla") {
+        std::cout << std::setw(10) << fmt_auto(row.tree_cached_ms) << std::setw(9)
+                  << ratio(r.decision_ms_cached, row.tree_cached_ms) << "\n";
+      } else {
+        std::cout << std::setw(10) << "-" << std::setw(9) << "-" << "\n";
+      }
       if (bla && r.engine != "bla" && !r.prefill_tokens_per_s.empty()) {
         std::cout << std::left << std::setw(34) << "  prefill x" << std::right;
         for (int n : lengths) {
