@@ -1,5 +1,6 @@
 // The runtime BLA policy: folder format, projector, prompt assembly, constrained decoding,
-// the cached instruction prefix. (LibTorch agreement is in test_torch_bla_export.cpp.)
+// the cached instruction prefix, the tree decoder against the sequential one. (LibTorch
+// agreement is in test_torch_bla_export.cpp.)
 #include <gtest/gtest.h>
 
 #include <cmath>

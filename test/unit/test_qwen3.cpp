@@ -1,6 +1,7 @@
 // The Qwen3 runtime (qwen3.h) against an independent double-precision reference written
 // here (naive loops, full recomputation, no cache), plus KV cache, prefix reuse, embedding
-// splicing, bf16/q8 accuracy, allowed-token logits, file and prompt errors and threading.
+// splicing, bf16/q8 accuracy, allowed-token logits, file and prompt errors, threading, and
+// candidate-tree decoding against sequential decoding.
 #include <gtest/gtest.h>
 
 #include "lm_test_util.h"

@@ -170,7 +170,7 @@ class BlaPolicy {
   // brain_tokens: (brain_tokens, token_dim) row-major, the encoder's output;
   // class_probabilities: (4) the encoder head's softmax, required when the manifest's
   // brain_input reads them. Throws LmError when no mapping is set or the probabilities are
-  // missing. Greedy over the ACT ids (or the mapping's trie).
+  // missing. Greedy over the ACT ids (or the mapping's trie), by the options' decoder.
   PolicyDecision decide(const float* brain_tokens, const float* class_probabilities = nullptr);
   // Whether decide() needs the class probabilities.
   bool uses_probabilities() const;

@@ -1,7 +1,8 @@
 // Inference for Qwen3-architecture causal language models (Hugging Face modeling_qwen3.py),
 // with caller-supplied input embeddings at any position (the BLA brain tokens), a KV cache
-// that reuses the longest cached prompt prefix, batched prefill, multi-threaded decode, and
-// logits for an allowed token subset only.
+// that reuses the longest cached prompt prefix, batched prefill, multi-threaded decode,
+// logits for an allowed token subset only, and candidate-tree decoding (the logits of many
+// continuations of a prompt in one batched pass).
 //
 // Forward pass (per shared/reference/qwen3.md): x = embed(ids) or the given embedding rows;
 // per layer h = x + o(attn(rmsnorm(x))), x = h + down(silu(gate(n)) * up(n)), n = rmsnorm(h);
