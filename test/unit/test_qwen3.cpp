@@ -834,8 +834,8 @@ Prompt windowed_prompt(const Qwen3Config& c, const std::vector<std::int32_t>& in
 
 // Over 12 random fp32 models (4 shapes: GQA, multi-head, untied, head_dim != hidden/heads,
 // 1-3 layers), prompts of tokens and embeddings with a shared instruction prefix (so the
-// tree pass reuses the cache), the BLA's 3 + 9 action tree and random trees of 10 nodes:
-// every tree row equals the sequential decoder's logits after that node's path, and the
+// tree pass reuses the cache), the BLA's 3 + 9 action tree and random trees of 10 nodes,
+// logits over 3 ids or (every fourth window) the whole vocabulary: every tree row equals the sequential decoder's logits after that node's path, and the
 // greedy walk over the 3 + 9 tree picks the tokens generate() picks. Measured: max
 // |diff| 7.2e-7 of max(1, max |logit|) with the avx512-vnni kernels (their decode kernel
 // sums in another order than the batched one), 0 with BLA_KERNEL_ISA=avx2; asserted below
