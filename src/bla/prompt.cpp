@@ -123,18 +123,13 @@ std::array<int, kNumClasses> shuffled_classes(SplitMix& rng) {
 }  // namespace
 
 const char* to_string(PromptLayout layout) {
-  switch (layout) {
-    case PromptLayout::Paper: return "paper";
-    case PromptLayout::InstructionFirst: return "instruction_first";
-    case PromptLayout::InstructionTwice: return "instruction_twice";
-  }
-  return "?";
+  return layout == PromptLayout::Paper ? "paper" : "instruction_first";
 }
 
 PromptLayout prompt_layout_from_string(const std::string& name) {
-  for (PromptLayout layout : {PromptLayout::Paper, PromptLayout::InstructionFirst, PromptLayout::InstructionTwice})
-    if (name == to_string(layout)) return layout;
-  throw std::invalid_argument("unknown prompt layout '" + name + "' (paper, instruction_first, instruction_twice)");
+  if (name == "paper") return PromptLayout::Paper;
+  if (name == "instruction_first") return PromptLayout::InstructionFirst;
+  throw std::invalid_argument("unknown prompt layout '" + name + "' (paper, instruction_first)");
 }
 
 std::string instruction_as_read(const std::string& instruction) {
@@ -160,15 +155,8 @@ PromptText prompt_text(PromptLayout layout, const std::string& written) {
   }
   // Everything textual comes first, so that only the brain tokens (and the actions) are new
   // in each decision: the runtime computes 5 positions instead of 9 per window.
-  if (layout == PromptLayout::InstructionFirst)
-    return {"Control the drone according to the following instructions:\n" + instruction +
-                "\nDrone action for this brain signal:",
-            ""};
-  // A causal model reads each word knowing only the words before it; in the second copy every
-  // word can also see what follows it in the first ("climb with the tongue": "climb" learns
-  // its class). The copy is part of the cached prefix, so a decision costs the same.
   return {"Control the drone according to the following instructions:\n" + instruction +
-              "\nThe same instructions again:\n" + instruction + "\nDrone action for this brain signal:",
+              "\nDrone action for this brain signal:",
           ""};
 }
 

@@ -124,9 +124,7 @@ BLA_COMMAND(run_train_bla, "train-bla",
       .option("lm-hidden", "N", "tiny LM: width, a multiple of 64 (0: the preset's 128)", "0")
       .option("tokenizer", "FILE",
               "tokenizer.json (default: the tiny tokenizer for --lm tiny, DIR/tokenizer.json otherwise)")
-      .option("layout", "instruction_first|instruction_twice|paper",
-              "where the brain tokens sit in the prompt (instruction_twice: the instruction written twice)",
-              "instruction_first")
+      .option("layout", "instruction_first|paper", "where the brain tokens sit in the prompt", "instruction_first")
       .option("protocol", "session|pooled", "how trials are split (as in stage 1)", "session")
       .option("epochs", "N", "training epochs", "20")
       .option("batch", "N", "batch size", "32")

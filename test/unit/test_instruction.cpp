@@ -258,12 +258,6 @@ TEST(PromptLayout, InstructionFirstPutsTheInstructionInThePrefix) {
   EXPECT_NE(first.before_brain.find("instr"), std::string::npos);
   EXPECT_EQ(first.after_brain.find("instr"), std::string::npos);
   EXPECT_EQ(first.after_brain, "");  // nothing but the brain tokens is new per decision
-  const auto twice = bla::actions::prompt_text(PromptLayout::InstructionTwice, "INSTR");
-  EXPECT_EQ(twice.before_brain,
-            "Control the drone according to the following instructions:\ninstr\nThe same instructions again:\n"
-            "instr\nDrone action for this brain signal:");
-  EXPECT_EQ(twice.after_brain, "");
-  EXPECT_EQ(bla::actions::prompt_layout_from_string("instruction_twice"), PromptLayout::InstructionTwice);
   // Case and spacing do not reach the model.
   EXPECT_EQ(bla::actions::instruction_as_read("  Left Hand:\tFLY  forward \n  - Feet:  Hover  "),
             "left hand: fly forward\n- feet: hover");

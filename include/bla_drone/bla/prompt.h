@@ -20,12 +20,9 @@ namespace bla::actions {
 //                     {instruction}\nDrone action for this brain signal:" [brain] [3 actions]
 //                     — all the text is a prefix the runtime caches across windows, so a
 //                     decision computes only the 5 brain positions and 2 decode steps.
-//   InstructionTwice: as InstructionFirst with the instruction written twice ("...\nThe same
-//                     instructions again:\n{instruction}\nDrone action ..."), so that in the
-//                     second copy every word has seen the whole instruction.
-enum class PromptLayout { Paper, InstructionFirst, InstructionTwice };
+enum class PromptLayout { Paper, InstructionFirst };
 
-const char* to_string(PromptLayout layout);  // "paper", "instruction_first", "instruction_twice"
+const char* to_string(PromptLayout layout);  // "paper", "instruction_first"
 // Throws std::invalid_argument listing the accepted names.
 PromptLayout prompt_layout_from_string(const std::string& name);
 
