@@ -8,11 +8,14 @@
 #include <cmath>
 #include <condition_variable>
 #include <cstdlib>
+#include <cpuid.h>
 #include <cstring>
 #include <exception>
 #include <immintrin.h>
 #include <mutex>
 #include <sys/mman.h>
+#include <sys/syscall.h>
+#include <unistd.h>
 #include <thread>
 
 namespace bla::lm {
@@ -426,6 +429,10 @@ struct QuantizedActs {
   // AVX-512 decode layout (n == 1, see q8_decode_512), per block 8 lanes:
   std::vector<std::int32_t> bias;   // [nb, 8]: -128 * (sum of each lane's 4 values of q)
   std::vector<float> dx8;           // [nb, 8]: dx repeated
+  // AMX layouts (see the AMX section), tokens in tiles of 16, missing tokens zero:
+  std::vector<std::int32_t> amx_q;  // q8: [tiles, nb, 8, 16], 4 int8 of K per token
+  std::vector<float> amx_dx;        // q8: [tiles, nb, 16], dx per token
+  std::vector<std::uint16_t> amx_x; // bf16: [3 (hi, mid, lo), tiles, cols / 32, 16, 16, 2]
 };
 
 void quantize_acts(const float* x, std::int64_t n, std::int64_t cols, QuantizedActs& out) {
@@ -870,11 +877,275 @@ TileFn tile_fn_f512(WeightFormat, int rows, int tokens) {
   }
 }
 
+// ---- AMX path (tile registers, Sapphire Rapids and later; chosen at run time once the
+// kernel has granted this process the tile state, see amx_usable).
+//
+// A tile product C[16 x 16] += A[16 x K] B[K x 16] takes the tile unit about 16 cycles:
+// 16 weight rows by 16 tokens, 8192 (int8, K = 32) or 16384 (bf16, K = 32 pairs of 2)
+// multiply-adds, where a zmm instruction does 64 or 16. So a product of a few to a few dozen
+// tokens costs about what reading the weights costs, which is the point of a one-pass
+// decision. A is loaded straight from the weight rows (16 rows row_bytes apart; the GGML
+// blocks need no repacking), B is the activations in the layout the tile unit wants (each
+// 64-byte row of B holds, for 16 tokens, 4 consecutive int8 or 2 consecutive bf16 along K),
+// built once per call on the calling thread.
+//   q8: one block (K = 32) per product with TDPBSSD (int8 x int8 into int32, exact), so each
+//       block's integer dot equals the other paths'; per block the 16 x 16 sums are then
+//       converted and added with the scales dw * dx in zmm registers (tokens along lanes).
+//   bf16: TDPBF16PS multiplies bf16 pairs and adds into fp32 tiles. The activations are
+//       split x = hi + mid + lo, each the bf16 rounding of what is left (the subtractions
+//       are exact in fp32), so |x - (hi + mid + lo)| <= 2^-27 |x| and the result is the
+//       fp32 product to within float rounding, not a product with bf16 activations. hi goes
+//       into one accumulator tile, mid and lo into another, added at the end.
+// Rows that do not fill a tile of 16 (the end of a matrix, or matmul_rows' listed rows) are
+// copied into a zero-padded scratch tile first, so loads never run past the weights.
+#define BLA_AMX \
+  __attribute__((target("avx512f,avx512bw,avx512dq,avx512vl,avx512vnni,amx-tile,amx-int8,amx-bf16")))
+
+constexpr int kAmxTile = 16;  // weight rows and tokens per tile
+
+// The tile configuration LDTILECFG reads (palette 1): bytes per row and rows of tmm0..7.
+struct alignas(64) AmxConfig {
+  std::uint8_t palette = 1;
+  std::uint8_t start_row = 0;
+  std::uint8_t reserved[14] = {};
+  std::uint16_t colsb[16] = {};
+  std::uint8_t rows[16] = {};
+};
+
+// q8: tmm0/1 C (16 x 16 int32), tmm2/4 A (16 rows x 32 int8), tmm3/5 B (8 rows x 64 bytes).
+// bf16: tmm0/1 C (16 x 16 fp32), tmm2 A (16 rows x 32 bf16), tmm3/4/5 B (16 x 64 bytes).
+AmxConfig amx_config(WeightFormat f) {
+  AmxConfig c;
+  auto set = [&](int t, int rows, int colsb) {
+    c.rows[t] = static_cast<std::uint8_t>(rows);
+    c.colsb[t] = static_cast<std::uint16_t>(colsb);
+  };
+  set(0, 16, 64);
+  set(1, 16, 64);
+  if (f == WeightFormat::Q8) {
+    set(2, 16, 32);
+    set(4, 16, 32);
+    set(3, 8, 64);
+    set(5, 8, 64);
+  } else {
+    set(2, 16, 64);
+    set(3, 16, 64);
+    set(4, 16, 64);
+    set(5, 16, 64);
+  }
+  return c;
+}
+
+// GCC's tile intrinsics are asm statements without a memory clobber: this keeps the compiler
+// from moving loads of a buffer a tile store just wrote above that store.
+inline void compiler_barrier() { __asm__ __volatile__("" ::: "memory"); }
+
+// Activations of a q8 product in the AMX layout (see QuantizedActs), from quantize_acts'
+// values and scales.
+void build_amx_q8(QuantizedActs& q, std::int64_t n, std::int64_t cols) {
+  const std::int64_t nb = cols / kQ8Block;
+  const std::int64_t tiles = (n + kAmxTile - 1) / kAmxTile;
+  q.amx_q.assign(static_cast<std::size_t>(tiles * nb * 8 * kAmxTile), 0);
+  q.amx_dx.assign(static_cast<std::size_t>(tiles * nb * kAmxTile), 0.0f);
+  for (std::int64_t t = 0; t < n; ++t) {
+    const std::int64_t tile = t / kAmxTile, lane = t % kAmxTile;
+    for (std::int64_t b = 0; b < nb; ++b) {
+      const std::int8_t* src = q.values.data() + t * cols + b * kQ8Block;
+      std::int32_t* dst = q.amx_q.data() + (tile * nb + b) * 8 * kAmxTile + lane;
+      for (int k4 = 0; k4 < 8; ++k4) std::memcpy(dst + k4 * kAmxTile, src + 4 * k4, 4);
+      q.amx_dx[static_cast<std::size_t>((tile * nb + b) * kAmxTile + lane)] =
+          q.scale[static_cast<std::size_t>(t * nb + b)];
+    }
+  }
+}
+
+// Activations of a bf16 product (cols % 32 == 0) split into hi + mid + lo in the AMX layout.
+void build_amx_bf16(const float* x, std::int64_t n, std::int64_t cols, QuantizedActs& q) {
+  const std::int64_t chunks = cols / 32;
+  const std::int64_t tiles = (n + kAmxTile - 1) / kAmxTile;
+  const std::size_t part = static_cast<std::size_t>(tiles * chunks * 512);  // one of hi, mid, lo
+  q.amx_x.assign(3 * part, 0);
+  for (std::int64_t t = 0; t < n; ++t) {
+    const std::int64_t tile = t / kAmxTile, lane = t % kAmxTile;
+    for (std::int64_t c = 0; c < cols; ++c) {
+      // chunk c / 32; within it B row (c % 32) / 2, token lane, element c % 2
+      const std::size_t at = static_cast<std::size_t>((tile * chunks + c / 32) * 512 + (c % 32) / 2 * 32 +
+                                                      lane * 2 + c % 2);
+      float rest = x[t * cols + c];
+      for (int s = 0; s < 3; ++s) {
+        const std::uint16_t h = float_to_bf16(rest);
+        q.amx_x[s * part + at] = h;
+        rest -= bf16_to_float(h);
+      }
+    }
+  }
+}
+
+// acc[r] (tokens along lanes) += C row r (int32) * dw[r] * dx, for one q8 block.
+BLA_AMX inline void q8_amx_scale(const std::int32_t* c, const float* dx, const float* dw, __m512* acc) {
+  const __m512 dxv = _mm512_loadu_ps(dx);
+  for (int r = 0; r < kAmxTile; ++r)
+    acc[r] = _mm512_fmadd_ps(_mm512_cvtepi32_ps(_mm512_load_si512(c + kAmxTile * r)),
+                             _mm512_mul_ps(dxv, _mm512_set1_ps(dw[r])), acc[r]);
+}
+
+// Tile registers are not renamed: a tile load cannot start before the product that reads
+// the previous contents of its register is done, so a load that misses the caches stalls
+// the tile unit for the whole memory latency. So while one 16-row tile runs, the next
+// (`next`, its bytes contiguous, or null) is prefetched into L2, `lines` cache lines per step.
+inline void prefetch_lines(const std::uint8_t* next, std::int64_t step, std::int64_t lines) {
+  if (!next) return;
+  for (std::int64_t i = step * lines; i < (step + 1) * lines; ++i)
+    _mm_prefetch(reinterpret_cast<const char*>(next) + 64 * i, _MM_HINT_T1);
+}
+
+// q8: 16 weight rows (row r at w + r * stride) by one tile of 16 tokens: out[r * 16 + t].
+// aq / dx: the token tile's blocks in the AMX layout; dw: [nb, 16] the rows' block scales.
+BLA_AMX void q8_amx_tile(const std::uint8_t* w, std::int64_t stride, std::int64_t nb, const std::int32_t* aq,
+                         const float* dx, const float* dw, const std::uint8_t* next, float* out) {
+  const std::int64_t lines = (kAmxTile * stride / 64 + nb / 2) / std::max<std::int64_t>(1, nb / 2) + 1;
+  alignas(64) std::int32_t c[2][kAmxTile * kAmxTile];
+  __m512 acc[kAmxTile];
+  for (int r = 0; r < kAmxTile; ++r) acc[r] = _mm512_setzero_ps();
+  // Two blocks per round in different tiles, so the tile unit works on one while the
+  // vector units scale the other.
+  std::int64_t b = 0;
+  for (; b + 2 <= nb; b += 2) {
+    prefetch_lines(next, b / 2, lines);
+    _tile_loadd(2, w + b * kQ8BlockBytes + 2, stride);
+    _tile_loadd(3, aq + b * 8 * kAmxTile, 64);
+    _tile_zero(0);
+    _tile_dpbssd(0, 2, 3);
+    _tile_loadd(4, w + (b + 1) * kQ8BlockBytes + 2, stride);
+    _tile_loadd(5, aq + (b + 1) * 8 * kAmxTile, 64);
+    _tile_zero(1);
+    _tile_dpbssd(1, 4, 5);
+    _tile_stored(0, c[0], 64);
+    _tile_stored(1, c[1], 64);
+    compiler_barrier();
+    q8_amx_scale(c[0], dx + b * kAmxTile, dw + b * kAmxTile, acc);
+    q8_amx_scale(c[1], dx + (b + 1) * kAmxTile, dw + (b + 1) * kAmxTile, acc);
+    compiler_barrier();
+  }
+  if (b < nb) {
+    _tile_loadd(2, w + b * kQ8BlockBytes + 2, stride);
+    _tile_loadd(3, aq + b * 8 * kAmxTile, 64);
+    _tile_zero(0);
+    _tile_dpbssd(0, 2, 3);
+    _tile_stored(0, c[0], 64);
+    compiler_barrier();
+    q8_amx_scale(c[0], dx + b * kAmxTile, dw + b * kAmxTile, acc);
+  }
+  for (int r = 0; r < kAmxTile; ++r) _mm512_storeu_ps(out + kAmxTile * r, acc[r]);
+}
+
+// bf16: 16 weight rows by one tile of 16 tokens, K in chunks of 32; hi / mid / lo are the
+// token tile's split activations: out[r * 16 + t].
+BLA_AMX void bf16_amx_tile(const std::uint8_t* w, std::int64_t stride, std::int64_t chunks, const std::uint16_t* hi,
+                           const std::uint16_t* mid, const std::uint16_t* lo, const std::uint8_t* next, float* out) {
+  alignas(64) float c[2][kAmxTile * kAmxTile];
+  const std::int64_t lines = kAmxTile * stride / 64 / chunks + 1;
+  _tile_zero(0);
+  _tile_zero(1);
+  for (std::int64_t k = 0; k < chunks; ++k) {
+    prefetch_lines(next, k, lines);
+    _tile_loadd(2, w + k * 64, stride);
+    _tile_loadd(3, hi + k * 512, 64);
+    _tile_loadd(4, mid + k * 512, 64);
+    _tile_loadd(5, lo + k * 512, 64);
+    _tile_dpbf16ps(0, 2, 3);
+    _tile_dpbf16ps(1, 2, 4);
+    _tile_dpbf16ps(1, 2, 5);
+  }
+  _tile_stored(0, c[0], 64);
+  _tile_stored(1, c[1], 64);
+  compiler_barrier();
+  for (int i = 0; i < kAmxTile * kAmxTile; i += 16)
+    _mm512_storeu_ps(out + i, _mm512_add_ps(_mm512_load_ps(c[0] + i), _mm512_load_ps(c[1] + i)));
+}
+
+// Output columns [j0, j1) of an AMX product (j0 a multiple of 16; column j is weight row
+// ids[j], or j when ids is null). Rows go in blocks of about 128 KB that stay in L2 while
+// every token tile runs over them, so weights come from memory once.
+BLA_AMX void compute_amx(const WeightRef& w, const std::int32_t* ids, const QuantizedActs& q, std::int64_t n,
+                         float* y, std::int64_t ldy, std::int64_t j0, std::int64_t j1) {
+  const bool q8 = w.format == WeightFormat::Q8;
+  const AmxConfig config = amx_config(w.format);
+  // Per call, not once per thread: other code on this thread (oneDNN in LibTorch) may have
+  // loaded its own configuration since.
+  _tile_loadconfig(&config);
+  const std::int64_t nb = w.cols / kQ8Block;  // q8 blocks, or bf16 chunks of 32 columns
+  const std::int64_t tiles = (n + kAmxTile - 1) / kAmxTile;
+  const std::int64_t rb_rows =
+      std::max<std::int64_t>(kAmxTile, (std::int64_t{128} * 1024 / static_cast<std::int64_t>(w.row_bytes)) /
+                                           kAmxTile * kAmxTile);
+  // Per row block: each 16-row tile's first row and stride, copies of the tiles whose rows
+  // are not 16 consecutive matrix rows ([tiles in block, 16, row_bytes] + a spare line), and
+  // q8 block scales as float ([tiles in block, nb, 16]).
+  thread_local std::vector<const std::uint8_t*> base;
+  thread_local std::vector<std::uint8_t> copies;
+  thread_local std::vector<float> dw;
+  alignas(64) float out[kAmxTile * kAmxTile];
+  const std::size_t tile_bytes = kAmxTile * w.row_bytes;
+  for (std::int64_t rb = j0; rb < j1; rb += rb_rows) {
+    const std::int64_t re = std::min(j1, rb + rb_rows);
+    const std::int64_t nt = (re - rb + kAmxTile - 1) / kAmxTile;
+    base.resize(static_cast<std::size_t>(nt));
+    for (std::int64_t i = 0; i < nt; ++i) {
+      const std::int64_t j = rb + i * kAmxTile;
+      if (!ids && j + kAmxTile <= w.rows) {
+        base[static_cast<std::size_t>(i)] = w.row(j);
+        continue;
+      }
+      if (copies.size() < static_cast<std::size_t>(nt) * tile_bytes + 64)
+        copies.resize(static_cast<std::size_t>(nt) * tile_bytes + 64);
+      std::uint8_t* dst = copies.data() + static_cast<std::size_t>(i) * tile_bytes;
+      std::memset(dst, 0, tile_bytes);
+      for (std::int64_t r = 0; r < kAmxTile && j + r < re; ++r)
+        std::memcpy(dst + static_cast<std::size_t>(r) * w.row_bytes, w.row(ids ? ids[j + r] : j + r), w.row_bytes);
+      base[static_cast<std::size_t>(i)] = dst;
+    }
+    if (q8) {
+      dw.resize(static_cast<std::size_t>(nt * nb * kAmxTile));
+      for (std::int64_t i = 0; i < nt; ++i)
+        for (int r = 0; r < kAmxTile; ++r) {
+          const std::uint8_t* row = base[static_cast<std::size_t>(i)] + static_cast<std::size_t>(r) * w.row_bytes;
+          for (std::int64_t b = 0; b < nb; ++b)
+            dw[static_cast<std::size_t>((i * nb + b) * kAmxTile + r)] = load_f16(row + b * kQ8BlockBytes);
+        }
+    }
+    for (std::int64_t tt = 0; tt < tiles; ++tt) {
+      const std::int64_t tokens = std::min<std::int64_t>(kAmxTile, n - tt * kAmxTile);
+      for (std::int64_t i = 0; i < nt; ++i) {
+        const std::uint8_t* wt = base[static_cast<std::size_t>(i)];
+        const auto stride = static_cast<std::int64_t>(w.row_bytes);
+        const std::int64_t j = rb + i * kAmxTile;
+        // The first pass over a row block reads it from memory: prefetch the next tile
+        // (across the block's end too); later passes find the block in L2.
+        const std::uint8_t* next = nullptr;
+        if (tt == 0 && !ids && j + 2 * kAmxTile <= std::min(j1, w.rows)) next = w.row(j + kAmxTile);
+        if (q8) {
+          q8_amx_tile(wt, stride, nb, q.amx_q.data() + tt * nb * 8 * kAmxTile, q.amx_dx.data() + tt * nb * kAmxTile,
+                      dw.data() + i * nb * kAmxTile, next, out);
+        } else {
+          const std::size_t part = static_cast<std::size_t>(tiles * nb * 512);
+          const std::uint16_t* hi = q.amx_x.data() + static_cast<std::size_t>(tt * nb * 512);
+          bf16_amx_tile(wt, stride, nb, hi, hi + part, hi + 2 * part, next, out);
+        }
+        const std::int64_t rows = std::min<std::int64_t>(kAmxTile, re - j);
+        for (std::int64_t t = 0; t < tokens; ++t)
+          for (std::int64_t r = 0; r < rows; ++r) y[(tt * kAmxTile + t) * ldy + j + r] = out[r * kAmxTile + t];
+      }
+    }
+  }
+}
+
 #pragma GCC diagnostic pop
 
 // ---- instruction-set choice
 
-enum class Isa { Avx2, Avx512 };
+// Ordered: each level has the instructions of the ones before it.
+enum class Isa { Avx2, Avx512, Amx };
 
 bool cpu_has_avx512() {
   __builtin_cpu_init();
@@ -883,10 +1154,30 @@ bool cpu_has_avx512() {
          __builtin_cpu_supports("avx512vnni");
 }
 
+// AMX tiles with int8 and bf16 products, and the kernel's permission to use them: Linux
+// leaves the 8 KB of tile state off until a process asks (arch_prctl ARCH_REQ_XCOMP_PERM for
+// XFEATURE_XTILEDATA), and a tile instruction without it kills the process. Asked once.
+bool amx_usable() {
+  static const bool usable = [] {
+    if (!cpu_has_avx512()) return false;
+    unsigned a = 0, b = 0, c = 0, d = 0;
+    if (!__get_cpuid_count(7, 0, &a, &b, &c, &d)) return false;
+    const bool tile = (d >> 24) & 1u, int8 = (d >> 25) & 1u, bf16 = (d >> 22) & 1u;
+    if (!tile || !int8 || !bf16) return false;
+    constexpr long kReqXcompPerm = 0x1023, kXtileData = 18;
+    return syscall(SYS_arch_prctl, kReqXcompPerm, kXtileData) == 0;
+  }();
+  return usable;
+}
+
+Isa best_isa() { return amx_usable() ? Isa::Amx : cpu_has_avx512() ? Isa::Avx512 : Isa::Avx2; }
+
 Isa initial_isa() {
   const char* env = std::getenv("BLA_KERNEL_ISA");
-  if (env && std::string(env) == "avx2") return Isa::Avx2;
-  return cpu_has_avx512() ? Isa::Avx512 : Isa::Avx2;
+  const std::string e = env ? env : "";
+  if (e == "avx2") return Isa::Avx2;
+  if ((e == "avx512" || e == "avx512-vnni") && cpu_has_avx512()) return Isa::Avx512;
+  return best_isa();
 }
 
 std::atomic<int>& isa_state() {
@@ -904,25 +1195,36 @@ struct Plan {
   TileFn (*pick)(WeightFormat, int, int) = nullptr;
   bool pairs = false;   // q8 AVX-512 token-pair layout
   bool decode = false;  // q8 AVX-512 decode layout
+  bool amx = false;     // AMX tiles of 16 rows x 16 tokens (compute_amx)
 };
 
-Plan make_plan(WeightFormat f, std::int64_t n) {
+Plan make_plan(WeightFormat f, std::int64_t n, std::int64_t cols) {
   Plan p;
-  if (f == WeightFormat::Q8 && current_isa() == Isa::Avx512 && n == 1) {
+  // A batch of any size on AMX (q8, or bf16 with whole chunks of 32 columns): even 2 tokens
+  // cost about one read of the weights there. One token stays on the zmm decode kernels,
+  // which already run at the memory's pace.
+  if (current_isa() == Isa::Amx && n > 1 &&
+      (f == WeightFormat::Q8 || (f == WeightFormat::BF16 && cols % 32 == 0))) {
+    p.R = kAmxTile;
+    p.T = kAmxTile;
+    p.amx = true;
+    return p;
+  }
+  if (f == WeightFormat::Q8 && current_isa() >= Isa::Avx512 && n == 1) {
     p.R = 4;
     p.T = 1;
     p.pick = &tile_fn_dec512;
     p.decode = true;
     return p;
   }
-  if (f == WeightFormat::Q8 && current_isa() == Isa::Avx512) {
+  if (f == WeightFormat::Q8 && current_isa() >= Isa::Avx512) {
     p.R = 4;
     p.T = n == 1 ? 2 : 8;
     p.pick = &tile_fn_512;
     p.pairs = true;
     return p;
   }
-  if (f != WeightFormat::Q8 && n > 1 && current_isa() == Isa::Avx512) {
+  if (f != WeightFormat::Q8 && n > 1 && current_isa() >= Isa::Avx512) {
     p.R = 4;
     p.T = 6;
     p.pick = &tile_fn_f512;
@@ -964,6 +1266,10 @@ WeightRef weight_ref(const PackedMatrix& w, const char* where) {
 void compute(const WeightRef& w, const Plan& plan, const std::int32_t* ids, const float* x,
              const QuantizedActs& q, std::int64_t n, float* y, std::int64_t ldy, std::int64_t j0,
              std::int64_t j1) {
+  if (plan.amx) {
+    compute_amx(w, ids, q, n, y, ldy, j0, j1);
+    return;
+  }
   const int R = plan.R, T = plan.T;
   // bf16 rows of a batched product are widened to fp32 once per row block (into a
   // thread-local buffer) and then run through the fp32 tiles: the widening is exact, and
@@ -1011,11 +1317,14 @@ void run(const WeightRef& w, const std::int32_t* ids, std::int64_t out_cols, con
   // through a reference.)
   thread_local QuantizedActs q_local;
   QuantizedActs& q = q_local;
-  const Plan plan = make_plan(w.format, n);
+  const Plan plan = make_plan(w.format, n, w.cols);
   if (w.format == WeightFormat::Q8) {
     quantize_acts(x, n, w.cols, q);
     if (plan.pairs) build_pair_layout(q, n, w.cols);
     if (plan.decode) build_decode_layout(q, w.cols);
+    if (plan.amx) build_amx_q8(q, n, w.cols);
+  } else if (plan.amx) {
+    build_amx_bf16(x, n, w.cols, q);
   }
   const std::int64_t R = plan.R;
   // Split whole tiles of R rows so the tiles (and so the results) do not depend on the
@@ -1030,17 +1339,28 @@ void run(const WeightRef& w, const std::int32_t* ids, std::int64_t out_cols, con
 
 }  // namespace
 
-const char* kernel_isa() { return current_isa() == Isa::Avx512 ? "avx512-vnni" : "avx2"; }
+const char* kernel_isa() {
+  switch (current_isa()) {
+    case Isa::Amx: return "avx512-amx";
+    case Isa::Avx512: return "avx512-vnni";
+    case Isa::Avx2: break;
+  }
+  return "avx2";
+}
 
 void set_kernel_isa(const std::string& name) {
   if (name == "avx2") {
     isa_state().store(static_cast<int>(Isa::Avx2));
-  } else if (name == "auto" || name == "avx512" || name == "avx512-vnni") {
-    if (name != "auto" && !cpu_has_avx512())
-      throw LmError("set_kernel_isa: this CPU has no AVX-512 VNNI");
-    isa_state().store(static_cast<int>(cpu_has_avx512() ? Isa::Avx512 : Isa::Avx2));
+  } else if (name == "avx512" || name == "avx512-vnni") {
+    if (!cpu_has_avx512()) throw LmError("set_kernel_isa: this CPU has no AVX-512 VNNI");
+    isa_state().store(static_cast<int>(Isa::Avx512));
+  } else if (name == "amx" || name == "avx512-amx") {
+    if (!amx_usable()) throw LmError("set_kernel_isa: AMX (int8 and bf16 tiles) is not available here");
+    isa_state().store(static_cast<int>(Isa::Amx));
+  } else if (name == "auto") {
+    isa_state().store(static_cast<int>(best_isa()));
   } else {
-    throw LmError("set_kernel_isa: unknown instruction set \"" + name + "\" (avx2, avx512, auto)");
+    throw LmError("set_kernel_isa: unknown instruction set \"" + name + "\" (avx2, avx512, amx, auto)");
   }
 }
 

@@ -82,13 +82,15 @@ Reference reference(const std::vector<float>& w, const std::vector<float>& x, st
 
 const WeightFormat kFormats[] = {WeightFormat::F32, WeightFormat::BF16, WeightFormat::Q8};
 
-// Runs `body` once per kernel instruction set this CPU has (AVX2 always; AVX-512 VNNI
-// where present), restoring the default afterwards.
+// Runs `body` once per kernel instruction set this CPU has (AVX2 always; AVX-512 VNNI and
+// AMX tiles where present), restoring the default afterwards.
 template <class F>
 void for_each_isa(F&& body) {
   std::vector<std::string> isas = {"avx2"};
   set_kernel_isa("auto");
-  if (std::string(kernel_isa()) != "avx2") isas.push_back("auto");
+  const std::string best = kernel_isa();
+  if (best != "avx2") isas.push_back("avx512");
+  if (best == "avx512-amx") isas.push_back("amx");
   for (const std::string& isa : isas) {
     set_kernel_isa(isa);
     SCOPED_TRACE(std::string("isa ") + kernel_isa());
@@ -173,7 +175,21 @@ TEST(KernelIsa, Selection) {
   EXPECT_STREQ(kernel_isa(), "avx2");
   set_kernel_isa("auto");
   const std::string isa = kernel_isa();
-  EXPECT_TRUE(isa == "avx2" || isa == "avx512-vnni") << isa;
+  EXPECT_TRUE(isa == "avx2" || isa == "avx512-vnni" || isa == "avx512-amx") << isa;
+  std::printf("kernel isa: %s\n", isa.c_str());
+  if (isa != "avx2") {
+    // "avx512" is the zmm kernels without the tile unit, whatever the CPU has beyond.
+    set_kernel_isa("avx512");
+    EXPECT_STREQ(kernel_isa(), "avx512-vnni");
+  }
+  if (isa == "avx512-amx") {
+    set_kernel_isa("amx");
+    EXPECT_STREQ(kernel_isa(), "avx512-amx");
+  } else {
+    EXPECT_CONTAINS(error_of([] { set_kernel_isa("amx"); }), "AMX");
+  }
+  set_kernel_isa("auto");
+  EXPECT_STREQ(kernel_isa(), isa.c_str());
   EXPECT_CONTAINS(error_of([] { set_kernel_isa("sse9"); }), "sse9");
 }
 
@@ -406,6 +422,46 @@ TEST(Matmul, AllFormatsMatchDoubleReference) {
   });
 }
 
+// The small batches of a one-pass decision (a few prompt positions plus a candidate tree):
+// every token count 1..17 and 31..33 (one and two AMX token tiles of 16, partial ones,
+// the zmm tiles' 2 / 4 / 6 / 8 tokens), row counts around the 16-row AMX tile (its
+// zero-padded partial copy) and the 4-row zmm tiles, widths of one q8 block, odd block
+// counts and bf16 widths that are not whole 32-column chunks.
+TEST(Matmul, SmallBatchesMatchDoubleReference) {
+  for_each_isa([&] {
+    const Shape shapes[] = {{1, 32}, {15, 96}, {16, 64}, {17, 160}, {33, 32}, {50, 1024}, {21, 48}, {18, 200}};
+    ThreadPool pool(2);
+    std::uint32_t seed = 700;
+    double worst[3] = {0, 0, 0};
+    std::vector<std::int64_t> counts;
+    for (std::int64_t n = 1; n <= 17; ++n) counts.push_back(n);
+    for (std::int64_t n : {31, 32, 33}) counts.push_back(n);
+    for (const Shape& s : shapes) {
+      const std::vector<float> w = random_values(static_cast<std::size_t>(s.rows * s.cols), seed++, 0.05f);
+      for (int f = 0; f < 3; ++f) {
+        const WeightFormat fmt = kFormats[f];
+        if (fmt == WeightFormat::Q8 && s.cols % 32 != 0) continue;
+        PackedMatrix m = PackedMatrix::from_float(w.data(), s.rows, s.cols, fmt);
+        const std::vector<float> wd = dequantized(m);
+        for (std::int64_t n : counts) {
+          const std::vector<float> x = random_values(static_cast<std::size_t>(n * s.cols), seed++);
+          const Reference ref = reference(wd, x, s.rows, s.cols, n, fmt == WeightFormat::Q8);
+          std::vector<float> y(static_cast<std::size_t>(n * s.rows), -1e30f);
+          matmul(m, x.data(), n, y.data(), pool);
+          for (std::size_t i = 0; i < y.size(); ++i) {
+            const double err = std::fabs(y[i] - ref.y[i]);
+            ASSERT_LE(err, ref.bound[i]) << to_string(fmt) << " rows " << s.rows << " cols " << s.cols << " n " << n
+                                         << " index " << i << " y " << y[i] << " ref " << ref.y[i];
+            worst[f] = std::max(worst[f], err / ref.bound[i]);
+          }
+        }
+      }
+    }
+    std::printf("%s small batches: worst error / bound: f32 %.3g  bf16 %.3g  q8 %.3g\n", kernel_isa(), worst[0],
+                worst[1], worst[2]);
+  });
+}
+
 // Exact GGML semantics for n == 1: with activations that are already exact int8 multiples
 // of a power-of-two scale, the q8 x q8 product has no activation rounding at all.
 TEST(Matmul, Q8ExactWhenActivationsAreOnTheGrid) {
@@ -433,7 +489,7 @@ TEST(Matmul, SameResultForAnyThreadCount) {
   for_each_isa([&] {
     const std::int64_t rows = 301, cols = 384;
     const std::vector<float> w = random_values(static_cast<std::size_t>(rows * cols), 21);
-    for (std::int64_t n : {1, 9}) {
+    for (std::int64_t n : {1, 9, 17}) {
       const std::vector<float> x = random_values(static_cast<std::size_t>(n * cols), 22);
       for (WeightFormat fmt : kFormats) {
         PackedMatrix m = PackedMatrix::from_float(w.data(), rows, cols, fmt);
@@ -454,7 +510,7 @@ TEST(MatmulRows, EqualsMatchingColumnsOfMatmul) {
     const std::vector<float> w = random_values(static_cast<std::size_t>(rows * cols), 31, 0.1f);
     const std::vector<std::int32_t> ids = {516, 0, 3, 3, 100, 255, 256, 1, 400, 13, 77};
     ThreadPool pool(2);
-    for (std::int64_t n : {1, 2, 7, 64}) {
+    for (std::int64_t n : {1, 2, 7, 17, 64}) {
       const std::vector<float> x = random_values(static_cast<std::size_t>(n * cols), 32 + n);
       for (WeightFormat fmt : kFormats) {
         PackedMatrix m = PackedMatrix::from_float(w.data(), rows, cols, fmt);

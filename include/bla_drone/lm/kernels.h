@@ -101,11 +101,17 @@ void matmul(const PackedMatrix& w, const float* x, std::int64_t n, float* y, Thr
 void matmul_rows(const PackedMatrix& w, const std::vector<std::int32_t>& rows, const float* x,
                  std::int64_t n, float* y, ThreadPool& pool);
 
-// The instruction set the kernels run with: "avx512-vnni" when the CPU has AVX-512 F/BW/DQ/VL
-// and VNNI (chosen at run time; the build targets AVX2), else "avx2". The environment
-// variable BLA_KERNEL_ISA=avx2 or set_kernel_isa("avx2") forces the AVX2 kernels (tests
-// cover both paths); set_kernel_isa("auto") restores the default. Not to be called while a
-// product runs.
+// The instruction set the kernels run with (chosen at run time; the build targets AVX2):
+//   "avx512-amx": AVX-512 VNNI and AMX tiles with int8 and bf16 products, which Linux lets
+//      this process use (asked for once). Products of 2 or more tokens in q8 and bf16 then
+//      run on the tile unit, 16 weight rows x 16 tokens a tile, so a small batch (a one-pass
+//      decision) costs about one read of the weights; one token stays on the zmm kernels.
+//      bf16 activations are split into three bf16 parts there, so results keep fp32
+//      accuracy.
+//   "avx512-vnni": AVX-512 F/BW/DQ/VL and VNNI.   "avx2": otherwise.
+// The environment variable BLA_KERNEL_ISA=avx2 / avx512 or set_kernel_isa("avx2" /
+// "avx512" / "amx") forces a level (tests cover each the CPU has); set_kernel_isa("auto")
+// restores the best. Not to be called while a product runs.
 const char* kernel_isa();
 void set_kernel_isa(const std::string& name);
 
