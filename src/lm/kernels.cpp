@@ -1379,4 +1379,28 @@ void matmul_rows(const PackedMatrix& w, const std::vector<std::int32_t>& rows, c
   run(ref, rows.data(), static_cast<std::int64_t>(rows.size()), x, n, y, pool);
 }
 
+std::uint64_t read_once(const void* data, std::size_t bytes, ThreadPool& pool) {
+  const auto* p = static_cast<const std::uint8_t*>(data);
+  constexpr std::int64_t kChunk = 64 * 1024;  // bytes per work item
+  const auto chunks = static_cast<std::int64_t>((bytes + kChunk - 1) / kChunk);
+  std::atomic<std::uint64_t> sum{0};
+  pool.parallel_for(chunks, 1, [&](std::int64_t b, std::int64_t e) {
+    const std::size_t begin = static_cast<std::size_t>(b * kChunk);
+    const std::size_t end = std::min(bytes, static_cast<std::size_t>(e * kChunk));
+    // Four independent accumulators keep several loads in flight per thread.
+    __m256i acc[4] = {_mm256_setzero_si256(), _mm256_setzero_si256(), _mm256_setzero_si256(), _mm256_setzero_si256()};
+    std::size_t i = begin;
+    for (; i + 128 <= end; i += 128)
+      for (int k = 0; k < 4; ++k)
+        acc[k] = _mm256_xor_si256(acc[k], _mm256_loadu_si256(reinterpret_cast<const __m256i*>(p + i + 32 * k)));
+    std::uint64_t s = 0;
+    for (; i < end; ++i) s += p[i];
+    alignas(32) std::uint64_t lanes[4];
+    _mm256_store_si256(reinterpret_cast<__m256i*>(lanes),
+                       _mm256_xor_si256(_mm256_xor_si256(acc[0], acc[1]), _mm256_xor_si256(acc[2], acc[3])));
+    sum.fetch_add(s ^ lanes[0] ^ lanes[1] ^ lanes[2] ^ lanes[3], std::memory_order_relaxed);
+  });
+  return sum.load();
+}
+
 }  // namespace bla::lm

@@ -1,6 +1,6 @@
 // `bla bench lm`: the runtime, LibTorch eager (bench_lm_torch.cpp) and llama.cpp (through
 // node-llama-cpp, on a GGUF export of the same weights) side by side, with ratios to the
-// runtime and the memory-bandwidth floor of a decode step.
+// runtime and the memory-bandwidth floors of a decode step and of a one-pass decision.
 //
 // Figures are plain timing loops with medians (one warm-up run, then repeated for at least
 // --min-time seconds and 3 runs): each is milliseconds to seconds long, so Google Benchmark's
@@ -19,6 +19,7 @@
 #include <random>
 #include <sstream>
 #include <string>
+#include <sys/mman.h>
 #include <vector>
 
 #include "bench.h"
@@ -67,6 +68,42 @@ std::pair<double, double> median_seconds_alternating(double min_seconds, const s
     if (va.size() >= 1000) break;
   }
   return {bla::tools::percentile(va, 50.0), bla::tools::percentile(vb, 50.0)};
+}
+
+// Like median_seconds_alternating for any number of measurements, taken round-robin.
+std::vector<double> median_seconds_round_robin(double min_seconds, const std::vector<std::function<double()>>& fns) {
+  for (const auto& f : fns) f();
+  std::vector<std::vector<double>> v(fns.size());
+  const auto start = Clock::now();
+  while (v[0].size() < 3 || seconds_since(start) < static_cast<double>(fns.size()) * min_seconds) {
+    for (std::size_t i = 0; i < fns.size(); ++i) v[i].push_back(fns[i]());
+    if (v[0].size() >= 1000) break;
+  }
+  std::vector<double> m;
+  for (const auto& x : v) m.push_back(bla::tools::percentile(x, 50.0));
+  return m;
+}
+
+// The memory's read rate (bytes/s) with `threads` threads: one pass over a 256 MB buffer
+// (far beyond the caches; 2 MB aligned and asked for huge pages, as the weights are) by
+// the kernels' read_once, median of repeated passes.
+double measured_read_rate(int threads, double min_seconds) {
+  constexpr std::size_t kBytes = std::size_t{256} << 20;
+  void* p = std::aligned_alloc(std::size_t{2} << 20, kBytes);
+  if (!p) return -1;
+#ifdef MADV_HUGEPAGE
+  madvise(p, kBytes, MADV_HUGEPAGE);
+#endif
+  std::memset(p, 1, kBytes);
+  bla::lm::ThreadPool pool(threads);
+  std::uint64_t sink = 0;
+  const double sec = median_seconds(min_seconds, [&] {
+    const auto t0 = Clock::now();
+    sink += bla::lm::read_once(p, kBytes, pool);
+    return seconds_since(t0);
+  });
+  std::free(p);
+  return sink == 0xdeadbeefull ? -1 : static_cast<double>(kBytes) / sec;  // (sink keeps the reads)
 }
 
 std::string cache_root() {
@@ -195,9 +232,22 @@ std::vector<std::int32_t> random_ids(int n, std::int32_t max_id, std::mt19937& r
   return v;
 }
 
-// The runtime's figures; *tree_cached_ms receives the cached decision by candidate-tree
-// decoding (Session::prefill_tree), measured in alternation with the sequential one.
-LmBenchResult bench_bla(const LmBenchWorkload& w, std::size_t* weight_bytes, double* tree_cached_ms) {
+// The runtime's figures beyond LmBenchResult's.
+struct BlaExtras {
+  std::size_t weight_bytes = 0;  // all weights
+  std::size_t layer_bytes = 0;   // the layers' weights: what a pass over new positions reads
+  double tree_cached_ms = -1;    // the cached decision by candidate-tree decoding
+  std::map<int, double> pass_ms; // new positions -> ms of one forward pass over them
+};
+
+// Token counts of the pass figures: a decode step's 1, and the 12 and 17 of a one-pass
+// decision (3 + 9 tree nodes; with the 5 brain positions in front).
+const std::vector<int> kPassCounts = {1, 12, 17};
+
+// The runtime's figures; extras->tree_cached_ms receives the cached decision by
+// candidate-tree decoding (Session::prefill_tree), measured in alternation with the
+// sequential one.
+LmBenchResult bench_bla(const LmBenchWorkload& w, BlaExtras* extras) {
   LmBenchResult r;
   r.engine = "bla";
   r.format = w.format;
@@ -205,8 +255,17 @@ LmBenchResult bench_bla(const LmBenchWorkload& w, std::size_t* weight_bytes, dou
   o.format = bla::lm::weight_format_from_string(w.format);
   o.threads = w.threads;
   const auto model = bla::lm::Qwen3Model::load(w.model_dir, o);
-  *weight_bytes = model->weight_bytes();
   const auto& c = model->config();
+  extras->weight_bytes = model->weight_bytes();
+  {
+    // The embedding table (and an untied head) at the format's bytes per weight.
+    const double per = o.format == bla::lm::WeightFormat::F32    ? 4.0
+                       : o.format == bla::lm::WeightFormat::BF16 ? 2.0
+                                                                 : 34.0 / 32.0;
+    const auto table = static_cast<std::size_t>(per * static_cast<double>(c.vocab_size * c.hidden_size));
+    const std::size_t tables = (c.tie_word_embeddings ? 1 : 2) * table;
+    extras->layer_bytes = extras->weight_bytes > tables ? extras->weight_bytes - tables : 0;
+  }
   const auto max_id = static_cast<std::int32_t>(std::min<std::int64_t>(c.vocab_size, 151643));
   std::mt19937 rng(42);
   bla::lm::Session s(model);
@@ -242,6 +301,37 @@ LmBenchResult bench_bla(const LmBenchWorkload& w, std::size_t* weight_bytes, dou
       return seconds_since(t0) / w.decode_steps;
     });
     r.decode_ms_per_token = 1000 * sec;
+  }
+  // One forward pass over k new positions after the same cached instruction prefix, no
+  // logits: k = 1 is a decode step's pass, k = 12 / 17 a one-pass decision's batch; taken
+  // round-robin so load changes hit all alike. Consecutive calls alternate two tails that
+  // differ at their first token, so each call reuses exactly the prefix.
+  {
+    const auto prefix = random_ids(w.instruction_tokens, max_id, rng);
+    std::vector<std::vector<bla::lm::Prompt>> prompts;  // [count][variant]
+    for (int k : kPassCounts) {
+      std::vector<bla::lm::Prompt> v;
+      for (int variant = 0; variant < 2; ++variant) {
+        auto tail = random_ids(k, max_id, rng);
+        tail[0] = variant;
+        bla::lm::Prompt p(c.hidden_size);
+        p.add_tokens(prefix).add_tokens(tail);
+        v.push_back(std::move(p));
+      }
+      prompts.push_back(std::move(v));
+    }
+    int call = 0;
+    std::vector<std::function<double()>> fns;
+    for (std::size_t i = 0; i < kPassCounts.size(); ++i)
+      fns.push_back([&, i] {
+        const auto& p = prompts[i][static_cast<std::size_t>(call++ % 2)];
+        const auto t0 = Clock::now();
+        s.prefill(p);
+        return seconds_since(t0);
+      });
+    s.reset();
+    const auto ms = median_seconds_round_robin(w.min_seconds, fns);
+    for (std::size_t i = 0; i < kPassCounts.size(); ++i) extras->pass_ms[kPassCounts[i]] = 1000 * ms[i];
   }
   // A BLA decision: instruction tokens, brain-token embeddings, suffix, then action tokens
   // restricted to 3 allowed ids. Uncached: a fresh cache. Cached: new brain tokens each time
@@ -323,7 +413,7 @@ LmBenchResult bench_bla(const LmBenchWorkload& w, std::size_t* weight_bytes, dou
           return seconds_since(t0);
         });
     r.decision_ms_cached = 1000 * seq_s;
-    *tree_cached_ms = 1000 * tree_s;
+    extras->tree_cached_ms = 1000 * tree_s;
     r.note = "cached decision reused " + std::to_string(reused) + " positions (tree: " + std::to_string(tree_reused) +
              ", " + std::to_string(nodes.size()) + " nodes, " +
              (same_tokens ? "same tokens as sequential" : "TOKENS DIFFER from sequential") + ")";
@@ -441,7 +531,7 @@ BLA_BENCH_TARGET(bench_lm, "lm", "Qwen3 runtime vs LibTorch eager vs llama.cpp o
       .option("prefill", "LIST", "prompt lengths for prefill", "16,64,256")
       .option("decode-steps", "N", "decode steps per measurement", "16")
       .option("min-time", "S", "seconds per figure (median of the runs)", "1")
-      .option("bandwidth", "GB/S", "memory read bandwidth for the floor", "30")
+      .option("bandwidth", "GB/S", "memory read bandwidth for the floors (default: measured, --threads threads)")
       .option("harness", "FILE", "llama_bench.mjs (default: the copy scripts/install_llama_cpp put next to node-llama-cpp)")
       .option("json", "FILE", "write everything as JSON");
   if (!args.parse(argc, argv)) return 0;
@@ -449,8 +539,15 @@ BLA_BENCH_TARGET(bench_lm, "lm", "Qwen3 runtime vs LibTorch eager vs llama.cpp o
   const int threads = static_cast<int>(args.get_int("threads"));
   if (threads < 1) throw bla::tools::UsageError("--threads must be >= 1");
   const double min_time = args.get_double("min-time");
-  const double bandwidth = args.get_double("bandwidth");
-  if (!(bandwidth > 0)) throw bla::tools::UsageError("--bandwidth must be > 0");
+  const bool bandwidth_given = args.has("bandwidth");
+  double bandwidth = bandwidth_given ? args.get_double("bandwidth") : 0.0;
+  if (bandwidth_given && !(bandwidth > 0)) throw bla::tools::UsageError("--bandwidth must be > 0");
+  if (!bandwidth_given) {
+    // Measured when the runtime runs, before the models load (the floors then come from
+    // this machine as it is loaded now, not from a data sheet).
+    const double rate = measured_read_rate(threads, min_time);
+    bandwidth = rate > 0 ? rate / 1e9 : 30.0;
+  }
   const auto formats = bla::tools::split_list(args.get("formats"));
   for (const auto& f : formats) gguf_type_for(f);
   const auto engines = bla::tools::split_list(args.get("engines"));
@@ -480,12 +577,14 @@ BLA_BENCH_TARGET(bench_lm, "lm", "Qwen3 runtime vs LibTorch eager vs llama.cpp o
   if (!llama_dir.empty() && !fs::exists(harness)) llama_why = "harness " + harness + " not found (run scripts/install_llama_cpp)";
 
   json report = {{"load_average_start", bla::tools::load_average()}, {"threads", threads}, {"min_time_s", min_time}, {"bandwidth_gb_s", bandwidth},
+                 {"bandwidth_measured", !bandwidth_given},
                  {"prefill_lengths", lengths}, {"results", json::array()}};
   struct Row {
     std::string model, format;
-    double floor_ms;
+    double floor_ms;               // a decode step: every weight read once (head included)
     std::vector<LmBenchResult> results;
-    double tree_cached_ms = -1;  // the runtime's cached decision by candidate-tree decoding
+    BlaExtras extras;              // the runtime's further figures
+    double pass_floor_ms = -1;     // a pass over new positions: the layers' weights read once
   };
   std::vector<Row> rows;
   for (const auto& [label, dir] : models) {
@@ -504,8 +603,7 @@ BLA_BENCH_TARGET(bench_lm, "lm", "Qwen3 runtime vs LibTorch eager vs llama.cpp o
       w.prefill_lengths = lengths;
       w.decode_steps = static_cast<int>(args.get_int("decode-steps"));
       w.min_seconds = min_time;
-      Row row{label, format, -1, {}, -1};
-      std::size_t weight_bytes = 0;
+      Row row{label, format, -1, {}, {}, -1};
       for (const auto& e : engines) {
         std::cout << "bench lm: " << label << " " << format << " " << e << " ..." << std::endl;
         LmBenchResult r;
@@ -513,7 +611,7 @@ BLA_BENCH_TARGET(bench_lm, "lm", "Qwen3 runtime vs LibTorch eager vs llama.cpp o
         r.format = format;
         try {
           if (e == "bla") {
-            r = bench_bla(w, &weight_bytes, &row.tree_cached_ms);
+            r = bench_bla(w, &row.extras);
           } else if (e == "libtorch") {
 #ifdef BLA_HAVE_TORCH
             r = bla::tools::bench_lm_libtorch(w);
@@ -533,14 +631,23 @@ BLA_BENCH_TARGET(bench_lm, "lm", "Qwen3 runtime vs LibTorch eager vs llama.cpp o
         row.results.push_back(r);
         json jr = to_json(r);
         jr["model"] = label;
-        if (e == "bla") jr["decision_ms_cached_tree"] = row.tree_cached_ms < 0 ? json(nullptr) : json(row.tree_cached_ms);
+        if (e == "bla") {
+          const auto& x = row.extras;
+          jr["decision_ms_cached_tree"] = x.tree_cached_ms < 0 ? json(nullptr) : json(x.tree_cached_ms);
+          json pass = json::object();
+          for (const auto& [k, ms] : x.pass_ms) pass[std::to_string(k)] = ms;
+          jr["pass_ms"] = pass;  // new positions after a cached prefix -> ms of that pass
+        }
         report["results"].push_back(jr);
       }
-      if (weight_bytes > 0) {
-        // A decode step reads every weight once (the tied head is the embedding table).
-        row.floor_ms = 1000.0 * static_cast<double>(weight_bytes) / (bandwidth * 1e9);
-        report["floor"].push_back({{"model", label}, {"format", format}, {"weight_bytes", weight_bytes},
-                                   {"decode_floor_ms", row.floor_ms}});
+      if (row.extras.weight_bytes > 0) {
+        // A decode step reads every weight once (the tied head is the embedding table); a
+        // pass over new positions without full logits (a cached decision) reads the layers.
+        row.floor_ms = 1000.0 * static_cast<double>(row.extras.weight_bytes) / (bandwidth * 1e9);
+        row.pass_floor_ms = 1000.0 * static_cast<double>(row.extras.layer_bytes) / (bandwidth * 1e9);
+        report["floor"].push_back({{"model", label}, {"format", format}, {"weight_bytes", row.extras.weight_bytes},
+                                   {"layer_bytes", row.extras.layer_bytes}, {"decode_floor_ms", row.floor_ms},
+                                   {"pass_floor_ms", row.pass_floor_ms}});
       }
       rows.push_back(std::move(row));
     }
@@ -575,8 +682,20 @@ BLA_BENCH_TARGET(bench_lm, "lm", "Qwen3 runtime vs LibTorch eager vs llama.cpp o
                 << fmt_auto(r.decision_ms_cached) << std::setw(9)
                 << (bla ? ratio(r.decision_ms_cached, bla->decision_ms_cached) : "-");
       if (r.engine == "bla") {
-        std::cout << std::setw(10) << fmt_auto(row.tree_cached_ms) << std::setw(9)
-                  << ratio(r.decision_ms_cached, row.tree_cached_ms) << "\n";
+        std::cout << std::setw(10) << fmt_auto(row.extras.tree_cached_ms) << std::setw(9)
+                  << ratio(r.decision_ms_cached, row.extras.tree_cached_ms) << "\n";
+        // Passes over new positions after the cached prefix, and each against the 1-position
+        // pass (a decode step's): how well a small batch keeps the weight reads amortised.
+        const auto& pm = row.extras.pass_ms;
+        const auto one = pm.find(1);
+        if (one != pm.end() && one->second > 0) {
+          std::cout << "  passes after the cached prefix (ms):";
+          for (const auto& [k, ms] : pm) {
+            std::cout << "  n=" << k << " " << fmt_auto(ms);
+            if (k != 1) std::cout << " (" << fmt(ms / one->second, 2) << "x n=1)";
+          }
+          std::cout << "\n";
+        }
       } else {
         std::cout << std::setw(10) << "-" << std::setw(9) << "-" << "\n";
       }
@@ -592,10 +711,17 @@ BLA_BENCH_TARGET(bench_lm, "lm", "Qwen3 runtime vs LibTorch eager vs llama.cpp o
         std::cout << "\n";
       }
     }
-    if (row.floor_ms > 0)
-      std::cout << std::left << std::setw(34) << ("  floor @" + fmt(bandwidth, 0) + " GB/s") << std::right
+    if (row.floor_ms > 0) {
+      std::cout << std::left << std::setw(34)
+                << ("  floor @" + fmt(bandwidth, 1) + " GB/s" + (bandwidth_given ? "" : " (meas.)")) << std::right
                 << std::setw(9 * static_cast<int>(lengths.size())) << "" << std::setw(10) << fmt_auto(row.floor_ms)
-                << "  (decode: weight bytes / bandwidth)\n";
+                << std::setw(9) << (bla ? ratio(bla->decode_ms_per_token, row.floor_ms) : "-") << std::setw(10) << ""
+                << std::setw(9) << "" << std::setw(10) << fmt_auto(row.pass_floor_ms) << std::setw(9)
+                << (bla ? ratio(bla->decision_ms_cached, row.pass_floor_ms) : "-") << std::setw(10) << ""
+                << std::setw(9) << ratio(row.extras.tree_cached_ms, row.pass_floor_ms) << "\n"
+                << "  (decode floor: all weight bytes / bandwidth; cached floor: the layers' bytes, one pass;\n"
+                << "   x: runtime time / floor, the last column for the tree decision)\n";
+    }
   }
   std::cout << std::flush;
   report["load_average_end"] = bla::tools::load_average();

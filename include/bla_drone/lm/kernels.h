@@ -101,6 +101,11 @@ void matmul(const PackedMatrix& w, const float* x, std::int64_t n, float* y, Thr
 void matmul_rows(const PackedMatrix& w, const std::vector<std::int32_t>& rows, const float* x,
                  std::int64_t n, float* y, ThreadPool& pool);
 
+// Reads `bytes` bytes at `data` once with the pool's threads (256-bit loads, split like the
+// decode products) and returns a checksum of them, so the reads cannot be optimised away.
+// For the bench: the time one pass over the weights takes at the memory's read rate.
+std::uint64_t read_once(const void* data, std::size_t bytes, ThreadPool& pool);
+
 // The instruction set the kernels run with (chosen at run time; the build targets AVX2):
 //   "avx512-amx": AVX-512 VNNI and AMX tiles with int8 and bf16 products, which Linux lets
 //      this process use (asked for once). Products of 2 or more tokens in q8 and bf16 then
