@@ -894,8 +894,7 @@ TileFn tile_fn_f512(WeightFormat, int rows, int tokens) {
 //   bf16: TDPBF16PS multiplies bf16 pairs and adds into fp32 tiles. The activations are
 //       split x = hi + mid + lo, each the bf16 rounding of what is left (the subtractions
 //       are exact in fp32), so |x - (hi + mid + lo)| <= 2^-27 |x| and the result is the
-//       fp32 product to within float rounding, not a product with bf16 activations. hi goes
-//       into one accumulator tile, mid and lo into another, added at the end.
+//       fp32 product to within float rounding, not a product with bf16 activations.
 // Rows that do not fill a tile of 16 (the end of a matrix, or matmul_rows' listed rows) are
 // copied into a zero-padded scratch tile first, so loads never run past the weights.
 #define BLA_AMX \
@@ -913,7 +912,7 @@ struct alignas(64) AmxConfig {
 };
 
 // q8: tmm0/1 C (16 x 16 int32), tmm2/4 A (16 rows x 32 int8), tmm3/5 B (8 rows x 64 bytes).
-// bf16: tmm0/1 C (16 x 16 fp32), tmm2 A (16 rows x 32 bf16), tmm3/4/5 B (16 x 64 bytes).
+// bf16: tmm0/1 C (16 x 16 fp32), tmm2/6 A (16 rows x 32 bf16), tmm3/4/5 B (16 x 64 bytes).
 AmxConfig amx_config(WeightFormat f) {
   AmxConfig c;
   auto set = [&](int t, int rows, int colsb) {
@@ -932,6 +931,7 @@ AmxConfig amx_config(WeightFormat f) {
     set(3, 16, 64);
     set(4, 16, 64);
     set(5, 16, 64);
+    set(6, 16, 64);
   }
   return c;
 }
@@ -999,6 +999,13 @@ inline void prefetch_lines(const std::uint8_t* next, std::int64_t step, std::int
     _mm_prefetch(reinterpret_cast<const char*>(next) + 64 * i, _MM_HINT_T1);
 }
 
+// The 16 lines of bf16 chunk k (64 bytes of each row) into L1, a couple of chunks ahead of
+// the tile loads: their latency is otherwise exposed (see prefetch_lines).
+inline void prefetch_chunk(const std::uint8_t* w, std::int64_t stride, std::int64_t k, std::int64_t chunks) {
+  if (k >= chunks) return;
+  for (int r = 0; r < kAmxTile; ++r) _mm_prefetch(reinterpret_cast<const char*>(w + r * stride + k * 64), _MM_HINT_T0);
+}
+
 // q8: 16 weight rows (row r at w + r * stride) by one tile of 16 tokens: out[r * 16 + t].
 // aq / dx: the token tile's blocks in the AMX layout; dw: [nb, 16] the rows' block scales.
 BLA_AMX void q8_amx_tile(const std::uint8_t* w, std::int64_t stride, std::int64_t nb, const std::int32_t* aq,
@@ -1040,28 +1047,57 @@ BLA_AMX void q8_amx_tile(const std::uint8_t* w, std::int64_t stride, std::int64_
 }
 
 // bf16: 16 weight rows by one tile of 16 tokens, K in chunks of 32; hi / mid / lo are the
-// token tile's split activations: out[r * 16 + t].
+// token tile's split activations: out[r * 16 + t]. The same sequence of products into one
+// accumulator as each tile of bf16_amx_tile2, so a row's result does not depend on whether
+// its tile ran alone or in a pair (that is, on the thread split).
 BLA_AMX void bf16_amx_tile(const std::uint8_t* w, std::int64_t stride, std::int64_t chunks, const std::uint16_t* hi,
                            const std::uint16_t* mid, const std::uint16_t* lo, const std::uint8_t* next, float* out) {
-  alignas(64) float c[2][kAmxTile * kAmxTile];
   const std::int64_t lines = kAmxTile * stride / 64 / chunks + 1;
+  _tile_zero(0);
+  for (std::int64_t k = 0; k < chunks; ++k) {
+    prefetch_lines(next, k, lines);
+    prefetch_chunk(w, stride, k + 2, chunks);
+    _tile_loadd(2, w + k * 64, stride);
+    _tile_loadd(3, hi + k * 512, 64);
+    _tile_dpbf16ps(0, 2, 3);
+    _tile_loadd(4, mid + k * 512, 64);
+    _tile_dpbf16ps(0, 2, 4);
+    _tile_loadd(5, lo + k * 512, 64);
+    _tile_dpbf16ps(0, 2, 5);
+  }
+  _tile_stored(0, out, 64);
+  compiler_barrier();
+}
+
+// Two bf16 tiles of 16 rows (wa, wb) against the same token tile: each chunk's three B
+// tiles are loaded once for both, which halves the B traffic (B comes from L2: a token
+// tile's split activations are 3 KB per chunk). Each row tile has one accumulator here
+// (hi, mid and lo all add into it).
+BLA_AMX void bf16_amx_tile2(const std::uint8_t* wa, const std::uint8_t* wb, std::int64_t stride, std::int64_t chunks,
+                            const std::uint16_t* hi, const std::uint16_t* mid, const std::uint16_t* lo,
+                            const std::uint8_t* next, float* outa, float* outb) {
+  const std::int64_t lines = 2 * kAmxTile * stride / 64 / chunks + 1;
   _tile_zero(0);
   _tile_zero(1);
   for (std::int64_t k = 0; k < chunks; ++k) {
     prefetch_lines(next, k, lines);
-    _tile_loadd(2, w + k * 64, stride);
+    prefetch_chunk(wa, stride, k + 2, chunks);
+    prefetch_chunk(wb, stride, k + 2, chunks);
+    _tile_loadd(2, wa + k * 64, stride);
+    _tile_loadd(6, wb + k * 64, stride);
     _tile_loadd(3, hi + k * 512, 64);
-    _tile_loadd(4, mid + k * 512, 64);
-    _tile_loadd(5, lo + k * 512, 64);
     _tile_dpbf16ps(0, 2, 3);
-    _tile_dpbf16ps(1, 2, 4);
-    _tile_dpbf16ps(1, 2, 5);
+    _tile_dpbf16ps(1, 6, 3);
+    _tile_loadd(4, mid + k * 512, 64);
+    _tile_dpbf16ps(0, 2, 4);
+    _tile_dpbf16ps(1, 6, 4);
+    _tile_loadd(5, lo + k * 512, 64);
+    _tile_dpbf16ps(0, 2, 5);
+    _tile_dpbf16ps(1, 6, 5);
   }
-  _tile_stored(0, c[0], 64);
-  _tile_stored(1, c[1], 64);
+  _tile_stored(0, outa, 64);
+  _tile_stored(1, outb, 64);
   compiler_barrier();
-  for (int i = 0; i < kAmxTile * kAmxTile; i += 16)
-    _mm512_storeu_ps(out + i, _mm512_add_ps(_mm512_load_ps(c[0] + i), _mm512_load_ps(c[1] + i)));
 }
 
 // Output columns [j0, j1) of an AMX product (j0 a multiple of 16; column j is weight row
@@ -1076,9 +1112,10 @@ BLA_AMX void compute_amx(const WeightRef& w, const std::int32_t* ids, const Quan
   _tile_loadconfig(&config);
   const std::int64_t nb = w.cols / kQ8Block;  // q8 blocks, or bf16 chunks of 32 columns
   const std::int64_t tiles = (n + kAmxTile - 1) / kAmxTile;
+  // (at least two tiles: bf16 runs them in pairs)
   const std::int64_t rb_rows =
-      std::max<std::int64_t>(kAmxTile, (std::int64_t{128} * 1024 / static_cast<std::int64_t>(w.row_bytes)) /
-                                           kAmxTile * kAmxTile);
+      std::max<std::int64_t>(2 * kAmxTile, (std::int64_t{128} * 1024 / static_cast<std::int64_t>(w.row_bytes)) /
+                                               kAmxTile * kAmxTile);
   // Per row block: each 16-row tile's first row and stride, copies of the tiles whose rows
   // are not 16 consecutive matrix rows ([tiles in block, 16, row_bytes] + a spare line), and
   // q8 block scales as float ([tiles in block, nb, 16]).
@@ -1086,6 +1123,7 @@ BLA_AMX void compute_amx(const WeightRef& w, const std::int32_t* ids, const Quan
   thread_local std::vector<std::uint8_t> copies;
   thread_local std::vector<float> dw;
   alignas(64) float out[kAmxTile * kAmxTile];
+  alignas(64) float out2[kAmxTile * kAmxTile];
   const std::size_t tile_bytes = kAmxTile * w.row_bytes;
   for (std::int64_t rb = j0; rb < j1; rb += rb_rows) {
     const std::int64_t re = std::min(j1, rb + rb_rows);
@@ -1116,6 +1154,11 @@ BLA_AMX void compute_amx(const WeightRef& w, const std::int32_t* ids, const Quan
     }
     for (std::int64_t tt = 0; tt < tiles; ++tt) {
       const std::int64_t tokens = std::min<std::int64_t>(kAmxTile, n - tt * kAmxTile);
+      auto store = [&](const float* o, std::int64_t j) {
+        const std::int64_t rows = std::min<std::int64_t>(kAmxTile, re - j);
+        for (std::int64_t t = 0; t < tokens; ++t)
+          for (std::int64_t r = 0; r < rows; ++r) y[(tt * kAmxTile + t) * ldy + j + r] = o[r * kAmxTile + t];
+      };
       for (std::int64_t i = 0; i < nt; ++i) {
         const std::uint8_t* wt = base[static_cast<std::size_t>(i)];
         const auto stride = static_cast<std::int64_t>(w.row_bytes);
@@ -1124,6 +1167,18 @@ BLA_AMX void compute_amx(const WeightRef& w, const std::int32_t* ids, const Quan
         // (across the block's end too); later passes find the block in L2.
         const std::uint8_t* next = nullptr;
         if (tt == 0 && !ids && j + 2 * kAmxTile <= std::min(j1, w.rows)) next = w.row(j + kAmxTile);
+        if (!q8 && i + 1 < nt) {
+          if (tt == 0 && !ids && j + 3 * kAmxTile <= std::min(j1, w.rows)) next = w.row(j + 2 * kAmxTile);
+          else next = nullptr;
+          const std::size_t part = static_cast<std::size_t>(tiles * nb * 512);
+          const std::uint16_t* hi = q.amx_x.data() + static_cast<std::size_t>(tt * nb * 512);
+          bf16_amx_tile2(wt, base[static_cast<std::size_t>(i + 1)], stride, nb, hi, hi + part, hi + 2 * part, next, out,
+                         out2);
+          store(out, j);
+          store(out2, j + kAmxTile);
+          ++i;
+          continue;
+        }
         if (q8) {
           q8_amx_tile(wt, stride, nb, q.amx_q.data() + tt * nb * 8 * kAmxTile, q.amx_dx.data() + tt * nb * kAmxTile,
                       dw.data() + i * nb * kAmxTile, next, out);
@@ -1132,9 +1187,7 @@ BLA_AMX void compute_amx(const WeightRef& w, const std::int32_t* ids, const Quan
           const std::uint16_t* hi = q.amx_x.data() + static_cast<std::size_t>(tt * nb * 512);
           bf16_amx_tile(wt, stride, nb, hi, hi + part, hi + 2 * part, next, out);
         }
-        const std::int64_t rows = std::min<std::int64_t>(kAmxTile, re - j);
-        for (std::int64_t t = 0; t < tokens; ++t)
-          for (std::int64_t r = 0; r < rows; ++r) y[(tt * kAmxTile + t) * ldy + j + r] = out[r * kAmxTile + t];
+        store(out, j);
       }
     }
   }
