@@ -941,41 +941,46 @@ AmxConfig amx_config(WeightFormat f) {
 inline void compiler_barrier() { __asm__ __volatile__("" ::: "memory"); }
 
 // Activations of a q8 product in the AMX layout (see QuantizedActs), from quantize_acts'
-// values and scales.
-void build_amx_q8(QuantizedActs& q, std::int64_t n, std::int64_t cols) {
+// values and scales: a block's 8 dwords of one token go to 8 B rows 64 bytes apart.
+BLA_AMX void build_amx_q8(QuantizedActs& q, std::int64_t n, std::int64_t cols) {
   const std::int64_t nb = cols / kQ8Block;
   const std::int64_t tiles = (n + kAmxTile - 1) / kAmxTile;
   q.amx_q.assign(static_cast<std::size_t>(tiles * nb * 8 * kAmxTile), 0);
   q.amx_dx.assign(static_cast<std::size_t>(tiles * nb * kAmxTile), 0.0f);
+  const __m256i b_rows = _mm256_setr_epi32(0, 16, 32, 48, 64, 80, 96, 112);  // in dwords
   for (std::int64_t t = 0; t < n; ++t) {
     const std::int64_t tile = t / kAmxTile, lane = t % kAmxTile;
     for (std::int64_t b = 0; b < nb; ++b) {
-      const std::int8_t* src = q.values.data() + t * cols + b * kQ8Block;
-      std::int32_t* dst = q.amx_q.data() + (tile * nb + b) * 8 * kAmxTile + lane;
-      for (int k4 = 0; k4 < 8; ++k4) std::memcpy(dst + k4 * kAmxTile, src + 4 * k4, 4);
+      const __m256i v = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(q.values.data() + t * cols + b * kQ8Block));
+      _mm256_i32scatter_epi32(q.amx_q.data() + (tile * nb + b) * 8 * kAmxTile + lane, b_rows, v, 4);
       q.amx_dx[static_cast<std::size_t>((tile * nb + b) * kAmxTile + lane)] =
           q.scale[static_cast<std::size_t>(t * nb + b)];
     }
   }
 }
 
-// Activations of a bf16 product (cols % 32 == 0) split into hi + mid + lo in the AMX layout.
-void build_amx_bf16(const float* x, std::int64_t n, std::int64_t cols, QuantizedActs& q) {
+// Activations of a bf16 product (cols % 32 == 0) split into hi + mid + lo in the AMX layout,
+// 16 columns at a time: each part is the round-to-nearest-even bf16 of what the parts before
+// left (finite activations), and the 16 columns' 8 bf16 pairs go to 8 B rows 64 bytes apart.
+BLA_AMX void build_amx_bf16(const float* x, std::int64_t n, std::int64_t cols, QuantizedActs& q) {
   const std::int64_t chunks = cols / 32;
   const std::int64_t tiles = (n + kAmxTile - 1) / kAmxTile;
   const std::size_t part = static_cast<std::size_t>(tiles * chunks * 512);  // one of hi, mid, lo
   q.amx_x.assign(3 * part, 0);
+  const __m256i b_rows = _mm256_setr_epi32(0, 16, 32, 48, 64, 80, 96, 112);  // in dwords
+  const __m512i round = _mm512_set1_epi32(0x7fff), one = _mm512_set1_epi32(1);
   for (std::int64_t t = 0; t < n; ++t) {
     const std::int64_t tile = t / kAmxTile, lane = t % kAmxTile;
-    for (std::int64_t c = 0; c < cols; ++c) {
-      // chunk c / 32; within it B row (c % 32) / 2, token lane, element c % 2
-      const std::size_t at = static_cast<std::size_t>((tile * chunks + c / 32) * 512 + (c % 32) / 2 * 32 +
-                                                      lane * 2 + c % 2);
-      float rest = x[t * cols + c];
+    for (std::int64_t c = 0; c < cols; c += 16) {
+      // chunk c / 32, B row (c % 32) / 2 onwards, this token's pair in each row
+      std::uint16_t* at = q.amx_x.data() + (tile * chunks + c / 32) * 512 + (c % 32) / 2 * 32 + lane * 2;
+      __m512 rest = _mm512_loadu_ps(x + t * cols + c);
       for (int s = 0; s < 3; ++s) {
-        const std::uint16_t h = float_to_bf16(rest);
-        q.amx_x[s * part + at] = h;
-        rest -= bf16_to_float(h);
+        const __m512i bits = _mm512_castps_si512(rest);
+        const __m512i h = _mm512_srli_epi32(
+            _mm512_add_epi32(_mm512_add_epi32(bits, round), _mm512_and_si512(_mm512_srli_epi32(bits, 16), one)), 16);
+        _mm256_i32scatter_epi32(at + s * part, b_rows, _mm512_cvtepi32_epi16(h), 4);
+        rest = _mm512_sub_ps(rest, _mm512_castsi512_ps(_mm512_slli_epi32(h, 16)));
       }
     }
   }
@@ -1119,9 +1124,13 @@ BLA_AMX void compute_amx(const WeightRef& w, const std::int32_t* ids, const Quan
   // Per row block: each 16-row tile's first row and stride, copies of the tiles whose rows
   // are not 16 consecutive matrix rows ([tiles in block, 16, row_bytes] + a spare line), and
   // q8 block scales as float ([tiles in block, nb, 16]).
-  thread_local std::vector<const std::uint8_t*> base;
-  thread_local std::vector<std::uint8_t> copies;
-  thread_local std::vector<float> dw;
+  // (Referenced once: in a shared library each thread_local access may cost a call.)
+  thread_local std::vector<const std::uint8_t*> base_tls;
+  thread_local std::vector<std::uint8_t> copies_tls;
+  thread_local std::vector<float> dw_tls;
+  std::vector<const std::uint8_t*>& base = base_tls;
+  std::vector<std::uint8_t>& copies = copies_tls;
+  std::vector<float>& dw = dw_tls;
   alignas(64) float out[kAmxTile * kAmxTile];
   alignas(64) float out2[kAmxTile * kAmxTile];
   const std::size_t tile_bytes = kAmxTile * w.row_bytes;
@@ -1383,7 +1392,10 @@ void run(const WeightRef& w, const std::int32_t* ids, std::int64_t out_cols, con
   // Split whole tiles of R rows so the tiles (and so the results) do not depend on the
   // number of threads; each chunk should hold at least ~64 KB of weights x tokens of work.
   const std::int64_t tiles = (out_cols + R - 1) / R;
-  const std::int64_t tile_work = R * static_cast<std::int64_t>(w.row_bytes) * std::min<std::int64_t>(n, 16);
+  // (On AMX a tile's work is about its weight bytes whatever the token count: the tile unit
+  // does 16 tokens in the time the weights take to arrive.)
+  const std::int64_t tile_work =
+      R * static_cast<std::int64_t>(w.row_bytes) * (plan.amx ? 1 : std::min<std::int64_t>(n, 16));
   const std::int64_t grain = std::max<std::int64_t>(1, (std::int64_t{64} * 1024) / tile_work);
   pool.parallel_for(tiles, grain, [&](std::int64_t b, std::int64_t e) {
     compute(w, plan, ids, x, q, n, y, out_cols, b * R, std::min(out_cols, e * R));
