@@ -276,6 +276,7 @@ BlaPolicy BlaPolicy::load(const std::string& dir, const PolicyOptions& options) 
                                     static_cast<int>(config.hidden_size), m.brain_input, m.num_classes);
   impl->session = std::make_unique<lm::Session>(impl->model);
   impl->session->set_prefix_reuse(options.prefix_cache);
+  if (impl->options.decoder == Decoder::Auto) impl->options.decoder = auto_decoder(impl->model->layer_weight_bytes());
   impl->projected.resize(static_cast<std::size_t>(m.brain_tokens) * static_cast<std::size_t>(config.hidden_size));
   return BlaPolicy(std::move(impl));
 }
@@ -355,9 +356,22 @@ int choose_step(const float* logits, const std::vector<actions::Tokens>& reachab
 
 }  // namespace
 
-const char* to_string(Decoder decoder) { return decoder == Decoder::Tree ? "tree" : "sequential"; }
+const char* to_string(Decoder decoder) {
+  switch (decoder) {
+    case Decoder::Tree: return "tree";
+    case Decoder::Sequential: return "sequential";
+    case Decoder::Auto: break;
+  }
+  return "auto";
+}
 
-void BlaPolicy::set_decoder(Decoder decoder) { impl_->options.decoder = decoder; }
+Decoder auto_decoder(std::size_t layer_weight_bytes) {
+  return layer_weight_bytes >= kTreeMinLayerBytes ? Decoder::Tree : Decoder::Sequential;
+}
+
+void BlaPolicy::set_decoder(Decoder decoder) {
+  impl_->options.decoder = decoder == Decoder::Auto ? auto_decoder(impl_->model->layer_weight_bytes()) : decoder;
+}
 Decoder BlaPolicy::decoder() const { return impl_->options.decoder; }
 
 PolicyDecision BlaPolicy::decide(const float* brain_tokens, const float* class_probabilities) {

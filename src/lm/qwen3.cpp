@@ -118,6 +118,11 @@ Qwen3Model::~Qwen3Model() = default;
 const Qwen3Config& Qwen3Model::config() const { return impl_->config; }
 const RuntimeOptions& Qwen3Model::options() const { return impl_->options; }
 std::size_t Qwen3Model::weight_bytes() const { return impl_->bytes; }
+std::size_t Qwen3Model::layer_weight_bytes() const {
+  std::size_t bytes = 0;
+  for (const auto& L : impl_->layers) bytes += L.qkv.bytes() + L.o.bytes() + L.gate_up.bytes() + L.down.bytes();
+  return bytes;
+}
 
 std::shared_ptr<const Qwen3Model> Qwen3Model::load(const std::string& dir,
                                                    const RuntimeOptions& options) {

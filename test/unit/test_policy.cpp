@@ -313,8 +313,27 @@ void expect_same_decision(const policy::PolicyDecision& tree, const policy::Poli
 // inputs), 16 windows each under random mappings, restricted and not: the tree decoder's
 // decisions equal the sequential decoder's, through the same cached prefixes; and a
 // sequential decision after tree ones equals a fresh policy's (the cache held the prompt).
+// Auto picks by the layers' weight bytes: the fixtures' tiny models decode sequentially, a
+// model of Qwen3-0.6B's layer size (440 MB in q8) by the tree.
+TEST(BlaPolicy, AutoDecoderBySize) {
+  EXPECT_EQ(policy::PolicyOptions{}.decoder, policy::Decoder::Auto);
+  EXPECT_STREQ(policy::to_string(policy::Decoder::Auto), "auto");
+  EXPECT_EQ(policy::auto_decoder(600u << 10), policy::Decoder::Sequential);
+  EXPECT_EQ(policy::auto_decoder(policy::kTreeMinLayerBytes - 1), policy::Decoder::Sequential);
+  EXPECT_EQ(policy::auto_decoder(policy::kTreeMinLayerBytes), policy::Decoder::Tree);
+  EXPECT_EQ(policy::auto_decoder(std::size_t{440} << 20), policy::Decoder::Tree);
+  bla::test::BlaFixtureOptions o;
+  const auto dir = bla::test::write_random_bla(scratch("auto_decoder"), o);
+  auto p = policy::BlaPolicy::load(dir);
+  EXPECT_LT(p.lm().layer_weight_bytes(), policy::kTreeMinLayerBytes);
+  EXPECT_EQ(p.decoder(), policy::Decoder::Sequential);
+  p.set_decoder(policy::Decoder::Tree);
+  EXPECT_EQ(p.decoder(), policy::Decoder::Tree);
+  p.set_decoder(policy::Decoder::Auto);
+  EXPECT_EQ(p.decoder(), policy::Decoder::Sequential);
+}
+
 TEST(BlaPolicy, TreeDecoderGivesTheSequentialDecisions) {
-  EXPECT_EQ(policy::PolicyOptions{}.decoder, policy::Decoder::Tree);
   std::mt19937 rng(17);
   std::set<actions::Tokens> triples;
   int decisions = 0, restricted_changed = 0;
@@ -326,6 +345,7 @@ TEST(BlaPolicy, TreeDecoderGivesTheSequentialDecisions) {
       o.brain_input = scale < 0.5f ? policy::BrainInput::Tokens : policy::BrainInput::TokensAndProbabilities;
       const auto dir = bla::test::write_random_bla(scratch("tree_" + std::to_string(seed) + "_" + std::to_string(scale)), o);
       policy::PolicyOptions tree_options, seq_options;
+      tree_options.decoder = policy::Decoder::Tree;
       seq_options.decoder = policy::Decoder::Sequential;
       auto tree = policy::BlaPolicy::load(dir, tree_options);
       auto seq = policy::BlaPolicy::load(dir, seq_options);
@@ -388,6 +408,7 @@ TEST(BlaPolicy, TreeDecoderMatchesSequentialInBf16AndQ8) {
   for (auto format : {lm::WeightFormat::BF16, lm::WeightFormat::Q8}) {
     policy::PolicyOptions tree_options, seq_options;
     tree_options.format = seq_options.format = format;
+    tree_options.decoder = policy::Decoder::Tree;
     seq_options.decoder = policy::Decoder::Sequential;
     auto tree = policy::BlaPolicy::load(dir, tree_options);
     auto seq = policy::BlaPolicy::load(dir, seq_options);

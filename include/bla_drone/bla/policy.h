@@ -22,6 +22,7 @@
 #pragma once
 
 #include <array>
+#include <cstddef>
 #include <cstdint>
 #include <memory>
 #include <optional>
@@ -113,8 +114,21 @@ class Projector {
 // 4 + 4 restricted to a mapping; lm::Session::prefill_tree), then the greedy walk over those
 // logits. Sequential: prefill, then one decode step per chosen token (the reference). Both
 // give the same decision (tokens, step logits up to rounding, action, matched class).
-enum class Decoder { Tree, Sequential };
-const char* to_string(Decoder decoder);  // "tree", "sequential"
+// Auto: Tree when the model's layer weights are too big to stay in the caches between passes
+// (kTreeMinLayerBytes or more), else Sequential (see auto_decoder).
+enum class Decoder { Tree, Sequential, Auto };
+const char* to_string(Decoder decoder);  // "tree", "sequential", "auto"
+
+// Why a size rule: the tree pass computes more rows than the sequential decoder's prefill +
+// 2 steps (17 rows against 7 with 5 brain tokens) and saves two reads of the layer weights.
+// Where the weights come from memory that wins (Qwen3-0.6B shapes, 440 MB of q8 layers,
+// 2 threads on AMX: tree 157 ms against 247 ms sequential); where they stay in L2 it only
+// adds row work (the bundled tiny model, 0.6 MB: tree 0.43 ms against 0.27 ms
+// single-threaded, q8). The threshold lies between (not measured closer), above any L2 and
+// most L3 slices.
+constexpr std::size_t kTreeMinLayerBytes = std::size_t{64} << 20;
+// The decoder Auto resolves to for a model whose layers hold `layer_weight_bytes`.
+Decoder auto_decoder(std::size_t layer_weight_bytes);
 
 struct PolicyOptions {
   bla::lm::WeightFormat format = bla::lm::WeightFormat::F32;
@@ -125,7 +139,7 @@ struct PolicyOptions {
   // Keep the KV cache of the prompt prefix shared by consecutive decisions (the instruction
   // in the instruction_first layout). Off: every decision computes its whole prompt.
   bool prefix_cache = true;
-  Decoder decoder = Decoder::Tree;
+  Decoder decoder = Decoder::Auto;
 };
 
 struct PolicyDecision {
@@ -164,6 +178,8 @@ class BlaPolicy {
 
   void set_restrict_to_mapping(bool restrict);
   bool restrict_to_mapping() const;
+  // The decoder decide() uses: Auto (the default) resolves by auto_decoder on this model at
+  // load and in set_decoder, so decoder() never returns Auto.
   void set_decoder(Decoder decoder);
   Decoder decoder() const;
 

@@ -68,6 +68,9 @@ class Qwen3Model {
   const Qwen3Config& config() const;
   const RuntimeOptions& options() const;
   std::size_t weight_bytes() const;  // runtime storage of all weights
+  // The decoder layers' linear weights: what every forward pass over new positions reads
+  // (embedding rows and the head's allowed rows aside).
+  std::size_t layer_weight_bytes() const;
 
   struct Impl;
   const Impl& impl() const { return *impl_; }
