@@ -577,7 +577,8 @@ void float_tile(const TileArgs& a) {
     __m256 wv[R];
     for (int r = 0; r < R; ++r) {
       if (T == 1)
-        _mm_prefetch(reinterpret_cast<const char*>(a.w[r]) + (kBf16 ? 2 : 4) * c + 512, _MM_HINT_T0);
+        // (R rows down, the next tile's row r, as in q8_decode_512: bf16 10 -> 13 GB/s)
+        _mm_prefetch(reinterpret_cast<const char*>(a.w[r]) + (kBf16 ? 2 : 4) * (c + R * cols), _MM_HINT_T0);
       wv[r] = kBf16 ? load8_bf16(a.w[r], c) : load8_f32(a.w[r], c);
     }
     for (int t = 0; t < T; ++t) {
@@ -764,8 +765,10 @@ BLA_AVX512 void q8_decode_512(const TileArgs& a) {
     const __m512 dxv = _mm512_loadu_ps(dx8 + b * 8);
     for (int r = 0; r < R; ++r) {
       const std::uint8_t* blk = a.w[r] + b * kQ8BlockBytes;
-      // Prefetch about one 1024-column row ahead; the hardware prefetcher does most of it.
-      _mm_prefetch(reinterpret_cast<const char*>(blk) + 32 * kQ8BlockBytes, _MM_HINT_T0);
+      // Prefetch the same blocks 4 rows down (the next tile's row r): with only the hardware
+      // prefetcher and one row ahead a decode step streamed about 7 GB/s from DRAM here,
+      // with this 13 GB/s against a 15-17 GB/s plain read (read_once).
+      _mm_prefetch(reinterpret_cast<const char*>(blk) + 4 * nb * kQ8BlockBytes, _MM_HINT_T0);
       const __m512i wv = _mm512_xor_si512(
           _mm512_inserti64x4(_mm512_castsi256_si512(_mm256_loadu_si256(reinterpret_cast<const __m256i*>(blk + 2))),
                              _mm256_loadu_si256(reinterpret_cast<const __m256i*>(blk + 2 + kQ8BlockBytes)), 1),
