@@ -374,7 +374,8 @@ TEST(BlaTrainerCli, TrainsAndExportsTheRuntimeFolder) {
   EXPECT_EQ(training.at("protocol"), "session");
   EXPECT_EQ(training.at("held_out_mappings").size(), 84u);
   EXPECT_EQ(training.at("held_out_phrasings"), nlohmann::json::array({"verbose", "composed"}));
-  EXPECT_EQ(training.at("train_phrasings").size(), 5u);
+  EXPECT_EQ(training.at("train_phrasings").size(), 6u);
+  EXPECT_EQ(training.at("distractor_rate"), 0.3);
   for (const char* key : {"data", "seed", "validation_fraction", "test_fraction", "held_out_mapping_fraction",
                           "per_trial", "test_per_trial", "epochs", "batch", "lr", "lm", "encoder", "metrics"})
     EXPECT_TRUE(training.contains(key)) << key;
