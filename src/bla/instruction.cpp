@@ -289,28 +289,37 @@ std::string action_display_name(Action a) {
   return action_name(a);
 }
 
-std::vector<std::string> class_phrases_of(int c) {
-  std::vector<std::string> out;
-  if (c == 0 || c == 1)
-    for (const std::string& body : kHandWords) out.push_back(std::string(c == 0 ? "left " : "right ") + body);
-  for (const Phrase& p : class_phrases())
-    if (p.value == c) out.push_back(join(p.words));
-  return out;
+const std::vector<std::string>& class_phrases_of(int c) {
+  // Built once: renderers draw from these for every instruction.
+  static const std::array<std::vector<std::string>, kNumClasses> table = [] {
+    std::array<std::vector<std::string>, kNumClasses> t;
+    for (const std::string& body : kHandWords) {
+      t[0].push_back("left " + body);
+      t[1].push_back("right " + body);
+    }
+    for (const Phrase& p : class_phrases()) t[static_cast<std::size_t>(p.value)].push_back(join(p.words));
+    return t;
+  }();
+  static const std::vector<std::string> none;
+  return c >= 0 && c < kNumClasses ? table[static_cast<std::size_t>(c)] : none;
 }
 
-std::vector<std::string> action_phrases_of(Action a) {
-  std::vector<std::string> out;
-  if (a == Action::TurnLeft || a == Action::TurnRight) {
-    const std::string side = a == Action::TurnLeft ? "left" : "right";
-    for (const std::string& turn : kTurnWords) {
-      out.push_back(turn + " " + side);
-      out.push_back(turn + " to the " + side);
+const std::vector<std::string>& action_phrases_of(Action a) {
+  static const std::array<std::vector<std::string>, kNumActions> table = [] {
+    std::array<std::vector<std::string>, kNumActions> t;
+    for (Action turn_action : {Action::TurnLeft, Action::TurnRight}) {
+      const std::string side = turn_action == Action::TurnLeft ? "left" : "right";
+      auto& out = t[static_cast<std::size_t>(turn_action)];
+      for (const std::string& turn : kTurnWords) {
+        out.push_back(turn + " " + side);
+        out.push_back(turn + " to the " + side);
+      }
+      out.push_back(side + " turn");
     }
-    out.push_back(side + " turn");
-  }
-  for (const Phrase& p : action_phrases())
-    if (p.value == static_cast<int>(a)) out.push_back(join(p.words));
-  return out;
+    for (const Phrase& p : action_phrases()) t[static_cast<std::size_t>(p.value)].push_back(join(p.words));
+    return t;
+  }();
+  return table[static_cast<std::size_t>(a)];
 }
 
 std::vector<std::string> instruction_words(const std::string& text) { return words_of(text); }

@@ -257,8 +257,8 @@ std::string render_instruction(const Mapping& m, Phrasing p, std::uint64_t seed,
       const std::size_t order = rng.below(20);
       for (int c : shuffled_classes(rng)) {
         if (!rendered(c)) continue;
-        const std::vector<std::string> who_all = class_phrases_of(c);
-        const std::vector<std::string> what_all = action_phrases_of(action_of(c));
+        const std::vector<std::string>& who_all = class_phrases_of(c);
+        const std::vector<std::string>& what_all = action_phrases_of(action_of(c));
         std::string who = rng.pick(who_all);
         if (rng.below(4) == 0) who = (rng.below(2) ? "the " : "my ") + who;
         const std::string what = rng.pick(kFreeVerbs) + rng.pick(what_all);

@@ -133,9 +133,22 @@ TEST(Phrasing, DeterministicAndPaperTemplateExact) {
 // The composed style is what a model trained without the verbose style reads instead: it
 // must never contain the verbose style's frame, or "held out" would be a fiction. It also
 // has to vary in the ways it claims: both clause orders, several joiners, preambles.
+std::string lowered(const std::string& text) {
+  std::string out;
+  for (char ch : text) out += static_cast<char>(std::tolower(static_cast<unsigned char>(ch)));
+  return out;
+}
+
+// The first word of the verbose style's frame in `text` (as the parser reads words), or "".
+std::string frame_word_in(const std::string& text) {
+  static const std::set<std::string> frame = {"when", "you", "your", "imagine", "moving", "should"};
+  for (const std::string& w : bla::actions::instruction_words(text))
+    if (frame.count(w)) return w;
+  return "";
+}
+
 TEST(Phrasing, ComposedAndFreeVaryAndNeverUseTheVerboseFrame) {
   using bla::actions::Phrasing;
-  const std::vector<std::string> frame = {"when", "you", "your", "imagine", "moving", "should"};
   std::set<std::string> texts;
   int action_first = 0, with_preamble = 0, multi_line = 0, split = 0;
   for (int i = 0; i < bla::actions::kNumMappings; ++i) {
@@ -144,17 +157,8 @@ TEST(Phrasing, ComposedAndFreeVaryAndNeverUseTheVerboseFrame) {
     for (std::uint64_t k = 0; k < 4; ++k) {
       // The choices depend on the seed alone: a seed per (mapping, k) for variety.
       const std::string text = bla::actions::render_instruction(m, Phrasing::Free, 4 * static_cast<std::uint64_t>(i) + k);
-      std::string lower;
-      for (char ch : text) lower += static_cast<char>(std::tolower(static_cast<unsigned char>(ch)));
-      std::string word;
-      for (char ch : lower + " ") {
-        if (std::isalpha(static_cast<unsigned char>(ch))) {
-          word += ch;
-          continue;
-        }
-        for (const auto& f : frame) ASSERT_NE(word, f) << text;
-        word.clear();
-      }
+      const std::string lower = lowered(text);
+      ASSERT_EQ(frame_word_in(text), "") << text;
       for (int c = 0; c < bla::actions::kNumClasses; ++c)
         for (const std::string& who : bla::actions::class_phrases_of(c))
           if (lower.find(who + ", ") != std::string::npos) ++split;
@@ -162,17 +166,8 @@ TEST(Phrasing, ComposedAndFreeVaryAndNeverUseTheVerboseFrame) {
     for (std::uint64_t seed = 0; seed < 20; ++seed) {
       const std::string text = bla::actions::render_instruction(m, Phrasing::Composed, seed);
       texts.insert(text);
-      std::string lower;
-      for (char ch : text) lower += static_cast<char>(std::tolower(static_cast<unsigned char>(ch)));
-      std::string word;
-      for (char ch : lower + " ") {
-        if (std::isalpha(static_cast<unsigned char>(ch))) {
-          word += ch;
-          continue;
-        }
-        for (const auto& f : frame) ASSERT_NE(word, f) << text;
-        word.clear();
-      }
+      const std::string lower = lowered(text);
+      ASSERT_EQ(frame_word_in(text), "") << text;
       // Connectors that only ever follow an action ("hover if i think of the feet").
       if (lower.find(" if i think of ") != std::string::npos || lower.find(" is mapped to ") != std::string::npos)
         ++action_first;

@@ -40,8 +40,8 @@ std::string canonical_instruction(const Mapping& m);
 // "tongue", ...) and as action `a` ("fly forward" aside, the bare phrases: "ahead", "turn to
 // the left", "yaw left", "left turn", "gain altitude", "stay in place", ...), as lower-case
 // text: what a renderer draws from to stay inside the language.
-std::vector<std::string> class_phrases_of(int c);
-std::vector<std::string> action_phrases_of(Action a);
+const std::vector<std::string>& class_phrases_of(int c);  // empty outside 0..3
+const std::vector<std::string>& action_phrases_of(Action a);
 
 // The words parse_instruction reads in `text`: runs of ASCII letters and digits, lower case;
 // everything else separates ("Left-hand: GO up!" -> left, hand, go, up).
