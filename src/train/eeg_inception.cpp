@@ -24,32 +24,53 @@ InceptionModuleImpl::InceptionModuleImpl(const EegInceptionConfig& c, int in_cha
   bn = register_module("bn", torch::nn::BatchNorm1d(torch::nn::BatchNorm1dOptions(c.module_channels()).eps(c.bn_eps)));
 }
 
+namespace {
+
+// A 1x1 convolution on channels-last x (N, T, I) -> (N, T, O): one matrix product over all
+// N T samples, with the Conv1d's own (O, I, 1) weight.
+torch::Tensor pointwise(torch::nn::Conv1dImpl& conv, const torch::Tensor& x) {
+  return torch::linear(x, conv.weight.squeeze(2), conv.bias);
+}
+
+// BatchNorm over the channels of channels-last x (N, T, C): statistics over all N T samples,
+// as BatchNorm1d computes them on (N, C, T).
+torch::Tensor batch_norm_channels_last(torch::nn::BatchNorm1dImpl& bn, const torch::Tensor& x) {
+  return bn.forward(x.reshape({-1, x.size(2)})).view(x.sizes());
+}
+
+}  // namespace
+
 torch::Tensor InceptionModuleImpl::forward(const torch::Tensor& x) {
-  const torch::Tensor b = bottleneck->forward(x);  // (B, F, T)
   std::vector<torch::Tensor> parts;
-  if (temporal == TemporalConv::Fft) {
+  if (temporal == TemporalConv::Fft) {  // x (B, T, Cin)
+    const torch::Tensor b = pointwise(*bottleneck, x);  // (B, T, F)
     std::vector<torch::Tensor> weights, biases;
     for (std::size_t j = 0; j < convs->size(); ++j) {
       auto& conv = convs->at<torch::nn::Conv1dImpl>(j);
       weights.push_back(conv.weight);
       biases.push_back(conv.bias);
     }
-    parts.push_back(same_conv_bank_spectral(b, weights, biases));  // (B, 5F, T)
-  } else {
-    for (std::size_t j = 0; j < convs->size(); ++j) parts.push_back(convs->at<torch::nn::Conv1dImpl>(j).forward(b));
+    parts.push_back(same_conv_bank_channels_last(b, weights, biases));  // (B, T, 5F)
+    const torch::Tensor pooled = sliding_max_channels_last(x, pool->options.kernel_size()->front());
+    parts.push_back(pointwise(*pool_conv, pooled));  // (B, T, F)
+    return torch::relu(batch_norm_channels_last(*bn, torch::cat(parts, 2)));  // (B, T, 6F)
   }
-  const torch::Tensor pooled =
-      temporal == TemporalConv::Fft ? sliding_max_same(x, pool->options.kernel_size()->front()) : pool->forward(x);
-  parts.push_back(pool_conv->forward(pooled));  // (B, F, T)
+  const torch::Tensor b = bottleneck->forward(x);  // x (B, Cin, T) -> (B, F, T)
+  for (std::size_t j = 0; j < convs->size(); ++j) parts.push_back(convs->at<torch::nn::Conv1dImpl>(j).forward(b));
+  parts.push_back(pool_conv->forward(pool->forward(x)));  // (B, F, T)
   return torch::relu(bn->forward(torch::cat(parts, 1)));  // (B, 6F, T)
 }
 
-InceptionResidualImpl::InceptionResidualImpl(const EegInceptionConfig& c, int in_channels) {
+InceptionResidualImpl::InceptionResidualImpl(const EegInceptionConfig& c, int in_channels, TemporalConv t)
+    : temporal(t) {
   conv = register_module("conv", torch::nn::Conv1d(torch::nn::Conv1dOptions(in_channels, c.module_channels(), 1)));
   bn = register_module("bn", torch::nn::BatchNorm1d(torch::nn::BatchNorm1dOptions(c.module_channels()).eps(c.bn_eps)));
 }
 
-torch::Tensor InceptionResidualImpl::forward(const torch::Tensor& x) { return torch::relu(bn->forward(conv->forward(x))); }
+torch::Tensor InceptionResidualImpl::forward(const torch::Tensor& x) {
+  if (temporal == TemporalConv::Fft) return torch::relu(batch_norm_channels_last(*bn, pointwise(*conv, x)));
+  return torch::relu(bn->forward(conv->forward(x)));
+}
 
 PatchHeadImpl::PatchHeadImpl(int patches, int token_dim, int hidden, int classes) {
   fc1 = register_module("fc1", torch::nn::Linear(token_dim, hidden));
@@ -61,29 +82,44 @@ torch::Tensor PatchHeadImpl::forward(const torch::Tensor& tokens) {
   return fc2->forward(h.flatten(1));                          // (B, classes)
 }
 
-EegInceptionImpl::EegInceptionImpl(const EegInceptionConfig& config, TemporalConv temporal) : config_(config) {
+EegInceptionImpl::EegInceptionImpl(const EegInceptionConfig& config, TemporalConv temporal)
+    : temporal_(temporal), config_(config) {
   config_.validate("EegInception");
   inception = register_module("inception", torch::nn::ModuleList());
   residual = register_module("residual", torch::nn::ModuleList());
   const int M = config_.module_channels();
   for (int i = 0; i < config_.num_modules(); ++i) inception->push_back(InceptionModule(config_, i == 0 ? config_.in_channels : M, temporal));
-  for (int r = 0; r < config_.blocks; ++r) residual->push_back(InceptionResidual(config_, r == 0 ? config_.in_channels : M));
+  for (int r = 0; r < config_.blocks; ++r) residual->push_back(InceptionResidual(config_, r == 0 ? config_.in_channels : M, temporal));
   proj = register_module("proj", torch::nn::Linear(M, config_.token_dim));
   head = register_module("head", PatchHead(config_.patches, config_.token_dim, config_.head_hidden, config_.num_classes));
 }
 
 torch::Tensor EegInceptionImpl::encode_patches(const torch::Tensor& patches) {
-  torch::Tensor x = patches;  // (N, Cin, T)
+  // (N, Cin, T); the Fft form runs channels-last.
+  if (temporal_ == TemporalConv::Fft) return encode_channels_last(patches.transpose(1, 2).contiguous());
+  return encode(patches, 2);
+}
+
+torch::Tensor EegInceptionImpl::encode_patches_channels_last(const torch::Tensor& patches) {
+  // (N, T, Cin); the Direct form runs on (N, Cin, T).
+  if (temporal_ == TemporalConv::Direct) return encode(patches.transpose(1, 2).contiguous(), 2);
+  return encode_channels_last(patches.contiguous());
+}
+
+torch::Tensor EegInceptionImpl::encode_channels_last(const torch::Tensor& patches) { return encode(patches, 1); }
+
+torch::Tensor EegInceptionImpl::encode(const torch::Tensor& patches, int time_dim) {
+  torch::Tensor x = patches;  // (N, Cin, T) or (N, T, Cin), as the modules take it
   for (int r = 0; r < config_.blocks; ++r) {
     torch::Tensor y = x;
     for (int m = 0; m < config_.modules_per_block; ++m) {
-      y = inception->at<InceptionModuleImpl>(r * config_.modules_per_block + m).forward(y);  // (N, 6F, T)
+      y = inception->at<InceptionModuleImpl>(r * config_.modules_per_block + m).forward(y);  // 6F channels
       // Training only (eval mode and the runtime: identity), as in the original EEG-Inception.
       if (dropout > 0) y = torch::dropout(y, dropout, is_training());
     }
     x = y + residual->at<InceptionResidualImpl>(r).forward(x);
   }
-  return proj->forward(x.mean(2));  // (N, token_dim)
+  return proj->forward(x.mean(time_dim));  // (N, token_dim)
 }
 
 EegInceptionOutput EegInceptionImpl::forward(const torch::Tensor& windows) {
@@ -91,10 +127,10 @@ EegInceptionOutput EegInceptionImpl::forward(const torch::Tensor& windows) {
               "EegInception: windows must be (B, ", config_.window_samples(), ", ", config_.in_channels, "), got ",
               windows.sizes());
   const int64_t B = windows.size(0), P = config_.patches, T = config_.patch_samples, C = config_.in_channels;
-  // (B, P*T, C) -> (B, P, T, C) -> (B, P, C, T) -> (B*P, C, T): each patch on its own.
-  const torch::Tensor patches = windows.reshape({B, P, T, C}).permute({0, 1, 3, 2}).reshape({B * P, C, T});
+  // (B, P*T, C) -> (B*P, T, C): each patch on its own, channels last.
+  const torch::Tensor patches = windows.reshape({B * P, T, C});
   EegInceptionOutput out;
-  out.tokens = encode_patches(patches).reshape({B, P, config_.token_dim});
+  out.tokens = encode_patches_channels_last(patches).reshape({B, P, config_.token_dim});
   out.logits = head->forward(out.tokens);
   return out;
 }

@@ -1,4 +1,5 @@
-// 'Same' convolution banks as frequency-domain products (see fft_conv.h).
+// 'Same' convolution banks as frequency-domain products and the sliding maximum, channels-last
+// (see fft_conv.h).
 //
 // For a kernel w of length K with left padding l = (K-1)/2 and right padding r = K-1-l,
 // PyTorch's 'same' convolution is y[t] = sum_j w[j] x[t + j - l]. Writing the kernel into a
@@ -11,50 +12,15 @@
 #include <ATen/Dispatch.h>
 #include <ATen/Parallel.h>
 
+#include <Eigen/Core>
+
 #include <algorithm>
 #include <functional>
-#include <limits>
 #include <map>
 #include <stdexcept>
 #include <string>
 
 namespace bla::train {
-
-torch::Tensor sliding_max_same(const torch::Tensor& x, std::int64_t k) {
-  TORCH_CHECK(k >= 1 && k % 2 == 1, "sliding_max_same: the window must be odd, got ", k);
-  if (k == 1) return x;
-  const std::int64_t T = x.size(-1), pad = (k - 1) / 2;
-  const double neg_inf = -std::numeric_limits<double>::infinity();
-  // (..., T + k - 1): the -inf padding never wins, as in MaxPool1d.
-  const torch::Tensor padded = torch::constant_pad_nd(x, {pad, pad}, neg_inf);
-  // (..., T) index into padded of each window's maximum, from a monotonic queue per row
-  // (O(T) per row; LibTorch's pooling and argmax over unfolded windows are both far slower).
-  const torch::Tensor values = padded.detach().contiguous();
-  torch::Tensor where_max = torch::empty(x.sizes(), torch::kInt64);
-  const std::int64_t rows = values.numel() / values.size(-1), Lp = values.size(-1);
-  std::int64_t* out = where_max.data_ptr<std::int64_t>();
-  AT_DISPATCH_FLOATING_TYPES(values.scalar_type(), "sliding_max_same", [&] {
-    const scalar_t* v = values.data_ptr<scalar_t>();
-    at::parallel_for(0, rows, 16, [&](std::int64_t begin, std::int64_t end) {
-      std::vector<std::int64_t> queue(static_cast<std::size_t>(Lp));
-      for (std::int64_t r = begin; r < end; ++r) {
-        const scalar_t* row = v + r * Lp;
-        std::int64_t head = 0, tail = 0;  // queue[head..tail): indices, values decreasing
-        for (std::int64_t i = 0; i < Lp; ++i) {
-          // Strict '<' keeps the earlier of equal values: the first maximum, as MaxPool1d.
-          while (tail > head && row[queue[static_cast<std::size_t>(tail - 1)]] < row[i]) --tail;
-          queue[static_cast<std::size_t>(tail++)] = i;
-          const std::int64_t t = i - (k - 1);  // window [t, t + k) complete
-          if (t < 0) continue;
-          while (queue[static_cast<std::size_t>(head)] < t) ++head;
-          out[r * T + t] = queue[static_cast<std::size_t>(head)];
-        }
-      }
-    });
-  });
-  // One gather: its gradient is a single scatter-add to the winners.
-  return padded.gather(-1, where_max);
-}
 
 std::int64_t fft_friendly_length(std::int64_t n) {
   for (std::int64_t m = std::max<std::int64_t>(n, 1);; ++m) {
@@ -104,46 +70,242 @@ const torch::Tensor& cached(const std::string& key, const std::function<torch::T
 
 }  // namespace
 
-torch::Tensor same_conv_bank_spectral(const torch::Tensor& x, const std::vector<torch::Tensor>& weights,
-                                 const std::vector<torch::Tensor>& biases) {
-  TORCH_CHECK(x.dim() == 3, "same_conv_bank_spectral: x must be (N, I, T), got ", x.sizes());
-  TORCH_CHECK(!weights.empty(), "same_conv_bank_spectral: no kernels");
-  TORCH_CHECK(biases.empty() || biases.size() == weights.size(), "same_conv_bank_spectral: one bias per kernel");
-  const std::int64_t N = x.size(0), I = x.size(1), T = x.size(2);
+namespace {
+
+struct BankSizes {
+  std::int64_t L = 0, Fq = 0;  // DFT length, rfft bins
+  std::string tag;             // dtype / samples / L: the key of the cached DFT matrices
+};
+
+BankSizes bank_sizes(const torch::Tensor& x, std::int64_t samples, std::int64_t in_channels,
+                     const std::vector<torch::Tensor>& weights, const std::vector<torch::Tensor>& biases,
+                     const char* what) {
+  TORCH_CHECK(x.dim() == 3, what, ": x must be 3-D, got ", x.sizes());
+  TORCH_CHECK(!weights.empty(), what, ": no kernels");
+  TORCH_CHECK(biases.empty() || biases.size() == weights.size(), what, ": one bias per kernel");
   std::vector<std::int64_t> lengths;
   for (const auto& w : weights) {
-    TORCH_CHECK(w.dim() == 3 && w.size(1) == I, "same_conv_bank_spectral: kernels must be (O, ", I, ", K), got ", w.sizes());
+    TORCH_CHECK(w.dim() == 3 && w.size(1) == in_channels, what, ": kernels must be (O, ", in_channels, ", K), got ",
+                w.sizes());
     lengths.push_back(w.size(2));
   }
-  // The input goes through rfft and the output through irfft (L FFT-friendly); the kernels,
-  // mostly zeros in an L-long buffer, are transformed by a (K, 2Fq) DFT matrix product.
-  const std::int64_t L = fft_friendly_length(same_conv_length(T, lengths)), Fq = L / 2 + 1;
-  const auto opts = x.options().requires_grad(false);
-  const std::string tag = std::string(c10::toString(x.scalar_type())) + "/" + std::to_string(T) + "/" + std::to_string(L);
-  // Kernel spectra V (O, I, 2Fq), all kernels stacked on O.
+  BankSizes s;
+  s.L = fft_friendly_length(same_conv_length(samples, lengths));
+  s.Fq = s.L / 2 + 1;
+  s.tag = std::string(c10::toString(x.scalar_type())) + "/" + std::to_string(samples) + "/" + std::to_string(s.L);
+  return s;
+}
+
+// (O, I, 2 Fq) kernel spectra [Re | Im] of every kernel, stacked on O. The kernels, mostly
+// zeros in an L-long buffer, are transformed by a (K, 2 Fq) DFT matrix product.
+torch::Tensor kernel_spectra(const std::vector<torch::Tensor>& weights, const BankSizes& s,
+                             const torch::TensorOptions& opts) {
   std::vector<torch::Tensor> spectra;
   for (const auto& w : weights) {
     const std::int64_t K = w.size(2);
-    const torch::Tensor& dk = cached("k" + tag + "/" + std::to_string(K), [&] { return kernel_dft(K, L, opts); });
+    const torch::Tensor& dk = cached("k" + s.tag + "/" + std::to_string(K), [&] { return kernel_dft(K, s.L, opts); });
     spectra.push_back(torch::matmul(w, dk));  // (O_k, I, 2Fq)
   }
-  const torch::Tensor v = torch::cat(spectra, 0);  // (O, I, 2Fq)
+  return torch::cat(spectra, 0);
+}
+
+// (sum O_k) biases, zeros for the kernels without one; undefined when none has any.
+torch::Tensor bank_bias(const std::vector<torch::Tensor>& weights, const std::vector<torch::Tensor>& biases) {
+  if (biases.empty()) return {};
+  std::vector<torch::Tensor> b;
+  for (std::size_t k = 0; k < weights.size(); ++k)
+    b.push_back(biases[k].defined() ? biases[k] : torch::zeros({weights[k].size(0)}, weights[k].options()));
+  return torch::cat(b, 0);
+}
+
+}  // namespace
+
+namespace {
+
+// Y_f = X_f M_f for every frequency f, where X_f is row f of each of the N sequences of
+// a (N, Fq, A) tensor and M_f a (A, B) matrix: out (N, Fq, B). transpose_m uses M_f^T
+// (M then (Fq, B, A)). Rows are read and written in place through strides, frequencies
+// in parallel.
+template <typename scalar_t>
+void per_frequency_product(const torch::Tensor& x, const torch::Tensor& m, bool transpose_m, torch::Tensor& out) {
+  using Mat = Eigen::Matrix<scalar_t, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+  using Strided = Eigen::Map<const Mat, 0, Eigen::OuterStride<>>;
+  using StridedOut = Eigen::Map<Mat, 0, Eigen::OuterStride<>>;
+  const std::int64_t N = x.size(0), Fq = x.size(1), A = x.size(2), B = out.size(2);
+  const scalar_t* xp = x.data_ptr<scalar_t>();
+  const scalar_t* mp = m.data_ptr<scalar_t>();
+  scalar_t* op = out.data_ptr<scalar_t>();
+  at::parallel_for(0, Fq, 1, [&](std::int64_t begin, std::int64_t end) {
+    for (std::int64_t f = begin; f < end; ++f) {
+      const Strided xf(xp + f * A, N, A, Eigen::OuterStride<>(Fq * A));
+      StridedOut of(op + f * B, N, B, Eigen::OuterStride<>(Fq * B));
+      if (transpose_m) {
+        const Eigen::Map<const Mat> mf(mp + f * A * B, B, A);
+        of.noalias() = xf * mf.transpose();
+      } else {
+        const Eigen::Map<const Mat> mf(mp + f * A * B, A, B);
+        of.noalias() = xf * mf;
+      }
+    }
+  });
+}
+
+// G_f = w_f X_f^T Y_f: (Fq, A, B) from x (N, Fq, A) and y (N, Fq, B); w_f = 2 / L for the
+// bins an rfft stores once for two (1 < f < L/2), 1 / L for DC and Nyquist.
+template <typename scalar_t>
+void per_frequency_outer(const torch::Tensor& x, const torch::Tensor& y, std::int64_t L, torch::Tensor& out) {
+  using Mat = Eigen::Matrix<scalar_t, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+  using Strided = Eigen::Map<const Mat, 0, Eigen::OuterStride<>>;
+  const std::int64_t N = x.size(0), Fq = x.size(1), A = x.size(2), B = y.size(2);
+  const scalar_t* xp = x.data_ptr<scalar_t>();
+  const scalar_t* yp = y.data_ptr<scalar_t>();
+  scalar_t* op = out.data_ptr<scalar_t>();
+  at::parallel_for(0, Fq, 1, [&](std::int64_t begin, std::int64_t end) {
+    for (std::int64_t f = begin; f < end; ++f) {
+      const Strided xf(xp + f * A, N, A, Eigen::OuterStride<>(Fq * A));
+      const Strided yf(yp + f * B, N, B, Eigen::OuterStride<>(Fq * B));
+      Eigen::Map<Mat> of(op + f * A * B, A, B);
+      const bool once = f == 0 || 2 * f == L;
+      of.noalias() = (static_cast<scalar_t>(once ? 1.0 : 2.0) / static_cast<scalar_t>(L)) * (xf.transpose() * yf);
+    }
+  });
+}
+
+// y = irfft(rfft(x, L) * M, L)[:T] along dim 1 of x (N, T, I), with the per-frequency
+// product in real arithmetic on the interleaved parts (m (Fq, 2I, 2O)): (N, T, O). Its
+// backward needs no autograd of the FFTs: with G = rfft(gy, L) (gy zero past T),
+//   gx = irfft(G M^T, L)[:T]   (the DFT weights of the two transforms cancel), and
+//   gM_f = w_f X_f^T G_f       (w_f as in per_frequency_outer),
+// which test_torch_fft_conv checks against the direct convolution's gradients.
+struct SpectralProduct : torch::autograd::Function<SpectralProduct> {
+  static torch::Tensor forward(torch::autograd::AutogradContext* ctx, const torch::Tensor& x, const torch::Tensor& m,
+                               std::int64_t L) {
+    const std::int64_t N = x.size(0), T = x.size(1), I = x.size(2), Fq = m.size(0), O = m.size(2) / 2;
+    const torch::Tensor xf = torch::view_as_real(torch::fft::rfft(x, L, 1)).reshape({N, Fq, 2 * I}).contiguous();
+    const torch::Tensor mc = m.contiguous();
+    torch::Tensor yf = torch::empty({N, Fq, 2 * O}, x.options());
+    AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "spectral_product", [&] {
+      per_frequency_product<scalar_t>(xf, mc, false, yf);
+    });
+    ctx->save_for_backward({xf, mc});
+    ctx->saved_data["L"] = L;
+    ctx->saved_data["T"] = T;
+    return torch::fft::irfft(torch::view_as_complex(yf.view({N, Fq, O, 2})), L, 1).narrow(1, 0, T);
+  }
+
+  static torch::autograd::variable_list backward(torch::autograd::AutogradContext* ctx,
+                                                 torch::autograd::variable_list grads) {
+    const auto saved = ctx->get_saved_variables();
+    const torch::Tensor& xf = saved[0];  // (N, Fq, 2I)
+    const torch::Tensor& m = saved[1];   // (Fq, 2I, 2O)
+    const std::int64_t L = ctx->saved_data["L"].toInt(), T = ctx->saved_data["T"].toInt();
+    const std::int64_t N = xf.size(0), Fq = xf.size(1), I = xf.size(2) / 2, O = m.size(2) / 2;
+    const torch::Tensor g = torch::view_as_real(torch::fft::rfft(grads[0], L, 1)).reshape({N, Fq, 2 * O}).contiguous();
+    torch::Tensor gxf = torch::empty({N, Fq, 2 * I}, g.options());
+    torch::Tensor gm = torch::empty_like(m);
+    AT_DISPATCH_FLOATING_TYPES(g.scalar_type(), "spectral_product_backward", [&] {
+      per_frequency_product<scalar_t>(g, m, true, gxf);
+      per_frequency_outer<scalar_t>(xf, g, L, gm);
+    });
+    torch::Tensor gx = torch::fft::irfft(torch::view_as_complex(gxf.view({N, Fq, I, 2})), L, 1).narrow(1, 0, T);
+    return {gx, gm, torch::Tensor()};
+  }
+};
+
+}  // namespace
+
+torch::Tensor same_conv_bank_channels_last(const torch::Tensor& x, const std::vector<torch::Tensor>& weights,
+                                           const std::vector<torch::Tensor>& biases) {
+  const BankSizes s = bank_sizes(x, x.dim() == 3 ? x.size(1) : -1, x.dim() == 3 ? x.size(2) : -1, weights, biases,
+                                 "same_conv_bank_channels_last");
+  const std::int64_t Fq = s.Fq, I = x.size(2);
+  const torch::Tensor v = kernel_spectra(weights, s, x.options().requires_grad(false));  // (O, I, 2Fq)
   const std::int64_t O = v.size(0);
   const torch::Tensor vr = v.narrow(2, 0, Fq).permute({2, 1, 0}), vi = v.narrow(2, Fq, Fq).permute({2, 1, 0});  // (Fq, I, O)
-  // [Yr | Yi] = [Xr | Xi] [[Vr, Vi], [-Vi, Vr]]: the complex product X V per frequency.
-  const torch::Tensor m = torch::cat({torch::cat({vr, vi}, 2), torch::cat({-vi, vr}, 2)}, 1);  // (Fq, 2I, 2O)
-  const torch::Tensor xr = torch::view_as_real(torch::fft::rfft(x, L, 2));  // (N, I, Fq, 2), zero-padded to L
-  const torch::Tensor x2 = xr.permute({2, 0, 3, 1}).reshape({Fq, N, 2 * I});   // (Fq, N, [Xr | Xi])
-  const torch::Tensor y2 = torch::bmm(x2, m);                                          // (Fq, N, [Yr | Yi])
-  const torch::Tensor yf = torch::view_as_complex(y2.view({Fq, N, 2, O}).permute({1, 3, 0, 2}).contiguous());  // (N, O, Fq)
-  torch::Tensor y = torch::fft::irfft(yf, L, 2).narrow(2, 0, T);                       // (N, O, T)
-  if (!biases.empty()) {
-    std::vector<torch::Tensor> b;
-    for (std::size_t k = 0; k < weights.size(); ++k)
-      b.push_back(biases[k].defined() ? biases[k] : torch::zeros({weights[k].size(0)}, weights[k].options()));
-    y = y + torch::cat(b, 0).view({1, -1, 1});
+  // The complex product Y = X V per frequency with the parts interleaved as view_as_real
+  // lays them out: rows (i, re | im) of X, columns (o, re | im) of Y, so
+  // (xr, xi) -> (xr vr - xi vi, xr vi + xi vr).
+  const torch::Tensor m = torch::stack({torch::stack({vr, vi}, 3), torch::stack({-vi, vr}, 3)}, 2)
+                              .reshape({Fq, 2 * I, 2 * O});  // (Fq, I, 2, O, 2) -> (Fq, 2I, 2O)
+  torch::Tensor y = SpectralProduct::apply(x.contiguous(), m, s.L);  // (N, T, O)
+  const torch::Tensor b = bank_bias(weights, biases);
+  return b.defined() ? y + b : y;
+}
+
+namespace {
+
+// Forward: the maximum of each channel over the window [t - pad, t + pad] clipped to the
+// signal (the -inf padding never wins) and where it is; backward: each gradient to its
+// window's maximum. (N, T, C) contiguous, the loops run across the contiguous channels.
+struct SlidingMaxChannelsLast : torch::autograd::Function<SlidingMaxChannelsLast> {
+  static torch::Tensor forward(torch::autograd::AutogradContext* ctx, const torch::Tensor& input, std::int64_t k) {
+    const torch::Tensor x = input.contiguous();
+    const std::int64_t N = x.size(0), T = x.size(1), C = x.size(2), pad = (k - 1) / 2;
+    torch::Tensor out = torch::empty_like(x);
+    torch::Tensor where = torch::empty({N, T, C}, x.options().dtype(torch::kInt32));  // time index of the maximum
+    std::int32_t* w = where.data_ptr<std::int32_t>();
+    AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "sliding_max_channels_last", [&] {
+      const scalar_t* in = x.data_ptr<scalar_t>();
+      scalar_t* o = out.data_ptr<scalar_t>();
+      at::parallel_for(0, N * T, 32, [&](std::int64_t begin, std::int64_t end) {
+        for (std::int64_t r = begin; r < end; ++r) {
+          const std::int64_t n = r / T, t = r % T;
+          const std::int64_t lo = std::max<std::int64_t>(0, t - pad), hi = std::min(T - 1, t + pad);
+          scalar_t* best = o + r * C;
+          std::int32_t* at = w + r * C;
+          const scalar_t* row = in + (n * T + lo) * C;
+          for (std::int64_t c = 0; c < C; ++c) {
+            best[c] = row[c];
+            at[c] = static_cast<std::int32_t>(lo);
+          }
+          for (std::int64_t u = lo + 1; u <= hi; ++u) {
+            row = in + (n * T + u) * C;
+            const auto tu = static_cast<std::int32_t>(u);
+            // Strict '>' keeps the earlier of equal values: the first maximum, as MaxPool1d.
+            for (std::int64_t c = 0; c < C; ++c) {
+              const bool higher = row[c] > best[c];
+              best[c] = higher ? row[c] : best[c];
+              at[c] = higher ? tu : at[c];
+            }
+          }
+        }
+      });
+    });
+    ctx->save_for_backward({where});
+    return out;
   }
-  return y;
+
+  static torch::autograd::variable_list backward(torch::autograd::AutogradContext* ctx,
+                                                 torch::autograd::variable_list grads) {
+    const torch::Tensor where = ctx->get_saved_variables()[0];
+    const torch::Tensor g = grads[0].contiguous();
+    const std::int64_t N = g.size(0), T = g.size(1), C = g.size(2);
+    torch::Tensor gx = torch::zeros_like(g);
+    const std::int32_t* w = where.data_ptr<std::int32_t>();
+    AT_DISPATCH_FLOATING_TYPES(g.scalar_type(), "sliding_max_channels_last_backward", [&] {
+      const scalar_t* gy = g.data_ptr<scalar_t>();
+      scalar_t* out = gx.data_ptr<scalar_t>();
+      // Windows of one sequence only reach into that sequence: sequences in parallel.
+      at::parallel_for(0, N, 1, [&](std::int64_t begin, std::int64_t end) {
+        for (std::int64_t n = begin; n < end; ++n)
+          for (std::int64_t t = 0; t < T; ++t) {
+            const std::int64_t r = (n * T + t) * C;
+            for (std::int64_t c = 0; c < C; ++c) out[(n * T + w[r + c]) * C + c] += gy[r + c];
+          }
+      });
+    });
+    return {gx, torch::Tensor()};
+  }
+};
+
+}  // namespace
+
+torch::Tensor sliding_max_channels_last(const torch::Tensor& x, std::int64_t k) {
+  TORCH_CHECK(k >= 1 && k % 2 == 1, "sliding_max_channels_last: the window must be odd, got ", k);
+  TORCH_CHECK(x.dim() == 3, "sliding_max_channels_last: x must be (N, T, C), got ", x.sizes());
+  TORCH_CHECK(x.size(1) < (std::int64_t{1} << 31), "sliding_max_channels_last: too many samples");
+  if (k == 1) return x;
+  return SlidingMaxChannelsLast::apply(x, k);
 }
 
 }  // namespace bla::train

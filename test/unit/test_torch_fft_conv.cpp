@@ -1,4 +1,5 @@
-// The trainer's fast temporal operations against LibTorch's direct ones, in double precision:
+// The trainer's fast temporal operations (channels-last) against LibTorch's direct ones, in
+// double precision:
 // the frequency-domain 'same' convolution bank and the sliding maximum give the same values
 // and the same gradients as Conv1d(padding='same') and MaxPool1d, and both agree with
 // central finite differences; a whole EEG-Inception gives the same logits and parameter
@@ -16,6 +17,14 @@ namespace {
 const auto kDouble = torch::TensorOptions().dtype(torch::kFloat64);
 
 double max_abs(const torch::Tensor& t) { return t.abs().max().item<double>(); }
+
+// The trainer's channels-last forms, called on (N, C, T) tensors as the references take them.
+torch::Tensor spectral_bank(const torch::Tensor& x, const std::vector<torch::Tensor>& w, const std::vector<torch::Tensor>& b) {
+  return same_conv_bank_channels_last(x.transpose(1, 2).contiguous(), w, b).transpose(1, 2);
+}
+torch::Tensor sliding_max(const torch::Tensor& x, std::int64_t k) {
+  return sliding_max_channels_last(x.transpose(1, 2).contiguous(), k).transpose(1, 2);
+}
 
 // The reference: LibTorch's direct convolutions, concatenated.
 torch::Tensor direct_bank(const torch::Tensor& x, const std::vector<torch::Tensor>& w, const std::vector<torch::Tensor>& b) {
@@ -52,7 +61,7 @@ TEST(SpectralConv, ValuesAndGradientsEqualDirectConvolution) {
     inputs.insert(inputs.end(), b.begin(), b.end());
     return torch::autograd::grad({(y * upstream).sum()}, inputs);
   };
-  const auto fast = same_conv_bank_spectral(x, w, b);
+  const auto fast = spectral_bank(x, w, b);
   const auto ref = direct_bank(x, w, b);
   ASSERT_EQ(fast.sizes(), ref.sizes());
   EXPECT_LT(max_abs(fast - ref), 1e-10 * max_abs(ref));
@@ -72,7 +81,7 @@ TEST(SpectralConv, GradientMatchesFiniteDifferences) {
   const auto b = torch::randn({2}, kDouble).requires_grad_(true);
   const auto weights = torch::randn({2, 2, 20}, kDouble);
   const auto loss = [&](const torch::Tensor& xx, const torch::Tensor& ww) {
-    return (same_conv_bank_spectral(xx, {ww}, {b}).pow(2) * weights).sum();
+    return (spectral_bank(xx, {ww}, {b}).pow(2) * weights).sum();
   };
   const auto g = torch::autograd::grad({loss(x, w)}, {x, w});
   torch::NoGradGuard no_grad;
@@ -86,7 +95,7 @@ TEST(SpectralConv, GradientMatchesFiniteDifferences) {
     minus.view(-1)[flat] -= h;
     const double numeric = on_x ? (loss(plus, w) - loss(minus, w)).item<double>() / (2 * h)
                                 : (loss(x, plus) - loss(x, minus)).item<double>() / (2 * h);
-    const double analytic = g[on_x ? 0 : 1].view(-1)[flat].item<double>();
+    const double analytic = g[on_x ? 0 : 1].reshape(-1)[flat].item<double>();
     EXPECT_NEAR(analytic, numeric, 1e-6 * (1 + std::abs(numeric))) << (on_x ? "x" : "w") << "[" << flat << "]";
   }
 }
@@ -95,7 +104,7 @@ TEST(SlidingMax, ValuesAndGradientsEqualMaxPool) {
   torch::manual_seed(13);
   for (int64_t k : {1, 3, 25, 41}) {
     const auto x = torch::randn({2, 5, 30}, kDouble).requires_grad_(true);
-    const auto fast = sliding_max_same(x, k);
+    const auto fast = sliding_max(x, k);
     const auto ref = torch::max_pool1d(x, {k}, {1}, {(k - 1) / 2});
     ASSERT_EQ(fast.sizes(), ref.sizes()) << "k " << k;
     EXPECT_EQ(max_abs(fast - ref), 0) << "k " << k;
@@ -106,10 +115,10 @@ TEST(SlidingMax, ValuesAndGradientsEqualMaxPool) {
   }
   // Ties go to the first maximum, as in MaxPool1d.
   const auto flat = torch::ones({1, 1, 6}, kDouble).requires_grad_(true);
-  const auto g = torch::autograd::grad({sliding_max_same(flat, 3).sum()}, {flat})[0];
+  const auto g = torch::autograd::grad({sliding_max(flat, 3).sum()}, {flat})[0];
   const auto g_ref = torch::autograd::grad({torch::max_pool1d(flat, {3}, {1}, {1}).sum()}, {flat})[0];
   EXPECT_TRUE(torch::equal(g, g_ref)) << g << g_ref;
-  EXPECT_THROW(sliding_max_same(flat, 4), c10::Error);
+  EXPECT_THROW(sliding_max(flat, 4), c10::Error);
 }
 
 TEST(SpectralConv, EegInceptionIsTheSameFunctionBothWays) {

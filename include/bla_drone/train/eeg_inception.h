@@ -13,18 +13,22 @@
 
 namespace bla::train {
 
-// How the long temporal operations are computed in training: Fft (the default) runs each
-// module's five 'same' convolutions as one frequency-domain product and its 25-wide max-pool
-// as a log-step sliding maximum (fft_conv.h): the same function, several times faster on
-// CPU. Direct uses LibTorch's Conv1d and MaxPool1d (the reference, kept for tests and
-// benchmarks). The parameters and their names are the same either way.
+// How the long temporal operations are computed in training: Fft (the default) runs the
+// network channels-last, each module's five 'same' convolutions as one frequency-domain
+// product and its 25-wide max-pool as a sliding maximum across the channels (fft_conv.h):
+// the same function, several times faster on CPU. Direct uses LibTorch's Conv1d and
+// MaxPool1d on (N, C, T) (the reference, kept for tests and benchmarks). The parameters and
+// their names are the same either way.
 enum class TemporalConv { Fft, Direct };
 
 // One inception module: bottleneck 1x1 -> five 'same' convs, max-pool -> 1x1, concat, BN, ReLU.
+// Fft runs channels-last, (B, T, Cin) -> (B, T, 6F): each 1x1 convolution is one matrix
+// product and the FFTs run across the contiguous channels. Direct runs as Conv1d does,
+// (B, Cin, T) -> (B, 6F, T).
 struct InceptionModuleImpl : torch::nn::Module {
   InceptionModuleImpl(const bla::encoder::EegInceptionConfig& config, int in_channels,
                       TemporalConv temporal = TemporalConv::Fft);
-  torch::Tensor forward(const torch::Tensor& x);  // (B, Cin, T) -> (B, 6F, T)
+  torch::Tensor forward(const torch::Tensor& x);
 
   TemporalConv temporal = TemporalConv::Fft;
 
@@ -36,10 +40,13 @@ struct InceptionModuleImpl : torch::nn::Module {
 };
 TORCH_MODULE(InceptionModule);
 
-// Residual shortcut: ReLU(BN(1x1 conv(x))).
+// Residual shortcut: ReLU(BN(1x1 conv(x))), in the layout of the modules (see above).
 struct InceptionResidualImpl : torch::nn::Module {
-  InceptionResidualImpl(const bla::encoder::EegInceptionConfig& config, int in_channels);
-  torch::Tensor forward(const torch::Tensor& x);  // (B, Cin, T) -> (B, 6F, T)
+  InceptionResidualImpl(const bla::encoder::EegInceptionConfig& config, int in_channels,
+                        TemporalConv temporal = TemporalConv::Fft);
+  torch::Tensor forward(const torch::Tensor& x);
+
+  TemporalConv temporal = TemporalConv::Fft;
 
   torch::nn::Conv1d conv{nullptr};
   torch::nn::BatchNorm1d bn{nullptr};
@@ -68,6 +75,8 @@ struct EegInceptionImpl : torch::nn::Module {
   EegInceptionOutput forward(const torch::Tensor& windows);
   // patches (N, in_channels, patch_samples) -> tokens (N, token_dim).
   torch::Tensor encode_patches(const torch::Tensor& patches);
+  // The same from patches (N, patch_samples, in_channels), as windows are cut into them.
+  torch::Tensor encode_patches_channels_last(const torch::Tensor& patches);
 
   const bla::encoder::EegInceptionConfig& config() const { return config_; }
 
@@ -81,6 +90,10 @@ struct EegInceptionImpl : torch::nn::Module {
   PatchHead head{nullptr};
 
  private:
+  torch::Tensor encode_channels_last(const torch::Tensor& patches);
+  torch::Tensor encode(const torch::Tensor& patches, int time_dim);
+
+  TemporalConv temporal_;
   bla::encoder::EegInceptionConfig config_;
 };
 TORCH_MODULE(EegInception);

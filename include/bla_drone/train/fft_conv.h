@@ -19,18 +19,21 @@ std::int64_t fft_friendly_length(std::int64_t n);
 // no circular wrap-around: samples + max(left, right) padding, at least the longest kernel.
 std::int64_t same_conv_length(std::int64_t samples, const std::vector<std::int64_t>& kernel_sizes);
 
-// x (N, I, T); weights[k] (O_k, I, K_k), biases[k] (O_k) or undefined -> (N, sum O_k, T):
-// concat_k conv1d(x, weights[k], biases[k], padding='same') in PyTorch's convention
-// (cross-correlation, left padding floor((K-1)/2)). Any floating dtype; differentiable in
-// x, weights and biases.
-torch::Tensor same_conv_bank_spectral(const torch::Tensor& x, const std::vector<torch::Tensor>& weights,
-                                 const std::vector<torch::Tensor>& biases);
-
-// MaxPool1d(k, stride 1, padding (k-1)/2) with -inf padding, for odd k: (..., T) -> (..., T),
-// from about 2 log2(k) elementwise maxima instead of LibTorch's CPU pooling loop (which is
-// the slowest step of EEG-Inception's training otherwise). Differentiable; the gradient
-// goes to the maximum as in max-pooling (ties, which continuous signals do not have, split
-// it).
-torch::Tensor sliding_max_same(const torch::Tensor& x, std::int64_t k);
+// The forms the trainer's EEG-Inception runs on are channels-last: x (N, T, C), time on dim 1
+// and the channels contiguous, so that every 1x1 convolution around them is one matrix
+// product. Any floating dtype; differentiable.
+//
+// same_conv_bank_channels_last: x (N, T, I); weights[k] (O_k, I, K_k), biases[k] (O_k) or
+// undefined -> (N, T, sum O_k): concat_k conv1d(x^T, weights[k], biases[k], padding='same')^T
+// in PyTorch's convention (cross-correlation, left padding floor((K-1)/2)). The FFTs run along
+// dim 1 across the contiguous channels, and the per-frequency products read the transform in
+// place (complex parts interleaved), so no operand is transposed in memory.
+torch::Tensor same_conv_bank_channels_last(const torch::Tensor& x, const std::vector<torch::Tensor>& weights,
+                                           const std::vector<torch::Tensor>& biases);
+// sliding_max_channels_last: (N, T, C) -> (N, T, C), MaxPool1d(k, stride 1, padding (k-1)/2)
+// with -inf padding along dim 1, for odd k, all channels at once (LibTorch's CPU pooling loop
+// is the slowest step of EEG-Inception's training otherwise). Its backward adds each
+// gradient to its window's first maximum, as max-pooling does.
+torch::Tensor sliding_max_channels_last(const torch::Tensor& x, std::int64_t k);
 
 }  // namespace bla::train
