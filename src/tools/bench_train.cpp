@@ -7,6 +7,7 @@
 #include <torch/torch.h>
 
 #include <chrono>
+#include <cstdlib>
 #include <fstream>
 #include <iomanip>
 #include <iostream>
@@ -16,6 +17,7 @@
 
 #include "bench.h"
 #include "bla_drone/train/brain_cache.h"
+#include "bla_drone/train/replicas.h"
 #include "bla_drone/train/threads.h"
 #include "bla_drone/lm/config.h"
 #include "bla_drone/train/bla_trainer.h"
@@ -28,8 +30,12 @@ namespace {
 using Clock = std::chrono::steady_clock;
 
 
-// Windows per second of `steps` training steps after `warmup` ones, on one fixed batch.
-double encoder_windows_per_second(bla::train::BrainEncoder& model, int batch, int warmup, int steps) {
+// Windows per second of `steps` training steps after `warmup` ones, on one fixed batch, as
+// train_encoder steps: `replicas` in-process replicas (EncoderReplicas) on `threads` cores.
+double encoder_windows_per_second(bla::train::BrainEncoder& model, int batch, int warmup, int steps, int threads,
+                                  int replicas) {
+  bla::train::EncoderReplicas group(model, replicas);
+  bla::train::set_training_threads(std::max(1, threads / replicas));
   torch::manual_seed(2025);
   const auto x = torch::randn({batch, 875, 22}) * 20.0;         // (B, 875, 22) microvolts
   const auto y = torch::randint(0, 4, {batch}, torch::kInt64);  // (B)
@@ -37,7 +43,7 @@ double encoder_windows_per_second(bla::train::BrainEncoder& model, int batch, in
   torch::optim::AdamW optimizer(model.parameters(), torch::optim::AdamWOptions(1e-3));
   const auto step = [&] {
     optimizer.zero_grad();
-    torch::nn::functional::cross_entropy(model.forward(x).logits, y).backward();
+    group.accumulate(x, y, batch, 0);
     optimizer.step();
   };
   for (int i = 0; i < warmup; ++i) step();
@@ -73,7 +79,9 @@ BLA_BENCH_TARGET(bench_train, "train", "LibTorch training: windows/s per encoder
       .option("batch", "N", "batch size", "16")
       .option("warmup", "N", "untimed steps first", "2")
       .option("steps", "N", "timed steps", "5")
-      .option("threads", "N", "LibTorch threads", "2")
+      .option("threads", "N", "cores (LibTorch threads, shared out over the replicas)", "2")
+      .option("replicas", "LIST", "in-process data-parallel replicas per row: auto (the trainer's default: one\n"
+              "per thread unless the family uses dropout) and/or counts, e.g. 1,auto", "auto")
       .option("bla-trials", "N", "BLA workload: trials", "64")
       .option("bla-per-trial", "N", "BLA workload: pairs per trial", "4")
       .option("bla-epochs", "N", "BLA epochs timed (the mean is reported)", "2")
@@ -101,6 +109,19 @@ BLA_BENCH_TARGET(bench_train, "train", "LibTorch training: windows/s per encoder
     else throw bla::tools::UsageError("--inception-conv: '" + c + "' is not fft or direct");
   }
   if (temporals.empty()) throw bla::tools::UsageError("--inception-conv: name fft, direct or both");
+  std::vector<int> replica_counts;  // 0: auto
+  for (const auto& r : bla::tools::split_list(args.get("replicas"))) {
+    if (r == "auto") {
+      replica_counts.push_back(0);
+      continue;
+    }
+    char* end = nullptr;
+    const long n = std::strtol(r.c_str(), &end, 10);
+    if (end == r.c_str() || *end != '\0' || n < 1 || n > 64)
+      throw bla::tools::UsageError("--replicas: '" + r + "' is not auto or a count in 1..64");
+    replica_counts.push_back(static_cast<int>(n));
+  }
+  if (replica_counts.empty()) throw bla::tools::UsageError("--replicas: name auto or a count");
   std::vector<bla::train::EncoderArch> archs;
   try {
     if (args.get("archs") == "all")
@@ -117,7 +138,7 @@ BLA_BENCH_TARGET(bench_train, "train", "LibTorch training: windows/s per encoder
                  {"encoders", json::array()}};
   std::cout << "bla bench train: " << threads << " thread(s), batch " << batch << ", load average "
             << bla::tools::load_average() << "\n\n  " << std::left << std::setw(30) << "family" << std::right << std::setw(12)
-            << "parameters" << std::setw(14) << "windows/s\n";
+            << "parameters" << std::setw(10) << "replicas" << std::setw(14) << "windows/s\n";
   for (auto arch : archs) {
     // EEG-Inception: one row per width and temporal-convolution implementation, so the FFT
     // path is measured beside the direct Conv1d it replaces, in the same run.
@@ -136,22 +157,27 @@ BLA_BENCH_TARGET(bench_train, "train", "LibTorch training: windows/s per encoder
       bla::train::EncoderOptions eo;
       eo.inception_preset = v.preset;
       eo.inception_temporal = v.temporal;
-      auto model = bla::train::make_encoder(arch, eo);
-      const double wps = encoder_windows_per_second(*model, batch, warmup, steps);
-      const auto params = count_parameters(*model);
-      std::string name = bla::train::display_name(arch);
-      json row = {{"arch", bla::train::to_string(arch)}, {"name", name}, {"parameters", params},
-                  {"windows_per_second", wps}};
-      if (arch == bla::train::EncoderArch::Inception) {
-        const char* conv = v.temporal == bla::train::TemporalConv::Fft ? "fft" : "direct";
-        name += " " + v.preset + " " + conv;
-        row["preset"] = v.preset;
-        row["temporal_conv"] = conv;
-        row["name"] = name;
+      for (int wanted : replica_counts) {
+        torch::manual_seed(2025);
+        auto model = bla::train::make_encoder(arch, eo);
+        const int replicas = wanted > 0 ? wanted : bla::train::default_replicas(*model, threads);
+        const double wps = encoder_windows_per_second(*model, batch, warmup, steps, threads, replicas);
+        const auto params = count_parameters(*model);
+        std::string name = bla::train::display_name(arch);
+        json row = {{"arch", bla::train::to_string(arch)}, {"name", name}, {"parameters", params},
+                    {"replicas", replicas}, {"windows_per_second", wps}};
+        if (arch == bla::train::EncoderArch::Inception) {
+          const char* conv = v.temporal == bla::train::TemporalConv::Fft ? "fft" : "direct";
+          name += " " + v.preset + " " + conv;
+          row["preset"] = v.preset;
+          row["temporal_conv"] = conv;
+          row["name"] = name;
+        }
+        std::cout << "  " << std::left << std::setw(30) << name << std::right << std::setw(12) << params
+                  << std::setw(10) << replicas << std::setw(13) << std::fixed << std::setprecision(1) << wps
+                  << std::endl;
+        report["encoders"].push_back(row);
       }
-      std::cout << "  " << std::left << std::setw(30) << name << std::right << std::setw(12) << params
-                << std::setw(13) << std::fixed << std::setprecision(1) << wps << std::endl;
-      report["encoders"].push_back(row);
     }
   }
 

@@ -106,7 +106,10 @@ BLA_COMMAND(run_train_encoder, "train-encoder",
       .option("seed", "N", "seed of the split, the initialisation and the shuffles", "2025")
       .option("validation", "F", "fraction of training trials held out for model selection", "0.1")
       .option("test-fraction", "F", "pooled protocol: fraction of trials for the test", "0.1")
-      .option("threads", "N", "LibTorch threads", "2")
+      .option("threads", "N", "cores to use (LibTorch threads, shared out over the replicas)", "2")
+      .option("replicas", "N|auto", "in-process data parallelism: N replicas of the model, each on its share of\n"
+              "every batch on threads / N cores (BatchNorm statistics per replica); auto: one per\n"
+              "thread, except one for the families that use dropout (transformers)", "auto")
       .option("out", "DIR", "output folder", "", true)
       .option("json", "FILE", "also write the summary JSON here")
       .flag("quiet", "no progress bar")
@@ -183,6 +186,10 @@ BLA_COMMAND(run_train_encoder, "train-encoder",
   options.lr = args.get_double("lr");
   options.seed = static_cast<std::uint64_t>(args.get_int("seed"));
   options.threads = static_cast<int>(args.get_int("threads"));
+  if (args.get("replicas") != "auto") {
+    options.replicas = static_cast<int>(args.get_int("replicas"));
+    if (options.replicas < 1) throw bla::tools::UsageError("--replicas: give a count >= 1 or auto");
+  }
   options.progress = !args.has("quiet");
   if (options.epochs < 1 || options.batch < 1 || options.lr <= 0)
     throw bla::tools::UsageError("--epochs, --batch and --lr must be positive");
@@ -200,6 +207,7 @@ BLA_COMMAND(run_train_encoder, "train-encoder",
   std::map<int, double> baseline;
   json summary = {{"protocol", bla::eval::to_string(protocol)}, {"seed", options.seed},
                   {"epochs", options.epochs}, {"quick", quick}, {"batch", options.batch}, {"lr", options.lr},
+                  {"threads", options.threads}, {"replicas", args.get("replicas")},
                   {"band_hz", {band_low, band_high}},
                   {"recipe", {{"preset", args.get("preset")}, {"align", args.get("align")},
                               {"align_shrinkage", inputs.align_shrinkage}, {"standardize", args.get("standardize")},

@@ -1,4 +1,5 @@
 #include "bla_drone/train/encoder_trainer.h"
+#include "bla_drone/train/replicas.h"
 #include "bla_drone/train/threads.h"
 
 #include <algorithm>
@@ -276,7 +277,10 @@ EncoderTrainResult train_encoder(BrainEncoder& model, const SubjectData& data,
     throw std::invalid_argument("training crops of up to " + std::to_string(options.crop) +
                                 " samples need the data loaded with that much context (it has " +
                                 std::to_string(data.context) + ")");
-  set_training_threads(options.threads);
+  if (options.replicas < 0) throw std::invalid_argument("replicas must be >= 0");
+  const int replicas = options.replicas > 0 ? options.replicas : default_replicas(model, options.threads);
+  EncoderReplicas group(model, replicas);  // before the seed: building the twins draws numbers
+  set_training_threads(std::max(1, options.threads / replicas));
   torch::manual_seed(options.seed);
   const auto [x_train, y_train] = data.gather(split.train);
   if (options.parallel) options.parallel->broadcast_module(model);  // one start for all ranks
@@ -345,15 +349,11 @@ EncoderTrainResult train_encoder(BrainEncoder& model, const SubjectData& data,
           xb = x_train.index_select(0, idx);
         }
         const auto yb = y_train.index_select(0, idx);  // (b)
-        const auto logits = model.forward(xb).logits;  // (b, 4)
         // Sum over this share / global batch size: summed over processes it is the mean
         // loss of the global batch, so the summed gradients equal one process's.
-        const auto loss_sum_local = torch::nn::functional::cross_entropy(
-            logits, yb, torch::nn::functional::CrossEntropyFuncOptions().reduction(torch::kSum)
-                            .label_smoothing(options.label_smoothing));
-        (loss_sum_local / static_cast<double>(global)).backward();
-        batch_loss = loss_sum_local.item<double>();
-        batch_correct = logits.argmax(1).eq(yb).sum().item<std::int64_t>();
+        const auto sums = group.accumulate(xb, yb, static_cast<double>(global), options.label_smoothing);
+        batch_loss = sums.loss_sum;
+        batch_correct = sums.correct;
       }
       if (options.parallel) {
         options.parallel->allreduce_gradients(model.parameters());

@@ -61,10 +61,15 @@ struct ConvStackImpl : torch::nn::Module {
 };
 TORCH_MODULE(ConvStack);
 
-// A small Transformer over the time steps of a patch: (N, T, C) -> (N, d).
+// A small Transformer over a patch: each run of `group` consecutive samples becomes one
+// token (a linear embedding of group x C values, as ViT-style models embed patches), so
+// attention runs over T / group tokens: (N, T, C) -> (N, d). Over all 175 samples the
+// attention and its softmax cost about 25 times more and the family trained at ~17 windows/s
+// on 2 cores.
 struct TimeTransformerImpl : torch::nn::Module {
-  TimeTransformerImpl(int channels, int steps, int dim, int heads, int layers)
-      : embed(register_module("embed", torch::nn::Linear(channels, dim))),
+  TimeTransformerImpl(int channels, int steps, int dim, int heads, int layers, int group)
+      : group(group),
+        embed(register_module("embed", torch::nn::Linear(channels * group, dim))),
         encoder(register_module(
             "encoder", torch::nn::TransformerEncoder(
                            torch::nn::TransformerEncoderOptions(
@@ -72,13 +77,18 @@ struct TimeTransformerImpl : torch::nn::Module {
                                    .dim_feedforward(2 * dim)
                                    .dropout(0.1),
                                layers)))) {
-    position = register_parameter("position", torch::randn({1, steps, dim}) * 0.02);
+    if (group < 1 || steps % group != 0)
+      throw std::invalid_argument("transformer token group " + std::to_string(group) + " does not divide " +
+                                  std::to_string(steps) + " samples");
+    position = register_parameter("position", torch::randn({1, steps / group, dim}) * 0.02);
   }
-  torch::Tensor forward(const torch::Tensor& x) {   // (N, T, C)
-    auto h = embed->forward(x) + position;            // (N, T, d)
-    h = encoder->forward(h.transpose(0, 1));          // (T, N, d): torch 1.13 is sequence-first
-    return h.mean(0);                                 // (N, d)
+  torch::Tensor forward(const torch::Tensor& x) {  // (N, T, C)
+    const auto n = x.size(0), tokens = x.size(1) / group;
+    auto h = embed->forward(x.reshape({n, tokens, group * x.size(2)})) + position;  // (N, T / group, d)
+    h = encoder->forward(h.transpose(0, 1));  // (T / group, N, d): torch 1.13 is sequence-first
+    return h.mean(0);                         // (N, d)
   }
+  int group;
   torch::nn::Linear embed;
   torch::nn::TransformerEncoder encoder;
   torch::Tensor position;
@@ -162,7 +172,7 @@ class TransformerEncoderFamily : public BrainEncoder {
   TransformerEncoderFamily(const EncoderOptions& o) : BrainEncoder(EncoderArch::Transformer, o.shape) {
     net = register_module("net", TimeTransformer(o.shape.channels, o.shape.patch_samples(),
                                                  o.transformer_dim, o.transformer_heads,
-                                                 o.transformer_layers));
+                                                 o.transformer_layers, o.transformer_token_samples));
     proj = register_module("proj", torch::nn::Linear(o.transformer_dim, o.shape.token_dim));
     make_head();
   }
@@ -176,7 +186,7 @@ class SubTransformerEncoder : public BrainEncoder {
   SubTransformerEncoder(const EncoderOptions& o) : BrainEncoder(EncoderArch::SubTransformer, o.shape) {
     const auto branch = [&] {
       return TimeTransformer(o.shape.channels, o.shape.patch_samples(), o.transformer_dim,
-                             o.transformer_heads, o.transformer_layers);
+                             o.transformer_heads, o.transformer_layers, o.transformer_token_samples);
     };
     branch_a = register_module("branch_a", branch());
     branch_b = register_module("branch_b", branch());
@@ -211,7 +221,7 @@ class InceptionEncoder : public BrainEncoder {
     net->dropout = o.inception_dropout;
   }
   torch::Tensor encode_patches(const torch::Tensor& p) override {
-    return net->encode_patches(p.transpose(1, 2).contiguous());  // (N, C, T) -> (N, token_dim)
+    return net->encode_patches_channels_last(p);  // (N, T, C) -> (N, token_dim)
   }
   torch::Tensor head_logits(const torch::Tensor& tokens) override { return net->head->forward(tokens); }
   EegInception net{nullptr};
@@ -265,7 +275,9 @@ EncoderOutput BrainEncoder::forward(const torch::Tensor& windows) {
   return {tokens, head_logits(tokens)};
 }
 
-std::shared_ptr<BrainEncoder> make_encoder(EncoderArch arch, const EncoderOptions& o) {
+namespace {
+
+std::shared_ptr<BrainEncoder> build_encoder(EncoderArch arch, const EncoderOptions& o) {
   switch (arch) {
     case EncoderArch::Mlp: return std::make_shared<MlpEncoder>(o);
     case EncoderArch::Rnn:
@@ -281,6 +293,14 @@ std::shared_ptr<BrainEncoder> make_encoder(EncoderArch arch, const EncoderOption
     case EncoderArch::Inception: return std::make_shared<InceptionEncoder>(o);
   }
   throw std::invalid_argument("unknown encoder architecture");
+}
+
+}  // namespace
+
+std::shared_ptr<BrainEncoder> make_encoder(EncoderArch arch, const EncoderOptions& o) {
+  auto encoder = build_encoder(arch, o);
+  encoder->options_ = o;
+  return encoder;
 }
 
 EegInception* inception_network(BrainEncoder& encoder) {

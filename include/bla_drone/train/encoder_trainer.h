@@ -101,7 +101,11 @@ struct EncoderTrainOptions {
   std::uint64_t seed = 2025;
   // > 0: each epoch trains on only this many windows of its shuffle (smoke runs); 0: all.
   int max_windows_per_epoch = 0;
-  int threads = 2;             // at::set_num_threads
+  int threads = 2;             // cores to use
+  // In-process data parallelism (EncoderReplicas): this many replicas, each on its share of
+  // every batch with threads / replicas LibTorch threads; 0: default_replicas (one per
+  // thread unless the model uses dropout). BatchNorm statistics are per replica.
+  int replicas = 0;
   bool progress = true;        // a progress bar on stderr
   // Data-parallel group (null: this process alone). Each global batch of `batch` windows is
   // shared out over the processes; the figures returned are those of the whole batch.

@@ -40,31 +40,6 @@ struct EncoderOutput {
   torch::Tensor logits;  // (B, classes)
 };
 
-// Base of all families. Subclasses implement encode_patches; forward cuts the windows into
-// patches, encodes them and applies the head.
-class BrainEncoder : public torch::nn::Module {
- public:
-  BrainEncoder(EncoderArch arch, const EncoderShape& shape);
-  ~BrainEncoder() override = default;
-
-  // windows (B, window_samples, channels) in microvolts.
-  EncoderOutput forward(const torch::Tensor& windows);
-  // patches (N, patch_samples, channels) -> (N, token_dim)
-  virtual torch::Tensor encode_patches(const torch::Tensor& patches) = 0;
-  // tokens (B, patches, token_dim) -> logits (B, classes)
-  virtual torch::Tensor head_logits(const torch::Tensor& tokens);
-
-  EncoderArch arch() const { return arch_; }
-  const EncoderShape& shape() const { return shape_; }
-
- protected:
-  void make_head();  // registers the common head as "head" (families other than Inception)
-
-  EncoderArch arch_;
-  EncoderShape shape_;
-  PatchHead head_{nullptr};
-};
-
 // Options of the families (sizes kept CPU-friendly; the paper gives no widths except
 // EEG-Inception's 48 filters).
 struct EncoderOptions {
@@ -85,6 +60,37 @@ struct EncoderOptions {
   int transformer_dim = 64;
   int transformer_heads = 4;
   int transformer_layers = 2;
+  int transformer_token_samples = 5;  // samples per transformer token (175 / 5 = 35 tokens a patch)
+};
+
+// Base of all families. Subclasses implement encode_patches; forward cuts the windows into
+// patches, encodes them and applies the head.
+class BrainEncoder : public torch::nn::Module {
+ public:
+  BrainEncoder(EncoderArch arch, const EncoderShape& shape);
+  ~BrainEncoder() override = default;
+
+  // windows (B, window_samples, channels) in microvolts.
+  EncoderOutput forward(const torch::Tensor& windows);
+  // patches (N, patch_samples, channels) -> (N, token_dim)
+  virtual torch::Tensor encode_patches(const torch::Tensor& patches) = 0;
+  // tokens (B, patches, token_dim) -> logits (B, classes)
+  virtual torch::Tensor head_logits(const torch::Tensor& tokens);
+
+  EncoderArch arch() const { return arch_; }
+  const EncoderShape& shape() const { return shape_; }
+  // What make_encoder built it from (a twin: make_encoder(arch(), options())).
+  const EncoderOptions& options() const { return options_; }
+
+ protected:
+  void make_head();  // registers the common head as "head" (families other than Inception)
+
+  EncoderArch arch_;
+  EncoderShape shape_;
+  EncoderOptions options_;
+  PatchHead head_{nullptr};
+
+  friend std::shared_ptr<BrainEncoder> make_encoder(EncoderArch arch, const EncoderOptions& options);
 };
 
 // A new, randomly initialised encoder of the family (torch's default initialisation under

@@ -1,0 +1,55 @@
+// Data parallelism inside one process, for training on a few cores. LibTorch's CPU
+// operators split poorly over two threads at these model sizes (each matrix product runs on
+// one thread, and the small convolutions, FFTs and norms barely gain), so instead each
+// thread runs a whole replica of the model, single-threaded, on its share of the batch.
+#pragma once
+
+#include <torch/torch.h>
+
+#include <memory>
+#include <utility>
+#include <vector>
+
+#include "bla_drone/lm/kernels.h"
+#include "bla_drone/train/encoders.h"
+
+namespace bla::train {
+
+class EncoderReplicas {
+ public:
+  // `count` replicas of `model`: the model itself and count - 1 twins built as it was
+  // (make_encoder(arch, options); it draws their initial weights from torch's generator, so build this before
+  // seeding the run). The twins' parameters share the model's storage, so one optimizer step
+  // on the model moves them all; each has its own gradients and BatchNorm statistics.
+  // Throws std::invalid_argument for count < 1.
+  EncoderReplicas(BrainEncoder& model, int count);
+  ~EncoderReplicas();
+
+  int count() const { return static_cast<int>(twins_.size()) + 1; }
+
+  struct Accumulated {
+    double loss_sum = 0;        // summed cross-entropy of the batch (label smoothing included)
+    std::int64_t correct = 0;   // argmax hits
+  };
+  // Forward and backward of sum-reduced cross-entropy / `divisor` on windows x (b, 875, 22)
+  // with labels y (b): replica r takes rows [r b / count, (r + 1) b / count) on its own
+  // thread. Leaves the model's gradients as the sum over replicas (the gradient of the whole
+  // batch, save the per-replica BatchNorm statistics) and its BatchNorm running statistics as
+  // the replicas' mean. Same inputs, same result: each replica always takes the same rows.
+  // A replica's exception is rethrown here.
+  Accumulated accumulate(const torch::Tensor& x, const torch::Tensor& y, double divisor,
+                         double label_smoothing);
+
+ private:
+  BrainEncoder& model_;
+  std::vector<std::shared_ptr<BrainEncoder>> twins_;
+  std::unique_ptr<bla::lm::ThreadPool> pool_;  // null with one replica
+};
+
+// Replicas a training run uses by default for `threads` LibTorch threads: one per thread,
+// except for models that draw random numbers while training (dropout: the transformer
+// families, EEG-Inception with dropout), whose draws from torch's one generator would then
+// depend on thread timing; those keep one replica on all threads.
+int default_replicas(const BrainEncoder& model, int threads);
+
+}  // namespace bla::train
