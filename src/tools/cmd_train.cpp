@@ -109,7 +109,7 @@ BLA_COMMAND(run_train_encoder, "train-encoder",
       .option("threads", "N", "cores to use (LibTorch threads, shared out over the replicas)", "2")
       .option("replicas", "N|auto", "in-process data parallelism: N replicas of the model, each on its share of\n"
               "every batch on threads / N cores (BatchNorm statistics per replica); auto: one per\n"
-              "thread, except one for the families that use dropout (transformers)", "auto")
+              "thread for MLP, RNN, LSTM, GRU, one for the families with dropout or BatchNorm", "auto")
       .option("out", "DIR", "output folder", "", true)
       .option("json", "FILE", "also write the summary JSON here")
       .flag("quiet", "no progress bar")

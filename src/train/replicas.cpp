@@ -93,9 +93,10 @@ EncoderReplicas::Accumulated EncoderReplicas::accumulate(const torch::Tensor& x,
 
 int default_replicas(const BrainEncoder& model, int threads) {
   const EncoderArch arch = model.arch();
-  const bool dropout = arch == EncoderArch::Transformer || arch == EncoderArch::SubTransformer ||
-                       (arch == EncoderArch::Inception && model.options().inception_dropout > 0);
-  return dropout ? 1 : std::max(1, threads);
+  // Dropout draws from torch's one generator; BatchNorm over half batches costs accuracy.
+  const bool dropout = arch == EncoderArch::Transformer || arch == EncoderArch::SubTransformer;
+  const bool batch_norm = arch == EncoderArch::Cnn || arch == EncoderArch::SubCnn || arch == EncoderArch::Inception;
+  return dropout || batch_norm ? 1 : std::max(1, threads);
 }
 
 }  // namespace bla::train

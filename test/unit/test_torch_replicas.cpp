@@ -132,14 +132,14 @@ TEST(EncoderReplicas, ErrorsReachTheCaller) {
   EXPECT_NO_THROW(two.accumulate(data.x, data.y, 4, 0));
 }
 
-TEST(EncoderReplicas, DropoutFamiliesKeepOneReplica) {
+TEST(EncoderReplicas, DropoutAndBatchNormFamiliesKeepOneReplica) {
   EncoderOptions o;
   o.inception_preset = "compact";
-  EXPECT_EQ(default_replicas(*make_encoder(EncoderArch::Inception, o), 2), 2);
   EXPECT_EQ(default_replicas(*make_encoder(EncoderArch::Lstm, o), 3), 3);
+  EXPECT_EQ(default_replicas(*make_encoder(EncoderArch::Mlp, o), 2), 2);
   EXPECT_EQ(default_replicas(*make_encoder(EncoderArch::Transformer, o), 2), 1);
-  o.inception_dropout = 0.2;
   EXPECT_EQ(default_replicas(*make_encoder(EncoderArch::Inception, o), 2), 1);
+  EXPECT_EQ(default_replicas(*make_encoder(EncoderArch::Cnn, o), 2), 1);
 }
 
 }  // namespace

@@ -104,7 +104,7 @@ struct EncoderTrainOptions {
   int threads = 2;             // cores to use
   // In-process data parallelism (EncoderReplicas): this many replicas, each on its share of
   // every batch with threads / replicas LibTorch threads; 0: default_replicas (one per
-  // thread unless the model uses dropout). BatchNorm statistics are per replica.
+  // thread for the families without dropout or BatchNorm). BatchNorm statistics are per replica.
   int replicas = 0;
   bool progress = true;        // a progress bar on stderr
   // Data-parallel group (null: this process alone). Each global batch of `batch` windows is

@@ -46,10 +46,13 @@ class EncoderReplicas {
   std::unique_ptr<bla::lm::ThreadPool> pool_;  // null with one replica
 };
 
-// Replicas a training run uses by default for `threads` LibTorch threads: one per thread,
-// except for models that draw random numbers while training (dropout: the transformer
-// families, EEG-Inception with dropout), whose draws from torch's one generator would then
-// depend on thread timing; those keep one replica on all threads.
+// Replicas a training run uses by default for `threads` LibTorch threads: one per thread for
+// the families without dropout or BatchNorm (MLP, RNN, LSTM, GRU); one for the others.
+// Dropout (the transformers, EEG-Inception's --dropout) draws from torch's one generator, so
+// replicas would make a run depend on thread timing. BatchNorm over half batches trains
+// worse: EEG-Inception's recipe on nine subjects scored lower with two replicas on 8 of 9
+// (mean 0.648 against 0.676 with one), so the families with BatchNorm keep one replica unless
+// asked for more.
 int default_replicas(const BrainEncoder& model, int threads);
 
 }  // namespace bla::train
