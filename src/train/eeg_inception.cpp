@@ -5,6 +5,7 @@
 #include <set>
 
 #include "bla_drone/train/fft_conv.h"
+#include "train_util.h"
 
 namespace bla::train {
 
@@ -137,17 +138,12 @@ EegInceptionOutput EegInceptionImpl::forward(const torch::Tensor& windows) {
 
 namespace {
 
-bool is_counter(const std::string& name) {
-  const std::string suffix = ".num_batches_tracked";
-  return name.size() > suffix.size() && name.compare(name.size() - suffix.size(), suffix.size(), suffix) == 0;
-}
-
 // Parameters and buffers by name (the counters left out).
 std::map<std::string, torch::Tensor> named_tensors(EegInception& model) {
   std::map<std::string, torch::Tensor> out;
   for (const auto& p : model->named_parameters(true)) out[p.key()] = p.value();
   for (const auto& b : model->named_buffers(true))
-    if (!is_counter(b.key())) out[b.key()] = b.value();
+    if (!detail::is_batch_counter(b.key())) out[b.key()] = b.value();
   return out;
 }
 

@@ -408,7 +408,7 @@ void save_encoder_safetensors(torch::nn::Module& model, const std::string& path,
   };
   for (const auto& p : model.named_parameters()) add(p.key(), p.value());
   for (const auto& b : model.named_buffers())
-    if (b.key().find("num_batches_tracked") == std::string::npos) add(b.key(), b.value());
+    if (!detail::is_batch_counter(b.key())) add(b.key(), b.value());
   bla::lm::write_safetensors(path, tensors, metadata);
 }
 
@@ -427,7 +427,7 @@ void load_encoder_safetensors(torch::nn::Module& model, const std::string& path)
   };
   for (auto& p : model.named_parameters()) load(p.key(), p.value());
   for (auto& b : model.named_buffers())
-    if (b.key().find("num_batches_tracked") == std::string::npos) load(b.key(), b.value());
+    if (!detail::is_batch_counter(b.key())) load(b.key(), b.value());
 }
 
 }  // namespace bla::train

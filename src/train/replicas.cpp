@@ -5,30 +5,27 @@
 #include <stdexcept>
 #include <string>
 
+#include "train_util.h"
+
 namespace bla::train {
-
-namespace {
-
-bool is_counter(const std::string& name) {
-  const std::string suffix = "num_batches_tracked";
-  return name.size() >= suffix.size() && name.compare(name.size() - suffix.size(), suffix.size(), suffix) == 0;
-}
-
-}  // namespace
 
 EncoderReplicas::EncoderReplicas(BrainEncoder& model, int count) : model_(model) {
   if (count < 1) throw std::invalid_argument("replicas must be >= 1, got " + std::to_string(count));
   const auto params = model.named_parameters(true);
+  const auto buffers = model.named_buffers(true);
   for (int r = 1; r < count; ++r) {
-    auto twin = make_encoder(model.arch(), model.options());
+    Twin twin{make_encoder(model.arch(), model.options()), {}, {}};
     torch::NoGradGuard no_grad;
-    for (auto& p : twin->named_parameters(true)) {
+    for (auto& p : twin.module->named_parameters(true)) {
       const torch::Tensor* mine = params.find(p.key());
       if (!mine || mine->sizes() != p.value().sizes())
         throw std::invalid_argument("replica: parameter " + p.key() + " differs from the model's");
       p.value().set_data(*mine);  // same storage, own gradient
+      twin.parameters.emplace_back(*mine, p.value());
     }
-    twins_.push_back(twin);
+    for (auto& b : twin.module->named_buffers(true))
+      if (!detail::is_batch_counter(b.key())) twin.statistics.emplace_back(*buffers.find(b.key()), b.value());
+    twins_.push_back(std::move(twin));
   }
   if (count > 1) pool_ = std::make_unique<bla::lm::ThreadPool>(count);
 }
@@ -41,7 +38,7 @@ EncoderReplicas::Accumulated EncoderReplicas::accumulate(const torch::Tensor& x,
   const std::int64_t b = x.size(0);
   std::vector<Accumulated> parts(static_cast<std::size_t>(n));
   const auto run = [&](int r) {
-    BrainEncoder& m = r == 0 ? model_ : *twins_[static_cast<std::size_t>(r - 1)];
+    BrainEncoder& m = r == 0 ? model_ : *twins_[static_cast<std::size_t>(r - 1)].module;
     const std::int64_t begin = b * r / n, end = b * (r + 1) / n;
     if (end <= begin) return;
     const torch::Tensor xs = x.narrow(0, begin, end - begin), ys = y.narrow(0, begin, end - begin);
@@ -57,13 +54,12 @@ EncoderReplicas::Accumulated EncoderReplicas::accumulate(const torch::Tensor& x,
     return parts[0];
   }
   // The twins start from the model's BatchNorm statistics and have no gradients yet.
-  const auto buffers = model_.named_buffers(true);
   {
     torch::NoGradGuard no_grad;
     for (auto& twin : twins_) {
-      for (auto& buf : twin->named_buffers(true)) buf.value().copy_(*buffers.find(buf.key()));
-      twin->zero_grad();
-      twin->train(model_.is_training());
+      for (auto& [mine, theirs] : twin.statistics) theirs.copy_(mine);
+      twin.module->zero_grad();
+      twin.module->train(model_.is_training());
     }
   }
   pool_->parallel_for(n, 1, [&](std::int64_t begin, std::int64_t end) {
@@ -71,23 +67,19 @@ EncoderReplicas::Accumulated EncoderReplicas::accumulate(const torch::Tensor& x,
     for (std::int64_t r = begin; r < end; ++r) run(static_cast<int>(r));
   });
   torch::NoGradGuard no_grad;
-  auto params = model_.named_parameters(true);
   Accumulated total = parts[0];
   for (int r = 1; r < n; ++r) {
     total.loss_sum += parts[static_cast<std::size_t>(r)].loss_sum;
     total.correct += parts[static_cast<std::size_t>(r)].correct;
-    auto& twin = *twins_[static_cast<std::size_t>(r - 1)];
-    for (const auto& p : twin.named_parameters(true)) {
-      if (!p.value().grad().defined()) continue;
-      torch::Tensor& mine = *params.find(p.key());
-      if (mine.grad().defined()) mine.mutable_grad().add_(p.value().grad());
-      else mine.mutable_grad() = p.value().grad().clone();
+    for (auto& [mine, theirs] : twins_[static_cast<std::size_t>(r - 1)].parameters) {
+      if (!theirs.grad().defined()) continue;
+      if (mine.grad().defined()) mine.mutable_grad().add_(theirs.grad());
+      else mine.mutable_grad() = theirs.grad().clone();
     }
-    for (const auto& buf : twin.named_buffers(true))
-      if (!is_counter(buf.key())) buffers.find(buf.key())->add_(buf.value());
+    for (auto& [mine, theirs] : twins_[static_cast<std::size_t>(r - 1)].statistics) mine.add_(theirs);
   }
-  for (const auto& buf : buffers)
-    if (!is_counter(buf.key())) buf.value().div_(n);
+  // Every twin pairs the same statistics of the model: the first one's list names them.
+  for (auto& stat : twins_.front().statistics) stat.first.div_(n);
   return total;
 }
 

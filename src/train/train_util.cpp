@@ -28,4 +28,10 @@ void restore(torch::nn::Module& m, const std::vector<torch::Tensor>& state) {
   for (auto& b : m.buffers()) b.copy_(state[i++]);
 }
 
+bool is_batch_counter(const std::string& buffer_name) {
+  const std::string suffix = "num_batches_tracked";
+  return buffer_name.size() >= suffix.size() &&
+         buffer_name.compare(buffer_name.size() - suffix.size(), suffix.size(), suffix) == 0;
+}
+
 }  // namespace bla::train::detail

@@ -5,6 +5,7 @@
 #include <torch/torch.h>
 
 #include <cstddef>
+#include <string>
 #include <vector>
 
 namespace bla::train::detail {
@@ -15,5 +16,9 @@ void draw_progress(int epoch, int epochs, std::size_t done, std::size_t total, d
 // Parameters and buffers of `m` (cloned), and the reverse.
 std::vector<torch::Tensor> snapshot(torch::nn::Module& m);
 void restore(torch::nn::Module& m, const std::vector<torch::Tensor>& state);
+
+// True for BatchNorm's num_batches_tracked counters, the buffers that are not model state
+// to export, load or average.
+bool is_batch_counter(const std::string& buffer_name);
 
 }  // namespace bla::train::detail

@@ -41,8 +41,14 @@ class EncoderReplicas {
                          double label_smoothing);
 
  private:
+  // A copy with its tensors paired to the model's (same names), found once.
+  struct Twin {
+    std::shared_ptr<BrainEncoder> module;
+    std::vector<std::pair<torch::Tensor, torch::Tensor>> parameters;  // (model's, twin's)
+    std::vector<std::pair<torch::Tensor, torch::Tensor>> statistics;  // BatchNorm buffers, no counters
+  };
   BrainEncoder& model_;
-  std::vector<std::shared_ptr<BrainEncoder>> twins_;
+  std::vector<Twin> twins_;
   std::unique_ptr<bla::lm::ThreadPool> pool_;  // null with one replica
 };
 
