@@ -38,6 +38,7 @@ struct ThreadPool::Impl {
   std::atomic<bool> stop{false};
   const std::function<void(std::int64_t, std::int64_t)>* fn = nullptr;
   std::int64_t n = 0;
+  bool one_each = false;  // run_per_thread: every thread takes at most one chunk of the job
   std::atomic<std::int64_t> done{0};
   std::mutex error_mutex;
   std::exception_ptr error;
@@ -63,6 +64,7 @@ struct ThreadPool::Impl {
         if (!error) error = std::current_exception();
       }
       done.fetch_add(1, std::memory_order_acq_rel);
+      if (one_each) return;
       t = ticket.load(std::memory_order_acquire);
     }
   }
@@ -129,10 +131,25 @@ void ThreadPool::parallel_for(std::int64_t n, std::int64_t grain,
   // Chunks of at least `grain` items, a few per thread so a descheduled worker (the machine
   // is shared) does not hold everything up: the others take its share.
   std::int64_t chunks = std::min<std::int64_t>(n / grain, 4 * static_cast<std::int64_t>(p.threads));
-  chunks = std::clamp<std::int64_t>(chunks, 1, 0xffff);
+  run(n, std::clamp<std::int64_t>(chunks, 1, 0xffff), fn, false);
+}
+
+void ThreadPool::run_per_thread(const std::function<void(int)>& fn) {
+  Impl& p = *impl_;
+  if (p.threads == 1) {
+    fn(0);
+    return;
+  }
+  run(p.threads, p.threads, [&](std::int64_t begin, std::int64_t) { fn(static_cast<int>(begin)); }, true);
+}
+
+void ThreadPool::run(std::int64_t n, std::int64_t chunks, const std::function<void(std::int64_t, std::int64_t)>& fn,
+                     bool one_each) {
+  Impl& p = *impl_;
   // No chunk of the previous job is running (it returned after all were done), and late
   // workers only ever read `ticket`: the fields are free to write.
   p.fn = &fn;
+  p.one_each = one_each;
   p.n = n;
   p.done.store(0, std::memory_order_relaxed);
   p.error = nullptr;

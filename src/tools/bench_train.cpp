@@ -81,7 +81,7 @@ BLA_BENCH_TARGET(bench_train, "train", "LibTorch training: windows/s per encoder
       .option("steps", "N", "timed steps", "5")
       .option("threads", "N", "cores (LibTorch threads, shared out over the replicas)", "2")
       .option("replicas", "LIST", "in-process data-parallel replicas per row: auto (the trainer's default: one\n"
-              "per thread for MLP, RNN, LSTM, GRU, else one) and/or counts, e.g. 1,2", "auto")
+              "per thread, one for the transformers, CNN and Sub-CNN) and/or counts, e.g. 1,2", "auto")
       .option("bla-trials", "N", "BLA workload: trials", "64")
       .option("bla-per-trial", "N", "BLA workload: pairs per trial", "4")
       .option("bla-epochs", "N", "BLA epochs timed (the mean is reported)", "2")

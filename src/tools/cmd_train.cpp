@@ -108,8 +108,9 @@ BLA_COMMAND(run_train_encoder, "train-encoder",
       .option("test-fraction", "F", "pooled protocol: fraction of trials for the test", "0.1")
       .option("threads", "N", "cores to use (LibTorch threads, shared out over the replicas)", "2")
       .option("replicas", "N|auto", "in-process data parallelism: N replicas of the model, each on its share of\n"
-              "every batch on threads / N cores (BatchNorm statistics per replica); auto: one per\n"
-              "thread for MLP, RNN, LSTM, GRU, one for the families with dropout or BatchNorm", "auto")
+              "every batch on threads / N cores (EEG-Inception's BatchNorm uses the whole batch's\n"
+              "statistics, CNN's each replica's); auto: one per thread, one for the families with\n"
+              "dropout (transformers, --dropout) or torch's BatchNorm (CNN, Sub-CNN)", "auto")
       .option("out", "DIR", "output folder", "", true)
       .option("json", "FILE", "also write the summary JSON here")
       .flag("quiet", "no progress bar")

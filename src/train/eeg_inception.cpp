@@ -5,6 +5,7 @@
 #include <set>
 
 #include "bla_drone/train/fft_conv.h"
+#include "bla_drone/train/sync_batch_norm.h"
 #include "train_util.h"
 
 namespace bla::train {
@@ -33,10 +34,14 @@ torch::Tensor pointwise(torch::nn::Conv1dImpl& conv, const torch::Tensor& x) {
   return torch::linear(x, conv.weight.squeeze(2), conv.bias);
 }
 
-// BatchNorm over the channels of channels-last x (N, T, C): statistics over all N T samples,
-// as BatchNorm1d computes them on (N, C, T).
-torch::Tensor batch_norm_channels_last(torch::nn::BatchNorm1dImpl& bn, const torch::Tensor& x) {
-  return bn.forward(x.reshape({-1, x.size(2)})).view(x.sizes());
+// ReLU(BatchNorm) over the channels of channels-last parts (N, T, C_i), concatenated along
+// the channels: statistics over all N T samples (of every replica, sync_batch_norm.h), as
+// BatchNorm1d computes them on (N, C, T). -> (N, T, sum C_i)
+torch::Tensor batch_norm_relu_channels_last(torch::nn::BatchNorm1dImpl& bn, const std::vector<torch::Tensor>& parts) {
+  std::vector<torch::Tensor> rows;
+  for (const auto& p : parts) rows.push_back(p.reshape({-1, p.size(2)}));  // (N T, C_i)
+  const auto& first = parts.front();
+  return batch_norm_relu(rows, bn).view({first.size(0), first.size(1), bn.options.num_features()});
 }
 
 }  // namespace
@@ -54,7 +59,7 @@ torch::Tensor InceptionModuleImpl::forward(const torch::Tensor& x) {
     parts.push_back(same_conv_bank_channels_last(b, weights, biases));  // (B, T, 5F)
     const torch::Tensor pooled = sliding_max_channels_last(x, pool->options.kernel_size()->front());
     parts.push_back(pointwise(*pool_conv, pooled));  // (B, T, F)
-    return torch::relu(batch_norm_channels_last(*bn, torch::cat(parts, 2)));  // (B, T, 6F)
+    return batch_norm_relu_channels_last(*bn, parts);  // (B, T, 6F)
   }
   const torch::Tensor b = bottleneck->forward(x);  // x (B, Cin, T) -> (B, F, T)
   for (std::size_t j = 0; j < convs->size(); ++j) parts.push_back(convs->at<torch::nn::Conv1dImpl>(j).forward(b));
@@ -69,7 +74,7 @@ InceptionResidualImpl::InceptionResidualImpl(const EegInceptionConfig& c, int in
 }
 
 torch::Tensor InceptionResidualImpl::forward(const torch::Tensor& x) {
-  if (temporal == TemporalConv::Fft) return torch::relu(batch_norm_channels_last(*bn, pointwise(*conv, x)));
+  if (temporal == TemporalConv::Fft) return batch_norm_relu_channels_last(*bn, {pointwise(*conv, x)});
   return torch::relu(bn->forward(conv->forward(x)));
 }
 

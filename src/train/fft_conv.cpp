@@ -16,9 +16,11 @@
 
 #include <algorithm>
 #include <functional>
+#include <limits>
 #include <map>
 #include <stdexcept>
 #include <string>
+#include <vector>
 
 namespace bla::train {
 
@@ -171,18 +173,64 @@ void per_frequency_outer(const torch::Tensor& x, const torch::Tensor& y, std::in
   });
 }
 
-// y = irfft(rfft(x, L) * M, L)[:T] along dim 1 of x (N, T, I), with the per-frequency
-// product in real arithmetic on the interleaved parts (m (Fq, 2I, 2O)): (N, T, O). Its
-// backward needs no autograd of the FFTs: with G = rfft(gy, L) (gy zero past T),
+// The complex product Y = X V per frequency in real arithmetic on the parts interleaved as
+// view_as_real lays them out: rows (i, re | im) of X, columns (o, re | im) of Y, so
+// (xr, xi) -> (xr vr - xi vi, xr vi + xi vr) is the real matrix
+//   M_f[(i, re), (o, re)] = vr   M_f[(i, re), (o, im)] = vi
+//   M_f[(i, im), (o, re)] = -vi  M_f[(i, im), (o, im)] = vr.
+// interleaved_product_matrix: v (O, I, 2 Fq) [Re | Im] -> M (Fq, 2I, 2O);
+// kernel_spectra_gradient: gM -> gv, the adjoint (gvr = g[re,re] + g[im,im],
+// gvi = g[re,im] - g[im,re]). One pass each, without autograd's copies.
+template <typename scalar_t>
+void interleaved_product_matrix(const torch::Tensor& v, torch::Tensor& m) {
+  const std::int64_t O = v.size(0), I = v.size(1), Fq = v.size(2) / 2;
+  const scalar_t* vp = v.data_ptr<scalar_t>();
+  scalar_t* mp = m.data_ptr<scalar_t>();
+  for (std::int64_t f = 0; f < Fq; ++f)
+    for (std::int64_t i = 0; i < I; ++i) {
+      scalar_t* re_row = mp + (f * 2 * I + 2 * i) * 2 * O;  // row (i, re)
+      scalar_t* im_row = re_row + 2 * O;                    // row (i, im)
+      for (std::int64_t o = 0; o < O; ++o) {
+        const scalar_t vr = vp[(o * I + i) * 2 * Fq + f], vi = vp[(o * I + i) * 2 * Fq + Fq + f];
+        re_row[2 * o] = vr;
+        re_row[2 * o + 1] = vi;
+        im_row[2 * o] = -vi;
+        im_row[2 * o + 1] = vr;
+      }
+    }
+}
+
+template <typename scalar_t>
+void kernel_spectra_gradient(const torch::Tensor& gm, torch::Tensor& gv) {
+  const std::int64_t O = gv.size(0), I = gv.size(1), Fq = gv.size(2) / 2;
+  const scalar_t* g = gm.data_ptr<scalar_t>();
+  scalar_t* out = gv.data_ptr<scalar_t>();
+  for (std::int64_t f = 0; f < Fq; ++f)
+    for (std::int64_t i = 0; i < I; ++i) {
+      const scalar_t* re_row = g + (f * 2 * I + 2 * i) * 2 * O;
+      const scalar_t* im_row = re_row + 2 * O;
+      for (std::int64_t o = 0; o < O; ++o) {
+        out[(o * I + i) * 2 * Fq + f] = re_row[2 * o] + im_row[2 * o + 1];
+        out[(o * I + i) * 2 * Fq + Fq + f] = re_row[2 * o + 1] - im_row[2 * o];
+      }
+    }
+}
+
+// y = irfft(rfft(x, L) * V, L)[:T] along dim 1 of x (N, T, I) for the kernel spectra v
+// (O, I, 2 Fq) [Re | Im]: (N, T, O). The per-frequency products run on the interleaved
+// parts (M above). The backward needs no autograd of the FFTs: with G = rfft(gy, L) (gy
+// zero past T),
 //   gx = irfft(G M^T, L)[:T]   (the DFT weights of the two transforms cancel), and
-//   gM_f = w_f X_f^T G_f       (w_f as in per_frequency_outer),
+//   gM_f = w_f X_f^T G_f       (w_f as in per_frequency_outer), folded into gv,
 // which test_torch_fft_conv checks against the direct convolution's gradients.
 struct SpectralProduct : torch::autograd::Function<SpectralProduct> {
-  static torch::Tensor forward(torch::autograd::AutogradContext* ctx, const torch::Tensor& x, const torch::Tensor& m,
+  static torch::Tensor forward(torch::autograd::AutogradContext* ctx, const torch::Tensor& x, const torch::Tensor& v,
                                std::int64_t L) {
-    const std::int64_t N = x.size(0), T = x.size(1), I = x.size(2), Fq = m.size(0), O = m.size(2) / 2;
+    const std::int64_t N = x.size(0), T = x.size(1), I = x.size(2), Fq = v.size(2) / 2, O = v.size(0);
     const torch::Tensor xf = torch::view_as_real(torch::fft::rfft(x, L, 1)).reshape({N, Fq, 2 * I}).contiguous();
-    const torch::Tensor mc = m.contiguous();
+    const torch::Tensor vc = v.contiguous();
+    torch::Tensor mc = torch::empty({Fq, 2 * I, 2 * O}, x.options());
+    AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "spectral_matrix", [&] { interleaved_product_matrix<scalar_t>(vc, mc); });
     torch::Tensor yf = torch::empty({N, Fq, 2 * O}, x.options());
     AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "spectral_product", [&] {
       per_frequency_product<scalar_t>(xf, mc, false, yf);
@@ -203,12 +251,14 @@ struct SpectralProduct : torch::autograd::Function<SpectralProduct> {
     const torch::Tensor g = torch::view_as_real(torch::fft::rfft(grads[0], L, 1)).reshape({N, Fq, 2 * O}).contiguous();
     torch::Tensor gxf = torch::empty({N, Fq, 2 * I}, g.options());
     torch::Tensor gm = torch::empty_like(m);
+    torch::Tensor gv = torch::empty({O, I, 2 * Fq}, g.options());
     AT_DISPATCH_FLOATING_TYPES(g.scalar_type(), "spectral_product_backward", [&] {
       per_frequency_product<scalar_t>(g, m, true, gxf);
       per_frequency_outer<scalar_t>(xf, g, L, gm);
+      kernel_spectra_gradient<scalar_t>(gm, gv);
     });
     torch::Tensor gx = torch::fft::irfft(torch::view_as_complex(gxf.view({N, Fq, I, 2})), L, 1).narrow(1, 0, T);
-    return {gx, gm, torch::Tensor()};
+    return {gx, gv, torch::Tensor()};
   }
 };
 
@@ -218,16 +268,8 @@ torch::Tensor same_conv_bank_channels_last(const torch::Tensor& x, const std::ve
                                            const std::vector<torch::Tensor>& biases) {
   const BankSizes s = bank_sizes(x, x.dim() == 3 ? x.size(1) : -1, x.dim() == 3 ? x.size(2) : -1, weights, biases,
                                  "same_conv_bank_channels_last");
-  const std::int64_t Fq = s.Fq, I = x.size(2);
   const torch::Tensor v = kernel_spectra(weights, s, x.options().requires_grad(false));  // (O, I, 2Fq)
-  const std::int64_t O = v.size(0);
-  const torch::Tensor vr = v.narrow(2, 0, Fq).permute({2, 1, 0}), vi = v.narrow(2, Fq, Fq).permute({2, 1, 0});  // (Fq, I, O)
-  // The complex product Y = X V per frequency with the parts interleaved as view_as_real
-  // lays them out: rows (i, re | im) of X, columns (o, re | im) of Y, so
-  // (xr, xi) -> (xr vr - xi vi, xr vi + xi vr).
-  const torch::Tensor m = torch::stack({torch::stack({vr, vi}, 3), torch::stack({-vi, vr}, 3)}, 2)
-                              .reshape({Fq, 2 * I, 2 * O});  // (Fq, I, 2, O, 2) -> (Fq, 2I, 2O)
-  torch::Tensor y = SpectralProduct::apply(x.contiguous(), m, s.L);  // (N, T, O)
+  torch::Tensor y = SpectralProduct::apply(x.contiguous(), v, s.L);  // (N, T, O)
   const torch::Tensor b = bank_bias(weights, biases);
   return b.defined() ? y + b : y;
 }
@@ -237,38 +279,98 @@ namespace {
 // Forward: the maximum of each channel over the window [t - pad, t + pad] clipped to the
 // signal (the -inf padding never wins) and where it is; backward: each gradient to its
 // window's maximum. (N, T, C) contiguous, the loops run across the contiguous channels.
+//
+// The forward costs O(T C) whatever k (van Herk / Gil-Werman): on the signal extended by
+// pad samples of -inf each side, cut into blocks of k samples, every window [e, e + k) is
+// the suffix of one block from e plus the prefix of the next up to e + k - 1, so
+//   max = larger of suffix_max[e] and prefix_max[e + k - 1],
+// each found in one pass. Ties go to the earlier sample (the suffix part lies to the left,
+// and both scans keep the leftmost of equal values): the first maximum, as MaxPool1d.
+template <typename scalar_t>
+void sliding_max_sequence(const scalar_t* __restrict in, std::int64_t T, std::int64_t C, std::int64_t k,
+                          scalar_t* __restrict best, std::int32_t* __restrict at,
+                          std::vector<scalar_t>& prefix, std::vector<std::int32_t>& prefix_at,
+                          std::vector<scalar_t>& suffix, std::vector<std::int32_t>& suffix_at) {
+  const std::int64_t pad = (k - 1) / 2, E = T + 2 * pad;  // extended samples e = t + pad
+  prefix.resize(static_cast<std::size_t>(E * C));
+  suffix.resize(prefix.size());
+  prefix_at.resize(prefix.size());
+  suffix_at.resize(prefix.size());
+  scalar_t* __restrict pv = prefix.data();
+  scalar_t* __restrict sv = suffix.data();
+  std::int32_t* __restrict pi = prefix_at.data();
+  std::int32_t* __restrict si = suffix_at.data();
+  const scalar_t lowest = -std::numeric_limits<scalar_t>::infinity();
+  // Sample e of the extended signal: its value (-inf in the padding) and its time index. A
+  // padding sample takes the index of the nearest real one, so that even a window of NaNs
+  // (no comparison true) points into the signal.
+  const auto value = [&](std::int64_t e, std::int64_t c) {
+    const std::int64_t t = e - pad;
+    return t >= 0 && t < T ? in[t * C + c] : lowest;
+  };
+  const auto index = [&](std::int64_t e) { return static_cast<std::int32_t>(std::clamp<std::int64_t>(e - pad, 0, T - 1)); };
+  for (std::int64_t start = 0; start < E; start += k) {
+    const std::int64_t stop = std::min(E, start + k);
+    for (std::int64_t c = 0; c < C; ++c) {
+      pv[start * C + c] = value(start, c);
+      pi[start * C + c] = index(start);
+    }
+    for (std::int64_t e = start + 1; e < stop; ++e) {
+      const bool inside = e - pad >= 0 && e - pad < T;
+      const scalar_t* row = in + (inside ? e - pad : 0) * C;
+      const std::int32_t te = index(e);
+      for (std::int64_t c = 0; c < C; ++c) {
+        const scalar_t v = inside ? row[c] : lowest;
+        const bool higher = v > pv[(e - 1) * C + c];  // strict: the earlier of equal values stays
+        pv[e * C + c] = higher ? v : pv[(e - 1) * C + c];
+        pi[e * C + c] = higher ? te : pi[(e - 1) * C + c];
+      }
+    }
+    for (std::int64_t c = 0; c < C; ++c) {
+      sv[(stop - 1) * C + c] = value(stop - 1, c);
+      si[(stop - 1) * C + c] = index(stop - 1);
+    }
+    for (std::int64_t e = stop - 2; e >= start; --e) {
+      const bool inside = e - pad >= 0 && e - pad < T;
+      const scalar_t* row = in + (inside ? e - pad : 0) * C;
+      const std::int32_t te = index(e);
+      for (std::int64_t c = 0; c < C; ++c) {
+        const scalar_t v = inside ? row[c] : lowest;
+        const bool keep = v < sv[(e + 1) * C + c];  // '>=' takes the new one: the leftmost of equal values
+        sv[e * C + c] = keep ? sv[(e + 1) * C + c] : v;
+        si[e * C + c] = keep ? si[(e + 1) * C + c] : te;
+      }
+    }
+  }
+  for (std::int64_t t = 0; t < T; ++t) {
+    const scalar_t* s = sv + t * C;                // window start e = t
+    const scalar_t* p = pv + (t + k - 1) * C;      // window end e = t + k - 1
+    const std::int32_t* s_at = si + t * C;
+    const std::int32_t* p_at = pi + (t + k - 1) * C;
+    for (std::int64_t c = 0; c < C; ++c) {
+      const bool right = p[c] > s[c];
+      best[t * C + c] = right ? p[c] : s[c];
+      at[t * C + c] = right ? p_at[c] : s_at[c];
+    }
+  }
+}
+
 struct SlidingMaxChannelsLast : torch::autograd::Function<SlidingMaxChannelsLast> {
   static torch::Tensor forward(torch::autograd::AutogradContext* ctx, const torch::Tensor& input, std::int64_t k) {
     const torch::Tensor x = input.contiguous();
-    const std::int64_t N = x.size(0), T = x.size(1), C = x.size(2), pad = (k - 1) / 2;
+    const std::int64_t N = x.size(0), T = x.size(1), C = x.size(2);
     torch::Tensor out = torch::empty_like(x);
     torch::Tensor where = torch::empty({N, T, C}, x.options().dtype(torch::kInt32));  // time index of the maximum
     std::int32_t* w = where.data_ptr<std::int32_t>();
     AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "sliding_max_channels_last", [&] {
       const scalar_t* in = x.data_ptr<scalar_t>();
       scalar_t* o = out.data_ptr<scalar_t>();
-      at::parallel_for(0, N * T, 32, [&](std::int64_t begin, std::int64_t end) {
-        for (std::int64_t r = begin; r < end; ++r) {
-          const std::int64_t n = r / T, t = r % T;
-          const std::int64_t lo = std::max<std::int64_t>(0, t - pad), hi = std::min(T - 1, t + pad);
-          scalar_t* best = o + r * C;
-          std::int32_t* at = w + r * C;
-          const scalar_t* row = in + (n * T + lo) * C;
-          for (std::int64_t c = 0; c < C; ++c) {
-            best[c] = row[c];
-            at[c] = static_cast<std::int32_t>(lo);
-          }
-          for (std::int64_t u = lo + 1; u <= hi; ++u) {
-            row = in + (n * T + u) * C;
-            const auto tu = static_cast<std::int32_t>(u);
-            // Strict '>' keeps the earlier of equal values: the first maximum, as MaxPool1d.
-            for (std::int64_t c = 0; c < C; ++c) {
-              const bool higher = row[c] > best[c];
-              best[c] = higher ? row[c] : best[c];
-              at[c] = higher ? tu : at[c];
-            }
-          }
-        }
+      at::parallel_for(0, N, 1, [&](std::int64_t begin, std::int64_t end) {
+        std::vector<scalar_t> prefix, suffix;
+        std::vector<std::int32_t> prefix_at, suffix_at;
+        for (std::int64_t n = begin; n < end; ++n)
+          sliding_max_sequence(in + n * T * C, T, C, k, o + n * T * C, w + n * T * C, prefix, prefix_at, suffix,
+                               suffix_at);
       });
     });
     ctx->save_for_backward({where});

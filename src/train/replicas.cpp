@@ -2,9 +2,12 @@
 
 #include <ATen/Parallel.h>
 
+#include <algorithm>
+#include <exception>
 #include <stdexcept>
 #include <string>
 
+#include "bla_drone/train/sync_batch_norm.h"
 #include "train_util.h"
 
 namespace bla::train {
@@ -36,11 +39,13 @@ EncoderReplicas::Accumulated EncoderReplicas::accumulate(const torch::Tensor& x,
                                                          double divisor, double label_smoothing) {
   const int n = count();
   const std::int64_t b = x.size(0);
+  // Replica r takes rows [b r / active, b (r + 1) / active): with fewer rows than replicas
+  // the last ones sit out, so that every replica in the all-reduce has a share.
+  const int active = static_cast<int>(std::min<std::int64_t>(n, std::max<std::int64_t>(b, 1)));
   std::vector<Accumulated> parts(static_cast<std::size_t>(n));
   const auto run = [&](int r) {
     BrainEncoder& m = r == 0 ? model_ : *twins_[static_cast<std::size_t>(r - 1)].module;
-    const std::int64_t begin = b * r / n, end = b * (r + 1) / n;
-    if (end <= begin) return;
+    const std::int64_t begin = b * r / active, end = b * (r + 1) / active;
     const torch::Tensor xs = x.narrow(0, begin, end - begin), ys = y.narrow(0, begin, end - begin);
     const torch::Tensor logits = m.forward(xs).logits;  // (b_r, classes)
     const torch::Tensor loss = torch::nn::functional::cross_entropy(
@@ -49,7 +54,7 @@ EncoderReplicas::Accumulated EncoderReplicas::accumulate(const torch::Tensor& x,
     (loss / divisor).backward();
     parts[static_cast<std::size_t>(r)] = {loss.item<double>(), logits.argmax(1).eq(ys).sum().item<std::int64_t>()};
   };
-  if (!pool_) {
+  if (active == 1) {
     run(0);
     return parts[0];
   }
@@ -62,13 +67,36 @@ EncoderReplicas::Accumulated EncoderReplicas::accumulate(const torch::Tensor& x,
       twin.module->train(model_.is_training());
     }
   }
-  pool_->parallel_for(n, 1, [&](std::int64_t begin, std::int64_t end) {
+  // Every replica on its own thread: their BatchNorm layers wait for each other's sums.
+  ReplicaAllReduce statistics(active);
+  std::vector<std::exception_ptr> errors(static_cast<std::size_t>(n));
+  pool_->run_per_thread([&](int r) {
+    if (r >= active) return;
     at::set_num_threads(1);  // this pool thread's OpenMP team: the replica runs alone on it
-    for (std::int64_t r = begin; r < end; ++r) run(static_cast<int>(r));
+    try {
+      ReplicaScope scope(statistics, r);
+      run(r);
+    } catch (...) {
+      errors[static_cast<std::size_t>(r)] = std::current_exception();
+      statistics.abort();  // the others may be waiting for this replica's sums
+    }
   });
+  // The replica that failed first, not the ones stopped because of it.
+  std::exception_ptr stopped;
+  for (const auto& e : errors) {
+    if (!e) continue;
+    try {
+      std::rethrow_exception(e);
+    } catch (const ReplicaAborted&) {
+      stopped = e;
+    } catch (...) {
+      throw;
+    }
+  }
+  if (stopped) std::rethrow_exception(stopped);
   torch::NoGradGuard no_grad;
   Accumulated total = parts[0];
-  for (int r = 1; r < n; ++r) {
+  for (int r = 1; r < active; ++r) {
     total.loss_sum += parts[static_cast<std::size_t>(r)].loss_sum;
     total.correct += parts[static_cast<std::size_t>(r)].correct;
     for (auto& [mine, theirs] : twins_[static_cast<std::size_t>(r - 1)].parameters) {
@@ -76,19 +104,24 @@ EncoderReplicas::Accumulated EncoderReplicas::accumulate(const torch::Tensor& x,
       if (mine.grad().defined()) mine.mutable_grad().add_(theirs.grad());
       else mine.mutable_grad() = theirs.grad().clone();
     }
-    for (auto& [mine, theirs] : twins_[static_cast<std::size_t>(r - 1)].statistics) mine.add_(theirs);
   }
+  // The model's BatchNorm statistics: the mean of the replicas' (the same values where the
+  // layers share their batch statistics, as EEG-Inception's do; see sync_batch_norm.h).
+  for (int r = 1; r < active; ++r)
+    for (auto& [mine, theirs] : twins_[static_cast<std::size_t>(r - 1)].statistics) mine.add_(theirs);
   // Every twin pairs the same statistics of the model: the first one's list names them.
-  for (auto& stat : twins_.front().statistics) stat.first.div_(n);
+  for (auto& stat : twins_.front().statistics) stat.first.div_(active);
   return total;
 }
 
 int default_replicas(const BrainEncoder& model, int threads) {
   const EncoderArch arch = model.arch();
-  // Dropout draws from torch's one generator; BatchNorm over half batches costs accuracy.
-  const bool dropout = arch == EncoderArch::Transformer || arch == EncoderArch::SubTransformer;
-  const bool batch_norm = arch == EncoderArch::Cnn || arch == EncoderArch::SubCnn || arch == EncoderArch::Inception;
-  return dropout || batch_norm ? 1 : std::max(1, threads);
+  // Dropout draws from torch's one generator; torch's BatchNorm over half batches costs
+  // accuracy (EEG-Inception's layers share the batch statistics instead).
+  const bool dropout = arch == EncoderArch::Transformer || arch == EncoderArch::SubTransformer ||
+                       (arch == EncoderArch::Inception && model.options().inception_dropout > 0);
+  const bool split_batch_norm = arch == EncoderArch::Cnn || arch == EncoderArch::SubCnn;
+  return dropout || split_batch_norm ? 1 : std::max(1, threads);
 }
 
 }  // namespace bla::train

@@ -193,6 +193,41 @@ TEST(KernelIsa, Selection) {
   EXPECT_CONTAINS(error_of([] { set_kernel_isa("sse9"); }), "sse9");
 }
 
+// run_per_thread: every index once, each on its own thread, so tasks that wait for each
+// other (here: all must arrive before any leaves) finish; parallel_for may run them on one.
+TEST(ThreadPool, RunPerThreadGivesEveryTaskItsOwnThread) {
+  for (int threads : {1, 2, 3}) {
+    ThreadPool pool(threads);
+    for (int round = 0; round < 20; ++round) {
+      std::atomic<int> arrived{0};
+      std::mutex mutex;
+      std::vector<int> calls(static_cast<std::size_t>(threads), 0);
+      std::vector<std::thread::id> ids;
+      pool.run_per_thread([&](int i) {
+        arrived.fetch_add(1);
+        const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(10);
+        while (arrived.load() < threads && std::chrono::steady_clock::now() < deadline) std::this_thread::yield();
+        std::lock_guard<std::mutex> lock(mutex);
+        ++calls[static_cast<std::size_t>(i)];
+        ids.push_back(std::this_thread::get_id());
+      });
+      EXPECT_EQ(arrived.load(), threads);
+      EXPECT_EQ(calls, std::vector<int>(static_cast<std::size_t>(threads), 1));
+      std::sort(ids.begin(), ids.end());
+      EXPECT_EQ(std::unique(ids.begin(), ids.end()) - ids.begin(), threads) << "threads " << threads;
+    }
+    // The pool still splits ordinary loops afterwards, and errors reach the caller.
+    std::atomic<std::int64_t> sum{0};
+    pool.parallel_for(100, 1, [&](std::int64_t b, std::int64_t e) {
+      for (std::int64_t i = b; i < e; ++i) sum.fetch_add(i);
+    });
+    EXPECT_EQ(sum.load(), 4950);
+    EXPECT_THROW(pool.run_per_thread([&](int i) {
+      if (i == threads - 1) throw std::runtime_error("task");
+    }), std::runtime_error);
+  }
+}
+
 TEST(ThreadPool, DefaultSizeIsHardwareConcurrency) {
   ThreadPool pool;
   EXPECT_GE(pool.size(), 1);

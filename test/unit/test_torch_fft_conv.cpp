@@ -118,6 +118,14 @@ TEST(SlidingMax, ValuesAndGradientsEqualMaxPool) {
   const auto g = torch::autograd::grad({sliding_max(flat, 3).sum()}, {flat})[0];
   const auto g_ref = torch::autograd::grad({torch::max_pool1d(flat, {3}, {1}, {1}).sum()}, {flat})[0];
   EXPECT_TRUE(torch::equal(g, g_ref)) << g << g_ref;
+  // Many ties, windows across block boundaries of every phase: the same first maxima.
+  for (int64_t k : {3, 5, 7, 25}) {
+    const auto steps = torch::randint(0, 3, {3, 4, 61}, kDouble).requires_grad_(true);
+    const auto up = torch::randn({3, 4, 61}, kDouble);
+    const auto g_fast = torch::autograd::grad({(sliding_max(steps, k) * up).sum()}, {steps})[0];
+    const auto g_pool = torch::autograd::grad({(torch::max_pool1d(steps, {k}, {1}, {(k - 1) / 2}) * up).sum()}, {steps})[0];
+    EXPECT_LT(max_abs(g_fast - g_pool), 1e-12) << "k " << k;
+  }
   EXPECT_THROW(sliding_max(flat, 4), c10::Error);
 }
 

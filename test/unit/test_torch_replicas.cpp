@@ -1,7 +1,8 @@
 // In-process data parallelism (EncoderReplicas): the summed gradients of the replicas are
-// the gradient of the whole batch, BatchNorm statistics come out as the replicas' mean, the
-// twins follow the model's parameters, the result does not depend on thread timing, and a
-// replica's error reaches the caller.
+// the gradient of the whole batch (in training mode too, EEG-Inception's BatchNorm layers
+// sharing the batch statistics), the BatchNorm running statistics are the whole batch's,
+// the twins follow the model's parameters, the result does not depend on thread timing, and
+// the error of the replica that failed reaches the caller.
 #include <gtest/gtest.h>
 #include <torch/torch.h>
 
@@ -9,6 +10,7 @@
 #include <string>
 
 #include "bla_drone/train/replicas.h"
+#include "bla_drone/train/sync_batch_norm.h"
 
 using namespace bla::train;
 
@@ -42,50 +44,53 @@ Batch data_of(int b) {
   return {torch::randn({b, 875, 22}) * 10, torch::randint(0, 4, {b}, torch::kInt64)};
 }
 
-// Without batch statistics (eval mode) two replicas give the one-replica gradient.
+// Two replicas give the one-replica gradient, with the running statistics (eval mode) and
+// with the batch statistics (training mode: each replica normalises with the whole batch's).
 TEST(EncoderReplicas, SummedGradientsAreTheWholeBatchGradient) {
-  for (EncoderArch arch : {EncoderArch::Mlp, EncoderArch::Inception}) {
-    torch::manual_seed(5);
-    EncoderOptions o;
-    o.inception_preset = "compact";
-    auto model = make_encoder(arch, o);
-    model->eval();
-    const Batch data = batch(5);  // odd: shards of 2 and 3
-    EncoderReplicas one(*model, 1), two(*model, 2);
-    ASSERT_EQ(two.count(), 2);
-    {  // an optimizer step first: the twins must compute at the model's new weights
-      torch::optim::AdamW optimizer(model->parameters(), torch::optim::AdamWOptions(0.05));
-      const Batch other = data_of(5);
-      optimizer.zero_grad();
-      one.accumulate(other.x, other.y, 5, 0);
-      optimizer.step();
+  for (bool training : {false, true})
+    for (EncoderArch arch : {EncoderArch::Mlp, EncoderArch::Inception}) {
+      const std::string what = std::string(to_string(arch)) + (training ? " training" : " eval");
+      torch::manual_seed(5);
+      EncoderOptions o;
+      o.inception_preset = "compact";
+      auto model = make_encoder(arch, o);
+      model->train(training);
+      const Batch data = batch(5);  // odd: shards of 2 and 3
+      EncoderReplicas one(*model, 1), two(*model, 2);
+      ASSERT_EQ(two.count(), 2);
+      {  // an optimizer step first: the twins must compute at the model's new weights
+        torch::optim::AdamW optimizer(model->parameters(), torch::optim::AdamWOptions(0.05));
+        const Batch other = data_of(5);
+        optimizer.zero_grad();
+        one.accumulate(other.x, other.y, 5, 0);
+        optimizer.step();
+      }
+      model->zero_grad();
+      const auto a = one.accumulate(data.x, data.y, 5, 0.1);
+      const auto ga = gradients(*model);
+      model->zero_grad();
+      const auto b = two.accumulate(data.x, data.y, 5, 0.1);
+      const auto gb = gradients(*model);
+      EXPECT_NEAR(a.loss_sum, b.loss_sum, 1e-4 * std::abs(a.loss_sum)) << what;
+      EXPECT_EQ(a.correct, b.correct) << what;
+      ASSERT_EQ(ga.size(), gb.size());
+      for (const auto& [name, g] : ga)
+        EXPECT_LT(max_abs(gb.at(name) - g), 1e-4 * (1e-3 + max_abs(g))) << what << " " << name;
     }
-    model->zero_grad();
-    const auto a = one.accumulate(data.x, data.y, 5, 0.1);
-    const auto ga = gradients(*model);
-    model->zero_grad();
-    const auto b = two.accumulate(data.x, data.y, 5, 0.1);
-    const auto gb = gradients(*model);
-    EXPECT_NEAR(a.loss_sum, b.loss_sum, 1e-4 * std::abs(a.loss_sum)) << to_string(arch);
-    EXPECT_EQ(a.correct, b.correct);
-    ASSERT_EQ(ga.size(), gb.size());
-    for (const auto& [name, g] : ga)
-      EXPECT_LT(max_abs(gb.at(name) - g), 1e-4 * (1e-3 + max_abs(g))) << to_string(arch) << " " << name;
-  }
 }
 
-TEST(EncoderReplicas, BatchNormStatisticsAreTheReplicasMean) {
+TEST(EncoderReplicas, BatchNormStatisticsAreTheWholeBatchs) {
   const Batch data = batch(4);
-  // Reference: each half alone from the same start, in train mode.
-  std::vector<std::map<std::string, torch::Tensor>> halves;
-  for (int h = 0; h < 2; ++h) {
+  // References: the whole batch and its first half, each on one model from the same start.
+  std::vector<std::map<std::string, torch::Tensor>> reference;
+  for (int rows : {4, 2}) {
     auto m = small_inception();
     m->train();
     EncoderReplicas alone(*m, 1);
-    alone.accumulate(data.x.narrow(0, 2 * h, 2), data.y.narrow(0, 2 * h, 2), 4, 0);
+    alone.accumulate(data.x.narrow(0, 0, rows), data.y.narrow(0, 0, rows), 4, 0);
     std::map<std::string, torch::Tensor> buffers;
     for (const auto& b : m->named_buffers(true)) buffers[b.key()] = b.value().clone();
-    halves.push_back(buffers);
+    reference.push_back(buffers);
   }
   auto model = small_inception();
   model->train();
@@ -94,10 +99,10 @@ TEST(EncoderReplicas, BatchNormStatisticsAreTheReplicasMean) {
   int checked = 0;
   for (const auto& b : model->named_buffers(true)) {
     if (b.key().find("running_mean") == std::string::npos && b.key().find("running_var") == std::string::npos) continue;
-    const torch::Tensor mean = (halves[0].at(b.key()) + halves[1].at(b.key())) / 2;
-    EXPECT_LT(max_abs(b.value() - mean), 1e-5 * (1 + max_abs(mean))) << b.key();
-    // ... and not one half's alone: the check can fail.
-    EXPECT_GT(max_abs(b.value() - halves[0].at(b.key())), 1e-7) << b.key();
+    const torch::Tensor& whole = reference[0].at(b.key());
+    EXPECT_LT(max_abs(b.value() - whole), 1e-5 * (1 + max_abs(whole))) << b.key();
+    // ... and not one half's: the check can fail.
+    EXPECT_GT(max_abs(b.value() - reference[1].at(b.key())), 1e-7) << b.key();
     ++checked;
   }
   EXPECT_EQ(checked, 16);  // 6 modules + 2 residuals, mean and var each
@@ -127,19 +132,34 @@ TEST(EncoderReplicas, ErrorsReachTheCaller) {
   EncoderReplicas two(*model, 2);
   const auto wrong = torch::randn({4, 100, 22});  // not 875 samples
   EXPECT_THROW(two.accumulate(wrong, torch::zeros({4}, torch::kInt64), 4, 0), c10::Error);
-  // The group still works afterwards.
+  // One replica fails (a label out of range in the second half) after the forward pass,
+  // while the other waits for its BatchNorm sums in the backward: the caller gets that
+  // error, not the other replica's stop.
+  model->train();
   const Batch data = batch(4);
+  const torch::Tensor bad_labels = torch::tensor({0, 1, 2, 7}, torch::kInt64);
+  try {
+    two.accumulate(data.x, bad_labels, 4, 0);
+    ADD_FAILURE() << "no error";
+  } catch (const ReplicaAborted& e) {
+    ADD_FAILURE() << "the stopped replica's error: " << e.what();
+  } catch (const c10::Error& e) {
+    EXPECT_NE(std::string(e.what()).find("out of bounds"), std::string::npos) << e.what();
+  }
+  // The group still works afterwards.
   EXPECT_NO_THROW(two.accumulate(data.x, data.y, 4, 0));
 }
 
-TEST(EncoderReplicas, DropoutAndBatchNormFamiliesKeepOneReplica) {
+TEST(EncoderReplicas, DropoutAndTorchBatchNormFamiliesKeepOneReplica) {
   EncoderOptions o;
   o.inception_preset = "compact";
   EXPECT_EQ(default_replicas(*make_encoder(EncoderArch::Lstm, o), 3), 3);
   EXPECT_EQ(default_replicas(*make_encoder(EncoderArch::Mlp, o), 2), 2);
   EXPECT_EQ(default_replicas(*make_encoder(EncoderArch::Transformer, o), 2), 1);
+  EXPECT_EQ(default_replicas(*make_encoder(EncoderArch::Inception, o), 2), 2);  // shared batch statistics
+  EXPECT_EQ(default_replicas(*make_encoder(EncoderArch::Cnn, o), 2), 1);        // torch's BatchNorm
+  o.inception_dropout = 0.2;
   EXPECT_EQ(default_replicas(*make_encoder(EncoderArch::Inception, o), 2), 1);
-  EXPECT_EQ(default_replicas(*make_encoder(EncoderArch::Cnn, o), 2), 1);
 }
 
 }  // namespace

@@ -31,8 +31,15 @@ class ThreadPool {
   // items (except possibly the last). n <= grain runs inline on the caller.
   void parallel_for(std::int64_t n, std::int64_t grain,
                     const std::function<void(std::int64_t, std::int64_t)>& fn);
+  // Calls fn(i) once for every i in [0, size()), each call on its own thread (the caller
+  // takes one): for tasks that wait for each other, which parallel_for could run one after
+  // the other on one thread. The first exception is rethrown once all calls have returned.
+  void run_per_thread(const std::function<void(int)>& fn);
 
  private:
+  void run(std::int64_t n, std::int64_t chunks, const std::function<void(std::int64_t, std::int64_t)>& fn,
+           bool one_each);
+
   struct Impl;
   std::unique_ptr<Impl> impl_;
 };

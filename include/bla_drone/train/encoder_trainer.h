@@ -104,7 +104,8 @@ struct EncoderTrainOptions {
   int threads = 2;             // cores to use
   // In-process data parallelism (EncoderReplicas): this many replicas, each on its share of
   // every batch with threads / replicas LibTorch threads; 0: default_replicas (one per
-  // thread for the families without dropout or BatchNorm). BatchNorm statistics are per replica.
+  // thread, but one for dropout and torch's BatchNorm). EEG-Inception's BatchNorm layers use
+  // the whole batch's statistics (sync_batch_norm.h), the CNN families' each replica's.
   int replicas = 0;
   bool progress = true;        // a progress bar on stderr
   // Data-parallel group (null: this process alone). Each global batch of `batch` windows is

@@ -32,11 +32,13 @@ class EncoderReplicas {
     std::int64_t correct = 0;   // argmax hits
   };
   // Forward and backward of sum-reduced cross-entropy / `divisor` on windows x (b, 875, 22)
-  // with labels y (b): replica r takes rows [r b / count, (r + 1) b / count) on its own
-  // thread. Leaves the model's gradients as the sum over replicas (the gradient of the whole
-  // batch, save the per-replica BatchNorm statistics) and its BatchNorm running statistics as
-  // the replicas' mean. Same inputs, same result: each replica always takes the same rows.
-  // A replica's exception is rethrown here.
+  // with labels y (b): replica r takes rows [r b / k, (r + 1) b / k) on its own thread, k =
+  // min(count, b). Leaves the model's gradients as the sum over replicas and its BatchNorm
+  // running statistics as the replicas' mean. EEG-Inception's BatchNorm layers normalise
+  // with the statistics of the whole batch (sync_batch_norm.h), so for it the sum is the
+  // whole batch's gradient; torch's BatchNorm (the CNN families) uses each replica's rows.
+  // Same inputs, same result: each replica always takes the same rows. The exception of the
+  // replica that failed is rethrown here.
   Accumulated accumulate(const torch::Tensor& x, const torch::Tensor& y, double divisor,
                          double label_smoothing);
 
@@ -52,13 +54,12 @@ class EncoderReplicas {
   std::unique_ptr<bla::lm::ThreadPool> pool_;  // null with one replica
 };
 
-// Replicas a training run uses by default for `threads` LibTorch threads: one per thread for
-// the families without dropout or BatchNorm (MLP, RNN, LSTM, GRU); one for the others.
-// Dropout (the transformers, EEG-Inception's --dropout) draws from torch's one generator, so
-// replicas would make a run depend on thread timing. BatchNorm over half batches trains
-// worse: EEG-Inception's recipe on nine subjects scored lower with two replicas on 8 of 9
-// (mean 0.648 against 0.676 with one), so the families with BatchNorm keep one replica unless
-// asked for more.
+// Replicas a training run uses by default for `threads` LibTorch threads: one per thread,
+// except one for the families with dropout (the transformers, EEG-Inception's --dropout) or
+// with torch's BatchNorm (CNN, Sub-CNN). Dropout draws from torch's one generator, so
+// replicas would make a run depend on thread timing; BatchNorm over half batches trained
+// worse (EEG-Inception's recipe, before its layers shared the batch statistics, scored lower
+// with two replicas on 8 of 9 subjects: mean 0.648 against 0.676 with one).
 int default_replicas(const BrainEncoder& model, int threads);
 
 }  // namespace bla::train
