@@ -49,7 +49,7 @@ if(BLA_WITH_ROS)
   generate_messages(DEPENDENCIES std_msgs geometry_msgs)
   catkin_package(
     INCLUDE_DIRS include
-    LIBRARIES bla_eeg bla_actions bla_sim bla_lm bla_encoder bla_policy
+    LIBRARIES bla_common bla_eeg bla_actions bla_sim bla_lm bla_encoder bla_policy
     CATKIN_DEPENDS roscpp std_msgs message_runtime geometry_msgs nav_msgs sensor_msgs
       visualization_msgs std_srvs tf2_ros)
   set(BLA_RUNTIME_DIR ${CATKIN_DEVEL_PREFIX}/${CATKIN_PACKAGE_BIN_DESTINATION})
@@ -58,12 +58,20 @@ else()
   enable_testing()
 endif()
 
+# ---------------------------------------------------------------- core: common (every core library's base)
+# Clock and pacer, seeded generator, file and string helpers, the error base, the thread pool.
+file(GLOB BLA_COMMON_SOURCES CONFIGURE_DEPENDS src/common/*.cpp)
+add_library(bla_common ${BLA_COMMON_SOURCES})
+target_include_directories(bla_common PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>)
+target_link_libraries(bla_common PRIVATE Threads::Threads)
+target_compile_options(bla_common PRIVATE ${BLA_WARNINGS} PUBLIC ${BLA_ARCH})
+
 # ---------------------------------------------------------------- core: eeg
 file(GLOB BLA_EEG_SOURCES CONFIGURE_DEPENDS src/eeg/*.cpp)
 add_library(bla_eeg ${BLA_EEG_SOURCES})
 target_include_directories(bla_eeg PUBLIC
   $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include> ${BIOSIG_INCLUDE_DIR})
-target_link_libraries(bla_eeg PUBLIC Eigen3::Eigen PRIVATE ${BIOSIG_LIBRARY} PkgConfig::MATIO
+target_link_libraries(bla_eeg PUBLIC bla_common Eigen3::Eigen PRIVATE ${BIOSIG_LIBRARY} PkgConfig::MATIO
   nlohmann_json::nlohmann_json)
 # The arch flags are PUBLIC: Eigen's alignment (16 vs 32 bytes with AVX) is part of the ABI,
 # so a test or node compiled without them frees matrices the library allocated differently.
@@ -73,6 +81,7 @@ target_compile_options(bla_eeg PRIVATE ${BLA_WARNINGS} PUBLIC ${BLA_ARCH})
 add_library(bla_actions src/bla/actions.cpp src/bla/instruction.cpp src/bla/prompt.cpp src/bla/live_score.cpp
   src/bla/evaluation.cpp)
 target_include_directories(bla_actions PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>)
+target_link_libraries(bla_actions PUBLIC bla_common)
 target_compile_options(bla_actions PRIVATE ${BLA_WARNINGS} PUBLIC ${BLA_ARCH})
 
 # ---------------------------------------------------------------- core: sim (Bullet quadrotor)
@@ -80,7 +89,7 @@ file(GLOB BLA_SIM_SOURCES CONFIGURE_DEPENDS src/sim/*.cpp)
 add_library(bla_sim ${BLA_SIM_SOURCES})
 target_include_directories(bla_sim PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>)
 target_include_directories(bla_sim SYSTEM PRIVATE ${BULLET_INCLUDE_DIRS})
-target_link_libraries(bla_sim PUBLIC Eigen3::Eigen PRIVATE ${BULLET_LIBRARIES} PkgConfig::URDFDOM
+target_link_libraries(bla_sim PUBLIC bla_common Eigen3::Eigen PRIVATE ${BULLET_LIBRARIES} PkgConfig::URDFDOM
   PkgConfig::TINYXML2)
 target_compile_options(bla_sim PRIVATE ${BLA_WARNINGS} PUBLIC ${BLA_ARCH})
 target_compile_definitions(bla_sim PUBLIC BLA_DEFAULT_URDF="${CMAKE_CURRENT_SOURCE_DIR}/urdf/quadrotor.urdf")
@@ -89,7 +98,7 @@ target_compile_definitions(bla_sim PUBLIC BLA_DEFAULT_URDF="${CMAKE_CURRENT_SOUR
 file(GLOB BLA_LM_SOURCES CONFIGURE_DEPENDS src/lm/*.cpp)
 add_library(bla_lm ${BLA_LM_SOURCES})
 target_include_directories(bla_lm PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>)
-target_link_libraries(bla_lm PUBLIC Eigen3::Eigen PRIVATE nlohmann_json::nlohmann_json PkgConfig::PCRE2
+target_link_libraries(bla_lm PUBLIC bla_common Eigen3::Eigen PRIVATE nlohmann_json::nlohmann_json PkgConfig::PCRE2
   PkgConfig::UTF8PROC Threads::Threads)
 target_compile_options(bla_lm PRIVATE ${BLA_WARNINGS} PUBLIC ${BLA_ARCH})
 
@@ -97,7 +106,7 @@ target_compile_options(bla_lm PRIVATE ${BLA_WARNINGS} PUBLIC ${BLA_ARCH})
 file(GLOB BLA_ENCODER_SOURCES CONFIGURE_DEPENDS src/encoder/*.cpp)
 add_library(bla_encoder ${BLA_ENCODER_SOURCES})
 target_include_directories(bla_encoder PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>)
-target_link_libraries(bla_encoder PUBLIC bla_eeg bla_lm Eigen3::Eigen PRIVATE nlohmann_json::nlohmann_json
+target_link_libraries(bla_encoder PUBLIC bla_common bla_eeg bla_lm Eigen3::Eigen PRIVATE nlohmann_json::nlohmann_json
   Threads::Threads)
 target_compile_options(bla_encoder PRIVATE ${BLA_WARNINGS} PUBLIC ${BLA_ARCH})
 
@@ -195,7 +204,7 @@ endif()
 set(BLA_TEST_DATA_DIR ${CMAKE_CURRENT_SOURCE_DIR}/test/data)
 file(GLOB BLA_UNIT_TESTS CONFIGURE_DEPENDS test/unit/test_*.cpp)
 # test_torch_*.cpp compare the runtime with LibTorch; they exist only where LibTorch does.
-set(BLA_UNIT_TEST_LIBS bla_eeg bla_actions bla_sim bla_lm bla_encoder bla_policy)
+set(BLA_UNIT_TEST_LIBS bla_common bla_eeg bla_actions bla_sim bla_lm bla_encoder bla_policy)
 if(OpenCV_FOUND)
   list(APPEND BLA_UNIT_TEST_LIBS bla_dashboard)
 else()

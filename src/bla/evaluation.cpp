@@ -1,6 +1,6 @@
 #include "bla_drone/bla/evaluation.h"
 
-#include "bla_drone/bla/splitmix.h"
+#include "bla_drone/common/random.h"
 
 #include <algorithm>
 #include <array>
@@ -14,8 +14,8 @@ namespace bla::eval {
 
 namespace {
 
-// The split's generator: splitmix64 (bla/splitmix.h) from a scrambled seed.
-class Rng : public actions::SplitMix64 {
+// The split's generator: splitmix64 (common/random.h) from a scrambled seed.
+class Rng : public common::SplitMix64 {
  public:
   explicit Rng(std::uint64_t seed) : SplitMix64(seed ^ 0x5851f42d4c957f2dULL) {}
 };

@@ -6,6 +6,8 @@
 #include <set>
 #include <sstream>
 
+#include "bla_drone/common/strings.h"
+
 namespace bla::actions {
 
 namespace {
@@ -104,11 +106,7 @@ const std::set<std::string> kFiller = {
 
 // ---------------------------------------------------------------- text -> clauses
 
-std::string lower_ascii(const std::string& s) {
-  std::string out = s;
-  for (char& c : out) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
-  return out;
-}
+using bla::common::lower_ascii;
 
 // Splits at clause separators; returns each clause's original text (for messages), as
 // groups: the pieces of one punctuation-delimited clause that " and " / " then " cut apart.

@@ -10,6 +10,7 @@
 #include <nlohmann/json.hpp>
 #include <sstream>
 
+#include "bla_drone/common/files.h"
 #include "bla_drone/lm/safetensors.h"
 
 namespace bla::policy {
@@ -21,14 +22,6 @@ using actions::kNumTokens;
 using actions::kTokenValues;
 
 namespace {
-
-std::string read_text(const std::string& path) {
-  std::ifstream in(path, std::ios::binary);
-  if (!in) throw LmError(path + ": cannot open (is this a BLA model folder?)");
-  std::ostringstream s;
-  s << in.rdbuf();
-  return s.str();
-}
 
 template <class T>
 T field(const json& j, const char* name, const T& fallback, const std::string& where) {
@@ -85,16 +78,14 @@ std::string manifest_json(const BlaManifest& m) {
 void write_manifest(const std::string& dir, const BlaManifest& manifest) {
   fs::create_directories(dir);
   const std::string path = (fs::path(dir) / "bla.json").string();
-  std::ofstream out(path, std::ios::binary);
-  out << manifest_json(manifest);
-  if (!out) throw LmError(path + ": cannot write");
+  bla::common::write_file<LmError>(path, manifest_json(manifest));
 }
 
 BlaManifest read_manifest(const std::string& dir) {
   const std::string path = (fs::path(dir) / "bla.json").string();
   json j;
   try {
-    j = json::parse(read_text(path));
+    j = json::parse(bla::common::read_file<LmError>(path, "is this a BLA model folder?"));
   } catch (const json::parse_error& e) {
     throw LmError(path + ": not valid JSON (" + e.what() + ")");
   }

@@ -6,13 +6,13 @@
 #include <stdexcept>
 
 #include "bla_drone/bla/instruction.h"
-#include "bla_drone/bla/splitmix.h"
+#include "bla_drone/common/random.h"
 
 namespace bla::actions {
 
 namespace {
 
-using SplitMix = SplitMix64;
+using SplitMix = common::SplitMix64;
 
 // Synonyms used when rendering; every one is understood by parse_instruction.
 const std::vector<std::string>& class_synonyms(int c) {

@@ -21,6 +21,7 @@
 #include <string>
 #include <vector>
 
+#include "bla_drone/common/strings.h"
 #include "bla_drone/eeg/io.h"
 
 namespace bla::eeg {
@@ -48,16 +49,11 @@ class HdrGuard {
   HDRTYPE* h_;
 };
 
-std::string lower(std::string s) {
-  for (char& c : s) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
-  return s;
-}
-
 std::string extension(const std::string& path) {
   const auto slash = path.find_last_of('/');
   const auto dot = path.find_last_of('.');
   if (dot == std::string::npos || (slash != std::string::npos && dot < slash)) return "";
-  return lower(path.substr(dot + 1));
+  return bla::common::lower_ascii(path.substr(dot + 1));
 }
 
 std::string trim(const std::string& s) {
@@ -223,7 +219,7 @@ double microvolt_factor(std::uint16_t code) {
 bool is_voltage(std::uint16_t code) { return (code & 0xFFE0) == 4256; }
 
 bool is_annotation_label(const std::string& label) {
-  const std::string l = lower(trim(label));
+  const std::string l = bla::common::lower_ascii(trim(label));
   return l == "edf annotations" || l == "bdf annotations";
 }
 

@@ -3,6 +3,8 @@
 #include <algorithm>
 #include <cctype>
 
+#include "bla_drone/common/strings.h"
+
 namespace bla::eeg {
 
 const char* to_string(ChannelKind kind) {
@@ -32,8 +34,7 @@ std::string normalize_label(const std::string& label) {
 }
 
 ChannelKind kind_from_label(const std::string& label) {
-  std::string lower;
-  for (unsigned char c : label) lower.push_back(static_cast<char>(std::tolower(c)));
+  const std::string lower = bla::common::lower_ascii(label);
   auto has = [&](const char* s) { return lower.find(s) != std::string::npos; };
   if (has("eog") || has("heog") || has("veog")) return ChannelKind::Eog;
   if (has("ecg") || has("ekg") || has("emg") || has("status") || has("trigger") ||

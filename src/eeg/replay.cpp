@@ -9,34 +9,24 @@
 #include <iomanip>
 #include <sstream>
 
+#include "bla_drone/common/strings.h"
 #include "bla_drone/eeg/bci_iv_2a.h"
 #include "bla_drone/eeg/io.h"
 #include "bla_drone/eeg/synthetic.h"
 
 namespace bla::eeg {
 
-namespace {
+using bla::common::join;
+using bla::common::lower_ascii;
+using bla::common::split;
+using bla::common::trim;
 
-std::string trim(const std::string& s) {
-  std::size_t b = 0, e = s.size();
-  while (b < e && std::isspace(static_cast<unsigned char>(s[b]))) ++b;
-  while (e > b && std::isspace(static_cast<unsigned char>(s[e - 1]))) --e;
-  return s.substr(b, e - b);
-}
+namespace {
 
 std::string format_number(double v) {
   std::ostringstream out;
   out << std::setprecision(6) << v;
   return out.str();
-}
-
-std::string join(const std::vector<std::string>& items, const char* sep) {
-  std::string out;
-  for (std::size_t i = 0; i < items.size(); ++i) {
-    if (i) out += sep;
-    out += items[i];
-  }
-  return out;
 }
 
 }  // namespace
@@ -163,9 +153,7 @@ Recording load_source(const ReplaySource& source, std::uint64_t seed) {
 
 double parse_speed(const std::string& raw) {
   std::string text = trim(raw);
-  std::string lower;
-  for (unsigned char c : text) lower.push_back(static_cast<char>(std::tolower(c)));
-  if (lower == "max") return 0.0;
+  if (lower_ascii(text) == "max") return 0.0;
   double v = 0;
   std::size_t used = 0;
   try {
@@ -180,16 +168,7 @@ double parse_speed(const std::string& raw) {
   return v;
 }
 
-std::vector<std::string> split_channel_list(const std::string& text) {
-  std::vector<std::string> out;
-  std::string item;
-  std::istringstream in(text);
-  while (std::getline(in, item, ',')) {
-    item = trim(item);
-    if (!item.empty()) out.push_back(item);
-  }
-  return out;
-}
+std::vector<std::string> split_channel_list(const std::string& text) { return split(text, ','); }
 
 std::vector<int> resolve_channels(const Recording& rec, const std::vector<std::string>& labels) {
   std::vector<int> columns;
@@ -429,59 +408,6 @@ void QualityScanner::flush(std::vector<QualityWarning>& out) {
   expected_row_ = -1;
   for (Run& run : runs_) run = Run{};
   emit(closed_, out);
-}
-
-// ---------------------------------------------------------------------------- pacing
-
-std::int64_t SteadyClock::now_ns() {
-  timespec ts{};
-  clock_gettime(CLOCK_MONOTONIC, &ts);
-  return static_cast<std::int64_t>(ts.tv_sec) * 1000000000LL + ts.tv_nsec;
-}
-
-bool SteadyClock::sleep_until_ns(std::int64_t t) {
-  timespec ts{};
-  ts.tv_sec = static_cast<time_t>(t / 1000000000LL);
-  ts.tv_nsec = static_cast<long>(t % 1000000000LL);
-  // An absolute deadline: a signal only makes us sleep again towards the same instant.
-  while (clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &ts, nullptr) == EINTR) {
-  }
-  return true;
-}
-
-Pacer::Pacer(Clock& clock, double sample_rate, double speed) : clock_(clock), speed_(speed) {
-  if (!(sample_rate > 0) || !std::isfinite(sample_rate))
-    throw ReplayError("pacer: sample rate must be positive, got " + format_number(sample_rate));
-  if (!(speed >= 0) || !std::isfinite(speed))
-    throw ReplayError("speed must be >= 0 (0 = as fast as possible), got " + format_number(speed));
-  ns_per_sample_ = speed > 0 ? 1e9 / (sample_rate * speed) : 0.0;
-}
-
-void Pacer::start() { t0_ = clock_.now_ns(); }
-
-std::int64_t Pacer::due_ns(std::int64_t stream_sample) const {
-  // long double keeps the product exact to the nanosecond for years of samples.
-  return t0_ + static_cast<std::int64_t>(
-                   std::llround(static_cast<long double>(stream_sample) * ns_per_sample_));
-}
-
-std::int64_t Pacer::wait_for(std::int64_t stream_sample, bool* interrupted) {
-  if (interrupted) *interrupted = false;
-  if (!paced()) return 0;
-  const std::int64_t due = due_ns(stream_sample);
-  if (!clock_.sleep_until_ns(due)) {
-    if (interrupted) *interrupted = true;
-    return -1;
-  }
-  return clock_.now_ns() - due;
-}
-
-std::int64_t Pacer::drop_backlog(std::int64_t stream_sample, std::int64_t max_lag_ns) {
-  if (!paced()) return 0;
-  const std::int64_t lag = clock_.now_ns() - due_ns(stream_sample);
-  if (lag <= max_lag_ns) return 0;
-  t0_ += lag;
-  return lag;
 }
 
 // ---------------------------------------------------------------------------- replay

@@ -15,6 +15,7 @@
 #include <filesystem>
 #include <stdexcept>
 
+#include "bla_drone/common/random.h"
 #include "bla_drone/eeg/bci_iv_2a.h"
 #include "bla_drone/eeg/io.h"
 
@@ -47,12 +48,7 @@ std::int64_t to_samples(double seconds) { return static_cast<std::int64_t>(std::
 
 // ------------------------------------------------------------------------------ random numbers
 
-std::uint64_t splitmix64(std::uint64_t& state) {
-  std::uint64_t z = (state += 0x9E3779B97F4A7C15ULL);
-  z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ULL;
-  z = (z ^ (z >> 27)) * 0x94D049BB133111EBULL;
-  return z ^ (z >> 31);
-}
+using bla::common::SplitMix64;
 
 // A stream key from the seed, a number (subject, session letter) and a tag naming the use, so
 // that each component draws from its own stream and retuning one leaves the others unchanged.
@@ -63,19 +59,19 @@ std::uint64_t stream_key(std::uint64_t seed, std::uint64_t a, std::uint64_t b, c
     h *= 1099511628211ULL;
   }
   std::uint64_t s = seed;
-  std::uint64_t out = splitmix64(s);
+  std::uint64_t out = SplitMix64::step(s);
   s ^= a * 0xD1B54A32D192ED03ULL;
-  out ^= splitmix64(s);
+  out ^= SplitMix64::step(s);
   s ^= b * 0x8CB92BA72F3D8DD7ULL;
-  out ^= splitmix64(s);
+  out ^= SplitMix64::step(s);
   s ^= h;
-  return out ^ splitmix64(s);
+  return out ^ SplitMix64::step(s);
 }
 
 class Rng {
  public:
   explicit Rng(std::uint64_t key) {
-    for (auto& x : s_) x = splitmix64(key);
+    for (auto& x : s_) x = SplitMix64::step(key);
   }
 
   std::uint64_t next() {  // xoshiro256**

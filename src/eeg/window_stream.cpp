@@ -6,6 +6,7 @@
 #include <iomanip>
 #include <sstream>
 
+#include "bla_drone/common/strings.h"
 #include "bla_drone/eeg/bci_iv_2a.h"
 
 namespace bla::eeg {
@@ -87,8 +88,7 @@ std::int64_t longest_flat(const float* x, std::int64_t n, std::int64_t stride, d
 const char* to_string(WindowKind kind) { return kind == WindowKind::Cue ? "cue" : "sliding"; }
 
 WindowKind parse_window_kind(const std::string& text) {
-  std::string lower;
-  for (unsigned char c : text) lower.push_back(static_cast<char>(std::tolower(c)));
+  const std::string lower = bla::common::lower_ascii(text);
   if (lower == "cue") return WindowKind::Cue;
   if (lower == "sliding") return WindowKind::Sliding;
   throw WindowStreamError("window mode must be \"cue\" or \"sliding\", got '" + text + "'");

@@ -30,6 +30,7 @@
 
 #include "bla_drone/encoder/eeg_inception.h"
 
+#include "bla_drone/common/thread_pool.h"
 #include "bla_drone/eeg/alignment.h"
 
 namespace bla::encoder {
@@ -44,112 +45,6 @@ using CMapM = Eigen::Map<const RowMatrix>;
 
 constexpr int kMaxWindowsPerChunk = 4;  // windows encoded together (reuses the mixing weights)
 
-// A fixed team of threads: run() splits [0, n) into size() contiguous chunks, the caller
-// takes the first. One run at a time (the encoder holds its workspace lock around it).
-class Team {
- public:
-  explicit Team(int threads) { resize(threads); }
-  ~Team() { stop(); }
-  int size() const { return static_cast<int>(workers_.size()) + 1; }
-
-  void resize(int threads) {
-    stop();
-    threads = std::max(1, threads);
-    std::uint64_t generation = 0;
-    {
-      std::lock_guard<std::mutex> lock(mu_);
-      exit_ = false;
-      generation = generation_;
-    }
-    // New workers wait for the NEXT run: the counter keeps its value across resizes, and a
-    // worker that started from 0 would take a finished run for a new one.
-    for (int i = 1; i < threads; ++i) workers_.emplace_back([this, i, generation] { loop(i, generation); });
-  }
-
-  void run(std::int64_t n, const std::function<void(std::int64_t, std::int64_t)>& fn) {
-    const int parts = size();
-    if (parts == 1 || n < 2) {
-      if (n > 0) fn(0, n);
-      return;
-    }
-    {
-      std::lock_guard<std::mutex> lock(mu_);
-      fn_ = &fn;
-      n_ = n;
-      parts_ = parts;
-      pending_ = parts - 1;
-      ++generation_;
-    }
-    cv_.notify_all();
-    const auto [b, e] = range(0, parts, n);
-    std::exception_ptr mine;
-    try {
-      if (e > b) fn(b, e);
-    } catch (...) {
-      mine = std::current_exception();
-    }
-    std::unique_lock<std::mutex> lock(mu_);
-    done_cv_.wait(lock, [this] { return pending_ == 0; });
-    fn_ = nullptr;
-    // A throw in any part reaches the caller once every part has finished.
-    std::exception_ptr failed = mine ? mine : error_;
-    error_ = nullptr;
-    if (failed) std::rethrow_exception(failed);
-  }
-
- private:
-  static std::pair<std::int64_t, std::int64_t> range(int i, int parts, std::int64_t n) {
-    return {n * i / parts, n * (i + 1) / parts};
-  }
-  void loop(int index, std::uint64_t seen) {
-    for (;;) {
-      const std::function<void(std::int64_t, std::int64_t)>* fn = nullptr;
-      std::int64_t n = 0;
-      int parts = 1;
-      {
-        std::unique_lock<std::mutex> lock(mu_);
-        cv_.wait(lock, [&] { return exit_ || generation_ != seen; });
-        if (exit_) return;
-        seen = generation_;
-        fn = fn_;
-        n = n_;
-        parts = parts_;
-      }
-      const auto [b, e] = range(index, parts, n);
-      std::exception_ptr failed;
-      try {
-        if (e > b) (*fn)(b, e);
-      } catch (...) {
-        failed = std::current_exception();  // a throw must not end the process
-      }
-      {
-        std::lock_guard<std::mutex> lock(mu_);
-        if (failed && !error_) error_ = failed;
-        if (--pending_ == 0) done_cv_.notify_one();
-      }
-    }
-  }
-  void stop() {
-    {
-      std::lock_guard<std::mutex> lock(mu_);
-      exit_ = true;
-    }
-    cv_.notify_all();
-    for (auto& t : workers_) t.join();
-    workers_.clear();
-  }
-
-  std::vector<std::thread> workers_;
-  std::mutex mu_;
-  std::condition_variable cv_, done_cv_;
-  const std::function<void(std::int64_t, std::int64_t)>* fn_ = nullptr;
-  std::int64_t n_ = 0;
-  int pending_ = 0;
-  int parts_ = 1;
-  std::uint64_t generation_ = 0;
-  bool exit_ = false;
-  std::exception_ptr error_;  // the first throw of a worker in the current run
-};
 
 struct Module {
   int cin = 0;
@@ -255,7 +150,7 @@ struct EegInceptionEncoder::Impl {
   Eigen::VectorXf fc2_b;
 
   mutable std::mutex mu;
-  mutable Team team{1};
+  mutable bla::common::ThreadPool team{1};  // the encoder's rows split across threads
   // Workspace for one chunk of windows (sized on first use).
   mutable std::vector<RowMatrix> act;  // 4 x (6F, P*T)
   mutable RowMatrix bott, pooled, spec_in, spec_out;
@@ -267,7 +162,7 @@ struct EegInceptionEncoder::Impl {
   // out.rows [0, rows) = a * b, rows split across the team.
   void gemm(const float* a, std::int64_t rows, std::int64_t inner, const float* b, std::int64_t cols,
             float* out) const {
-    team.run(rows, [&](std::int64_t r0, std::int64_t r1) {
+    team.parallel_for(rows, 1, [&](std::int64_t r0, std::int64_t r1) {
       CMapM A(a + r0 * inner, r1 - r0, inner);
       CMapM B(b, inner, cols);
       MapM C(out + r0 * cols, r1 - r0, cols);
@@ -405,14 +300,14 @@ void EegInceptionEncoder::Impl::run_module(const Module& m, const RowMatrix& in,
   const std::int64_t PT = static_cast<std::int64_t>(P) * T;
   // 1. bottleneck (F, P*T) = wb (F, cin) * in + bb; viewed as (F*P, T) signals.
   gemm(m.wb.data(), F, m.cin, in.data(), PT, bott.data());
-  team.run(F, [&](std::int64_t r0, std::int64_t r1) {
+  team.parallel_for(F, 1, [&](std::int64_t r0, std::int64_t r1) {
     for (std::int64_t r = r0; r < r1; ++r) bott.row(r).array() += m.bb[r];
   });
   // 2. spectra (F*P, 2Kp) = signals (F*P, T) * dft (T, 2Kp).
   gemm(bott.data(), static_cast<std::int64_t>(F) * P, T, dft.data(), 2 * Kp, spec_in.data());
   // 3. mixing: spec_out (5F*P, 2Kp).
   const int outs = nk * F;
-  team.run(Kp / 8, [&](std::int64_t b0, std::int64_t b1) {
+  team.parallel_for(Kp / 8, 1, [&](std::int64_t b0, std::int64_t b1) {
     for (std::int64_t b = b0; b < b1; ++b)
       mix_bins(m.wf.data() + static_cast<std::size_t>(b) * outs * F * 16, spec_in.data(), spec_out.data(), F, P, Kp,
                outs, static_cast<int>(b) * 8);
@@ -423,7 +318,7 @@ void EegInceptionEncoder::Impl::run_module(const Module& m, const RowMatrix& in,
     gemm(spec_out.data(), rows, 2 * Kp, idft.data(), T, out.data());
   } else {
     using StridedMap = Eigen::Map<const RowMatrix, 0, Eigen::OuterStride<>>;
-    team.run(rows, [&](std::int64_t r0, std::int64_t r1) {
+    team.parallel_for(rows, 1, [&](std::int64_t r0, std::int64_t r1) {
       const StridedMap re(spec_out.data() + r0 * 2 * Kp, r1 - r0, Kp, Eigen::OuterStride<>(2 * Kp));
       const StridedMap im(spec_out.data() + r0 * 2 * Kp + Kp, r1 - r0, Kp, Eigen::OuterStride<>(2 * Kp));
       RowMatrix e(r1 - r0, R), od(r1 - r0, R);  // (rows, R)
@@ -441,7 +336,7 @@ void EegInceptionEncoder::Impl::run_module(const Module& m, const RowMatrix& in,
   // 5. max-pool of the input per patch, then the pool conv into the last F rows.
   const int ps = cfg.pool_size;
   const std::size_t buf_len = static_cast<std::size_t>(T + ps);
-  team.run(m.cin, [&](std::int64_t c0, std::int64_t c1) {
+  team.parallel_for(m.cin, 1, [&](std::int64_t c0, std::int64_t c1) {
     std::vector<float> buf(buf_len);
     for (std::int64_t c = c0; c < c1; ++c)
       for (int p = 0; p < P; ++p)
@@ -450,7 +345,7 @@ void EegInceptionEncoder::Impl::run_module(const Module& m, const RowMatrix& in,
   });
   gemm(m.wp.data(), F, m.cin, pooled.data(), PT, out.data() + static_cast<std::int64_t>(outs) * PT);
   // 6. folded BN bias + ReLU on all 6F channels.
-  team.run(M, [&](std::int64_t r0, std::int64_t r1) {
+  team.parallel_for(M, 1, [&](std::int64_t r0, std::int64_t r1) {
     for (std::int64_t r = r0; r < r1; ++r) out.row(r) = (out.row(r).array() + m.bias[r]).max(0.f);
   });
 }
@@ -495,7 +390,7 @@ void EegInceptionEncoder::Impl::encode_chunk(const float* windows, int nw, float
     const Residual& rr = residuals[r];
     gemm(rr.w.data(), M, rr.w.cols(), block_in->data(), PT, res.data());
     RowMatrix& sum = act[out_slot];
-    team.run(M, [&](std::int64_t r0, std::int64_t r1) {
+    team.parallel_for(M, 1, [&](std::int64_t r0, std::int64_t r1) {
       for (std::int64_t row = r0; row < r1; ++row)
         sum.row(row).array() += (res.row(row).array() + rr.b[row]).max(0.f);
     });

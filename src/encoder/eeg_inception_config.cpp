@@ -8,10 +8,11 @@
 #include <set>
 #include <sstream>
 
+#include "bla_drone/common/files.h"
 #include "bla_drone/eeg/alignment.h"
 #include "bla_drone/eeg/bci_iv_2a.h"
-#include "bla_drone/encoder/eeg_inception.h"
 #include "bla_drone/eeg/filters.h"
+#include "bla_drone/encoder/eeg_inception.h"
 
 namespace bla::encoder {
 
@@ -195,11 +196,7 @@ EegInceptionConfig parse_eeg_inception_config(const std::string& json_text, cons
 }
 
 EegInceptionConfig read_eeg_inception_config(const std::string& path) {
-  std::ifstream in(path, std::ios::binary);
-  if (!in) throw LmError(path + ": cannot open");
-  std::stringstream ss;
-  ss << in.rdbuf();
-  return parse_eeg_inception_config(ss.str(), path);
+  return parse_eeg_inception_config(bla::common::read_file<LmError>(path), path);
 }
 
 std::string eeg_inception_config_json(const EegInceptionConfig& c) {
@@ -329,11 +326,7 @@ void save_eeg_inception(const std::string& dir, const EegInceptionConfig& config
   fs::create_directories(dir, ec);
   if (ec) throw LmError(dir + ": cannot create folder (" + ec.message() + ")");
   const std::string cfg_path = (fs::path(dir) / "config.json").string();
-  {
-    std::ofstream out(cfg_path, std::ios::binary | std::ios::trunc);
-    out << eeg_inception_config_json(config);
-    if (!out) throw LmError(cfg_path + ": cannot write");
-  }
+  bla::common::write_file<LmError>(cfg_path, eeg_inception_config_json(config));
   write_safetensors((fs::path(dir) / "model.safetensors").string(), data,
                     {{"format", "pt"}, {"model_type", "eeg_inception"}});
 }

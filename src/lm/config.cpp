@@ -5,6 +5,8 @@
 #include <nlohmann/json.hpp>
 #include <sstream>
 
+#include "bla_drone/common/files.h"
+
 namespace bla::lm {
 
 using json = nlohmann::json;
@@ -160,11 +162,7 @@ Qwen3Config parse_qwen3_config(const std::string& text, const std::string& src) 
 }
 
 Qwen3Config load_qwen3_config(const std::string& path) {
-  std::ifstream in(path);
-  if (!in) throw LmError(path + ": cannot open");
-  std::stringstream ss;
-  ss << in.rdbuf();
-  return parse_qwen3_config(ss.str(), path);
+  return parse_qwen3_config(bla::common::read_file<LmError>(path), path);
 }
 
 std::string qwen3_config_to_json(const Qwen3Config& c) {
@@ -205,11 +203,7 @@ std::string qwen3_config_to_json(const Qwen3Config& c) {
 
 void save_qwen3_config(const Qwen3Config& config, const std::string& path) {
   config.validate(path);
-  std::ofstream out(path, std::ios::trunc);
-  if (!out) throw LmError(path + ": cannot create");
-  out << qwen3_config_to_json(config);
-  out.flush();
-  if (!out) throw LmError(path + ": write failed");
+  bla::common::write_file<LmError>(path, qwen3_config_to_json(config));
 }
 
 Qwen3Config qwen3_0_6b() {

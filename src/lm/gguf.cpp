@@ -13,6 +13,7 @@
 #include <unistd.h>
 #include <cstdlib>
 
+#include "bla_drone/common/strings.h"
 #include "bla_drone/lm/config.h"
 #include "bla_drone/lm/kernels.h"
 
@@ -56,11 +57,6 @@ GgmlType matrix_type(GgufFileType t) {
 }
 
 std::uint64_t align_up(std::uint64_t v, std::uint64_t a) { return (v + a - 1) / a * a; }
-
-std::string lower(std::string s) {
-  for (char& c : s) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
-  return s;
-}
 
 // ------------------------------------------------------------------ metadata building
 
@@ -292,7 +288,7 @@ const char* to_string(GgufFileType type) {
 }
 
 GgufFileType gguf_file_type_from_string(const std::string& name) {
-  const std::string s = lower(name);
+  const std::string s = bla::common::lower_ascii(name);
   if (s == "f32" || s == "fp32") return GgufFileType::F32;
   if (s == "f16" || s == "fp16") return GgufFileType::F16;
   if (s == "bf16") return GgufFileType::BF16;

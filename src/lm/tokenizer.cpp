@@ -15,6 +15,8 @@
 #include <unordered_map>
 #include <unordered_set>
 
+#include "bla_drone/common/files.h"
+
 namespace bla::lm {
 
 namespace {
@@ -618,12 +620,7 @@ void Tokenizer::Impl::bpe(const std::string& mapped, std::vector<int32_t>& ids) 
 Tokenizer::Tokenizer(std::shared_ptr<const Impl> impl) : impl_(std::move(impl)) {}
 
 Tokenizer Tokenizer::from_file(const std::string& path) {
-  std::ifstream f(path, std::ios::binary);
-  if (!f) throw TokenizerError("tokenizer.json '" + path + "': cannot open file");
-  std::ostringstream ss;
-  ss << f.rdbuf();
-  if (f.bad()) throw TokenizerError("tokenizer.json '" + path + "': read error");
-  return from_json_text(ss.str(), path);
+  return from_json_text(bla::common::read_file<TokenizerError>(path, "a tokenizer.json"), path);
 }
 
 Tokenizer Tokenizer::from_json_text(std::string_view text, const std::string& source_name) {

@@ -22,33 +22,20 @@
 #include "bla_drone/DroneAction.h"
 #include "bla_drone/EegChunk.h"
 #include "bla_drone/Mapping.h"
+#include "bla_drone/common/strings.h"
 #include "bla_drone/ros/params.h"
 
 namespace {
 
 using bla::ros_params::number_param;
+using bla::ros_params::ParamError;
 
-class ParamError : public std::runtime_error {
- public:
-  using std::runtime_error::runtime_error;
-};
 
 struct NodeParams {
   double rate = 5.0;
   std::string frame_id;
   bla::dashboard::DashboardOptions view;
 };
-
-std::vector<std::string> split(const std::string& text) {
-  std::vector<std::string> out;
-  std::stringstream in(text);
-  std::string item;
-  while (std::getline(in, item, ',')) {
-    const auto b = item.find_first_not_of(" \t"), e = item.find_last_not_of(" \t");
-    if (b != std::string::npos) out.push_back(item.substr(b, e - b + 1));
-  }
-  return out;
-}
 
 NodeParams read_params(const ros::NodeHandle& pnh) {
   NodeParams p;
@@ -61,7 +48,7 @@ NodeParams read_params(const ros::NodeHandle& pnh) {
   if (pnh.getParam("channels", v)) {
     p.view.channels.clear();
     if (v.getType() == XmlRpc::XmlRpcValue::TypeString) {
-      p.view.channels = split(static_cast<std::string>(v));
+      p.view.channels = bla::common::split(static_cast<std::string>(v), ',');
     } else if (v.getType() == XmlRpc::XmlRpcValue::TypeArray) {
       for (int i = 0; i < v.size(); ++i) {
         if (v[i].getType() != XmlRpc::XmlRpcValue::TypeString)

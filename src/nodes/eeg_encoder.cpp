@@ -41,11 +41,8 @@ namespace {
 namespace fs = std::filesystem;
 using bla::ros_params::bool_param;
 using bla::ros_params::number_param;
+using bla::ros_params::ParamError;
 
-class ParamError : public std::runtime_error {
- public:
-  using std::runtime_error::runtime_error;
-};
 
 struct NodeParams {
   std::string model = bla::policy::bundled_model_dir(1);

@@ -1,6 +1,6 @@
 // eeg_replay: streams a recording (a file, or a synthetic session made on the fly) on
 // `eeg/raw` in chunks and its events on `eeg/events`, paced like an amplifier. All the logic
-// is in bla::eeg::Replay / Pacer (include/bla_drone/eeg/replay.h); this file reads the
+// is in bla::eeg::Replay (include/bla_drone/eeg/replay.h) and bla::common::Pacer (common/clock.h); this file reads the
 // parameters, picks the clock and publishes.
 //
 // Private parameters: source ("synthetic:A01T" | path), speed (1; 0 or "max" = as fast as
@@ -23,6 +23,7 @@
 
 #include "bla_drone/EegChunk.h"
 #include "bla_drone/EegEvent.h"
+#include "bla_drone/common/clock.h"
 #include "bla_drone/eeg/replay.h"
 #include "bla_drone/ros/conversions.h"
 #include "bla_drone/ros/params.h"
@@ -87,7 +88,7 @@ NodeParams read_params(const ros::NodeHandle& pnh) {
 }
 
 // Steady-clock deadlines, slept in slices so that Ctrl-C is honoured even at slow speeds.
-class NodeSteadyClock : public bla::eeg::Clock {
+class NodeSteadyClock : public bla::common::Clock {
  public:
   std::int64_t now_ns() override { return steady_.now_ns(); }
   bool sleep_until_ns(std::int64_t t) override {
@@ -101,11 +102,11 @@ class NodeSteadyClock : public bla::eeg::Clock {
   }
 
  private:
-  bla::eeg::SteadyClock steady_;
+  bla::common::SteadyClock steady_;
 };
 
 // ROS time (simulated under use_sim_time, from /clock).
-class RosClock : public bla::eeg::Clock {
+class RosClock : public bla::common::Clock {
  public:
   std::int64_t now_ns() override { return bla::conversions::to_ns(ros::Time::now()); }
   bool sleep_until_ns(std::int64_t t) override {
@@ -137,8 +138,8 @@ int run(ros::NodeHandle& nh, ros::NodeHandle& pnh) {
   if (sim) ros::Time::waitForValid();
   NodeSteadyClock steady;
   RosClock ros_clock;
-  bla::eeg::Clock& clock = sim ? static_cast<bla::eeg::Clock&>(ros_clock) : steady;
-  bla::eeg::Pacer pacer(clock, rate, params.replay.speed);
+  bla::common::Clock& clock = sim ? static_cast<bla::common::Clock&>(ros_clock) : steady;
+  bla::common::Pacer pacer(clock, rate, params.replay.speed);
   pacer.start();
   // Steady deadlines are reported as the system (ROS wall) time they correspond to.
   const std::int64_t stamp_offset = sim ? 0 : bla::conversions::to_ns(ros::Time::now()) - pacer.t0_ns();

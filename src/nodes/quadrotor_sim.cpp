@@ -35,7 +35,7 @@
 
 #include "bla_drone/DroneAction.h"
 #include "bla_drone/bla/actions.h"
-#include "bla_drone/eeg/replay.h"
+#include "bla_drone/common/clock.h"
 #include "bla_drone/ros/conversions.h"
 #include "bla_drone/ros/params.h"
 #include "bla_drone/sim/quadrotor.h"
@@ -146,8 +146,8 @@ class QuadrotorSimNode {
   void run() {
     const double dt = sim_.dt();
     // Absolute deadlines of physics ticks (the EEG replay's pacer), so lateness never adds up.
-    bla::eeg::SteadyClock clock;
-    bla::eeg::Pacer pacer(clock, params_.world.physics_rate, params_.speed);
+    bla::common::SteadyClock clock;
+    bla::common::Pacer pacer(clock, params_.world.physics_rate, params_.speed);
     std::int64_t ticks = 0;
     const double publish_period = 1.0 / params_.publish_rate;
     // Path and markers change slowly and are large: about 10 Hz is plenty for rviz.

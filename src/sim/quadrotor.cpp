@@ -12,6 +12,7 @@
 #include <algorithm>
 #include <cmath>
 
+#include "bla_drone/common/random.h"
 #include "bla_drone/sim/quadrotor.h"
 
 namespace bla::sim {
@@ -49,23 +50,6 @@ double wrap_angle(double a) {
   if (a < 0) a += 2 * kPi;
   return a - kPi;
 }
-
-// splitmix64: a tiny, well-mixed, seedable generator whose sequence is the same on every
-// platform (std::normal_distribution is not specified bit-exactly across libraries).
-struct SplitMix64 {
-  std::uint64_t s = 0;
-  std::uint64_t next() {
-    std::uint64_t z = (s += 0x9E3779B97F4A7C15ull);
-    z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ull;
-    z = (z ^ (z >> 27)) * 0x94D049BB133111EBull;
-    return z ^ (z >> 31);
-  }
-  double uniform() { return (static_cast<double>(next() >> 11) + 0.5) * (1.0 / 9007199254740992.0); }
-  double normal() {  // Box-Muller, one of the pair
-    const double u1 = uniform(), u2 = uniform();
-    return std::sqrt(-2.0 * std::log(u1)) * std::cos(2 * kPi * u2);
-  }
-};
 
 Eigen::Vector3d vee(const Eigen::Matrix3d& m) { return {m(2, 1), m(0, 2), m(1, 0)}; }
 
@@ -111,7 +95,7 @@ struct QuadrotorSim::Impl {
   bool holding = false;
   std::array<double, 4> rotor_command{};
 
-  SplitMix64 rng;
+  bla::common::SplitMix64 rng;  // gusts: the same sequence on every platform
   Eigen::Vector3d gust = Eigen::Vector3d::Zero();
 
   void teardown() {
@@ -228,7 +212,7 @@ struct QuadrotorSim::Impl {
     vel_integral.setZero();
     v_ref.setZero();
     holding = false;
-    rng.s = world.seed;
+    rng = bla::common::SplitMix64(world.seed);
     gust.setZero();
   }
 

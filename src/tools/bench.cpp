@@ -15,6 +15,7 @@
 
 #include "bench.h"
 #include "bla_drone/bla/actions.h"
+#include "bla_drone/common/clock.h"
 #include "bla_drone/eeg/replay.h"
 #include "bla_drone/sim/quadrotor.h"
 #include "cli.h"
@@ -158,8 +159,8 @@ PacingResult measure_pacing(const bla::eeg::Recording& rec, double seconds, int 
   config.loop = true;
   config.speed = speed;
   bla::eeg::Replay replay(rec, config);
-  bla::eeg::SteadyClock clock;
-  bla::eeg::Pacer pacer(clock, rec.sample_rate, speed);
+  bla::common::SteadyClock clock;
+  bla::common::Pacer pacer(clock, rec.sample_rate, speed);
   std::vector<double> late_us;
   bla::eeg::ReplayStep step;
   pacer.start();

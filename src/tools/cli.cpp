@@ -7,6 +7,8 @@
 #include <nlohmann/json.hpp>
 #include <sstream>
 
+#include "bla_drone/common/files.h"
+
 namespace bla::tools {
 
 std::vector<std::string> split_list(const std::string& text) {
@@ -188,10 +190,7 @@ void write_json_file(const nlohmann::json& j, const std::string& path) {
     std::cout << j.dump(2) << "\n";
     return;
   }
-  std::ofstream out(path);
-  if (!out) throw std::runtime_error("cannot write " + path);
-  out << j.dump(2) << "\n";
-  if (!out) throw std::runtime_error("error while writing " + path);
+  bla::common::write_file<std::runtime_error>(path, j.dump(2) + "\n");
 }
 
 std::vector<CommandInfo>& command_registry() {

@@ -16,7 +16,7 @@
 
 #include "bla_drone/bla/instruction.h"
 #include "bla_drone/bla/prompt.h"
-#include "bla_drone/bla/splitmix.h"
+#include "bla_drone/common/random.h"
 #include "bla_drone/lm/config.h"
 #include "bla_drone/lm/safetensors.h"
 #include "train_util.h"
@@ -303,7 +303,7 @@ BlaTrainResult train_bla(BlaModel& model, const SubjectData& data, const eval::T
   BlaTrainResult result;
   std::vector<torch::Tensor> best;
   double best_val = -1;
-  bla::actions::SplitMix64 shuffle_rng(options.seed);  // epoch shuffles, independent of torch
+  bla::common::SplitMix64 shuffle_rng(options.seed);  // epoch shuffles, independent of torch
   double train_seconds = 0;
   std::size_t trained = 0;
   for (int epoch = 1; epoch <= options.epochs; ++epoch) {

@@ -9,7 +9,7 @@
 #include <optional>
 #include <stdexcept>
 
-#include "bla_drone/bla/splitmix.h"
+#include "bla_drone/common/random.h"
 #include "train_util.h"
 
 namespace bla::train {
@@ -331,7 +331,7 @@ BlaTrainResult train_bla_cached(BlaModel& model, const BrainCache& cache, const 
   BlaTrainResult result;
   std::vector<torch::Tensor> best;
   double best_val = -1;
-  bla::actions::SplitMix64 rng(options.seed);  // shuffles and temperatures, independent of torch
+  bla::common::SplitMix64 rng(options.seed);  // shuffles and temperatures, independent of torch
   double train_seconds = 0;
   std::size_t trained = 0, step = 0;
   for (int epoch = 1; epoch <= options.epochs; ++epoch) {

@@ -11,7 +11,7 @@
 #include <numeric>
 #include <stdexcept>
 
-#include "bla_drone/bla/splitmix.h"
+#include "bla_drone/common/random.h"
 #include "bla_drone/eeg/alignment.h"
 #include "bla_drone/eeg/filters.h"
 #include "bla_drone/eeg/dataset.h"
@@ -289,8 +289,8 @@ EncoderTrainResult train_encoder(BrainEncoder& model, const SubjectData& data,
   EncoderTrainResult result;
   std::vector<torch::Tensor> best;
   double best_val = -1;
-  bla::actions::SplitMix64 shuffle_rng(options.seed);  // epoch shuffles, independent of torch
-  bla::actions::SplitMix64 crop_rng(options.seed ^ 0x63726f70ULL);  // training-crop shifts
+  bla::common::SplitMix64 shuffle_rng(options.seed);  // epoch shuffles, independent of torch
+  bla::common::SplitMix64 crop_rng(options.seed ^ 0x63726f70ULL);  // training-crop shifts
   double train_seconds = 0;
   std::int64_t trained_windows = 0;
   const auto all = static_cast<std::size_t>(x_train.size(0));

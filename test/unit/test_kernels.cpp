@@ -1,4 +1,4 @@
-// Runtime kernels: thread pool, packed weights (f32 / bf16 / GGML Q8_0 blocks) and the
+// Runtime kernels: packed weights (f32 / bf16 / GGML Q8_0 blocks) and the
 // linear-layer products, checked against double-precision naive products.
 #include <gtest/gtest.h>
 
@@ -101,74 +101,6 @@ void for_each_isa(F&& body) {
 
 }  // namespace
 
-// ------------------------------------------------------------------ thread pool
-
-TEST(ThreadPool, CoversEveryIndexExactlyOnce) {
-  for (int threads : {1, 2, 3, 5}) {
-    ThreadPool pool(threads);
-    EXPECT_EQ(pool.size(), threads);
-    for (std::int64_t n : {0, 1, 2, 7, 64, 100, 1000, 12345}) {
-      for (std::int64_t grain : {1, 3, 64, 5000}) {
-        std::vector<std::atomic<int>> hits(static_cast<std::size_t>(n));
-        for (auto& h : hits) h.store(0);
-        std::mutex m;
-        std::vector<std::pair<std::int64_t, std::int64_t>> ranges;
-        pool.parallel_for(n, grain, [&](std::int64_t b, std::int64_t e) {
-          for (std::int64_t i = b; i < e; ++i) hits[static_cast<std::size_t>(i)].fetch_add(1);
-          std::lock_guard<std::mutex> lock(m);
-          ranges.emplace_back(b, e);
-        });
-        for (std::int64_t i = 0; i < n; ++i)
-          ASSERT_EQ(hits[static_cast<std::size_t>(i)].load(), 1)
-              << "index " << i << " n " << n << " grain " << grain << " threads " << threads;
-        std::sort(ranges.begin(), ranges.end());
-        for (std::size_t k = 0; k < ranges.size(); ++k) {
-          EXPECT_LT(ranges[k].first, ranges[k].second);
-          // Every range holds at least `grain` items except possibly the last one.
-          if (k + 1 < ranges.size()) {
-            EXPECT_GE(ranges[k].second - ranges[k].first, grain);
-          }
-        }
-        if (n > 0 && n <= grain) {
-          EXPECT_EQ(ranges.size(), 1u);
-        }
-      }
-    }
-  }
-}
-
-TEST(ThreadPool, RepeatedCallsAndSums) {
-  // Many short calls in a row (a decode step makes hundreds), with sleeps between some so
-  // the workers also go through their blocking wait; 4 threads on this 2-core machine are
-  // oversubscribed, so workers are often descheduled in the middle of a job.
-  for (int threads : {2, 4}) {
-    ThreadPool pool(threads);
-    for (int rep = 0; rep < 3000; ++rep) {
-      const std::int64_t n = 1 + rep % 97;
-      std::atomic<std::int64_t> sum{0};
-      pool.parallel_for(n, 1, [&](std::int64_t b, std::int64_t e) {
-        std::int64_t s = 0;
-        for (std::int64_t i = b; i < e; ++i) s += i + 1;
-        sum.fetch_add(s);
-      });
-      ASSERT_EQ(sum.load(), n * (n + 1) / 2) << "rep " << rep << " threads " << threads;
-      if (rep % 500 == 0) std::this_thread::sleep_for(std::chrono::milliseconds(5));
-    }
-  }
-}
-
-TEST(ThreadPool, PropagatesExceptions) {
-  ThreadPool pool(3);
-  EXPECT_THROW(pool.parallel_for(100, 1,
-                                 [&](std::int64_t b, std::int64_t e) {
-                                   if (b <= 50 && 50 < e) throw std::runtime_error("chunk 50");
-                                 }),
-               std::runtime_error);
-  // The pool is usable afterwards.
-  std::atomic<int> count{0};
-  pool.parallel_for(10, 1, [&](std::int64_t b, std::int64_t e) { count += int(e - b); });
-  EXPECT_EQ(count.load(), 10);
-}
 
 TEST(KernelIsa, Selection) {
   set_kernel_isa("avx2");
@@ -193,45 +125,6 @@ TEST(KernelIsa, Selection) {
   EXPECT_CONTAINS(error_of([] { set_kernel_isa("sse9"); }), "sse9");
 }
 
-// run_per_thread: every index once, each on its own thread, so tasks that wait for each
-// other (here: all must arrive before any leaves) finish; parallel_for may run them on one.
-TEST(ThreadPool, RunPerThreadGivesEveryTaskItsOwnThread) {
-  for (int threads : {1, 2, 3}) {
-    ThreadPool pool(threads);
-    for (int round = 0; round < 20; ++round) {
-      std::atomic<int> arrived{0};
-      std::mutex mutex;
-      std::vector<int> calls(static_cast<std::size_t>(threads), 0);
-      std::vector<std::thread::id> ids;
-      pool.run_per_thread([&](int i) {
-        arrived.fetch_add(1);
-        const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(10);
-        while (arrived.load() < threads && std::chrono::steady_clock::now() < deadline) std::this_thread::yield();
-        std::lock_guard<std::mutex> lock(mutex);
-        ++calls[static_cast<std::size_t>(i)];
-        ids.push_back(std::this_thread::get_id());
-      });
-      EXPECT_EQ(arrived.load(), threads);
-      EXPECT_EQ(calls, std::vector<int>(static_cast<std::size_t>(threads), 1));
-      std::sort(ids.begin(), ids.end());
-      EXPECT_EQ(std::unique(ids.begin(), ids.end()) - ids.begin(), threads) << "threads " << threads;
-    }
-    // The pool still splits ordinary loops afterwards, and errors reach the caller.
-    std::atomic<std::int64_t> sum{0};
-    pool.parallel_for(100, 1, [&](std::int64_t b, std::int64_t e) {
-      for (std::int64_t i = b; i < e; ++i) sum.fetch_add(i);
-    });
-    EXPECT_EQ(sum.load(), 4950);
-    EXPECT_THROW(pool.run_per_thread([&](int i) {
-      if (i == threads - 1) throw std::runtime_error("task");
-    }), std::runtime_error);
-  }
-}
-
-TEST(ThreadPool, DefaultSizeIsHardwareConcurrency) {
-  ThreadPool pool;
-  EXPECT_GE(pool.size(), 1);
-}
 
 // ------------------------------------------------------------------ formats and packing
 

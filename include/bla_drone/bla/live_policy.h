@@ -12,14 +12,15 @@
 
 #include "bla_drone/bla/actions.h"
 #include "bla_drone/bla/policy.h"
+#include "bla_drone/common/error.h"
 
 namespace bla::live {
 
 // Raised for a configuration that cannot work (a default instruction that does not parse,
 // stale_after <= 0, ...); the message names the parameter or text at fault.
-class LiveError : public std::runtime_error {
+class LiveError : public bla::Error {
  public:
-  using std::runtime_error::runtime_error;
+  using bla::Error::Error;
 };
 
 // ---------------------------------------------------------------------------- mapping register

@@ -24,12 +24,13 @@
 #include <vector>
 
 #include "bla_drone/bla/live_score.h"
+#include "bla_drone/common/error.h"
 
 namespace bla::dashboard {
 
-class DashboardError : public std::runtime_error {
+class DashboardError : public bla::Error {
  public:
-  using std::runtime_error::runtime_error;
+  using bla::Error::Error;
 };
 
 struct DashboardOptions {

@@ -7,13 +7,15 @@
 #include <string>
 #include <vector>
 
+#include "bla_drone/common/error.h"
+
 namespace bla::eeg {
 
 // Error raised by every EEG reader and writer. `what()` always names the file (and, where
 // it applies, the byte offset or field at fault).
-class EegError : public std::runtime_error {
+class EegError : public bla::Error {
  public:
-  using std::runtime_error::runtime_error;
+  using bla::Error::Error;
 };
 
 enum class ChannelKind { Eeg, Eog, Other };

@@ -1,8 +1,9 @@
 // Streaming a recording as if it were being acquired: the core of the `eeg_replay` node,
 // with no ROS in it. A ReplaySource names what to play (a file or a synthetic session), a
 // Chunker cuts it into blocks of consecutive samples (with loop, start offset and channel
-// subset), a QualityScanner flags NaN/Inf bursts and flat lines as they go by, and a Pacer
-// turns sample positions into absolute deadlines of an injectable clock.
+// subset), a QualityScanner flags NaN/Inf bursts and flat lines as they go by, and the node
+// paces it with bla::common::Pacer (common/clock.h), which turns sample positions into
+// absolute deadlines of an injectable clock.
 //
 // Timing convention (the node and every test rely on it):
 //   t0               the clock reading when replay starts
@@ -19,15 +20,16 @@
 #include <string>
 #include <vector>
 
+#include "bla_drone/common/error.h"
 #include "bla_drone/eeg/recording.h"
 
 namespace bla::eeg {
 
 // Bad replay input (source text, parameter, selection). what() is one line naming the
 // value at fault.
-class ReplayError : public std::runtime_error {
+class ReplayError : public bla::Error {
  public:
-  using std::runtime_error::runtime_error;
+  using bla::Error::Error;
 };
 
 // "synthetic:A01T", "synthetic:A1E", "synthetic:1E", "synthetic:3" (session T), or a path.
@@ -171,53 +173,6 @@ class QualityScanner {
   std::vector<Run> runs_;
   std::vector<Closed> closed_;  // reused between chunks
   std::int64_t expected_row_ = -1;
-};
-
-// ---------------------------------------------------------------------------- pacing
-
-// Time source of the Pacer in nanoseconds; steady, ROS (sim) time or a fake in tests.
-// The Pacer paces any fixed-rate stream: EEG samples here, physics ticks in quadrotor_sim.
-class Clock {
- public:
-  virtual ~Clock() = default;
-  virtual std::int64_t now_ns() = 0;
-  // Returns false when waiting was interrupted for good (e.g. the node is shutting down).
-  virtual bool sleep_until_ns(std::int64_t t) = 0;
-};
-
-// CLOCK_MONOTONIC with absolute-deadline sleeps (clock_nanosleep TIMER_ABSTIME), so that
-// errors never accumulate from one chunk to the next.
-class SteadyClock : public Clock {
- public:
-  std::int64_t now_ns() override;
-  bool sleep_until_ns(std::int64_t t) override;
-};
-
-class Pacer {
- public:
-  // speed: 1 = real time, 2 = twice as fast, 0 = as fast as possible (no waiting).
-  // Throws ReplayError for rate <= 0 or speed < 0 (or not finite).
-  Pacer(Clock& clock, double sample_rate, double speed);
-
-  void start();                           // t0 = clock.now_ns()
-  void start_at(std::int64_t t0_ns) { t0_ = t0_ns; }
-  std::int64_t t0_ns() const { return t0_; }
-  // t0 + stream_sample / (rate * speed); t0 when unpaced.
-  std::int64_t due_ns(std::int64_t stream_sample) const;
-  // Sleeps until due_ns(stream_sample); returns the lateness after waking in ns (>= 0
-  // unless the clock woke early), or -1 with `*interrupted` set when the clock gave up.
-  std::int64_t wait_for(std::int64_t stream_sample, bool* interrupted = nullptr);
-  bool paced() const { return speed_ > 0; }
-  // When the clock is more than `max_lag_ns` past due_ns(stream_sample) (a stalled machine),
-  // moves t0 so that this sample is due now, instead of sprinting to catch up; returns the
-  // lag that was dropped, 0 when none was.
-  std::int64_t drop_backlog(std::int64_t stream_sample, std::int64_t max_lag_ns);
-
- private:
-  Clock& clock_;
-  double ns_per_sample_;  // 1e9 / (rate * speed), 0 when unpaced
-  double speed_;
-  std::int64_t t0_ = 0;
 };
 
 // ---------------------------------------------------------------------------- replay

@@ -27,15 +27,16 @@
 #include <string>
 #include <vector>
 
+#include "bla_drone/common/error.h"
 #include "bla_drone/eeg/recording.h"
 
 namespace bla::eeg {
 
 // Bad stream input: wrong channel set, wrong rate, malformed chunk, bad option. what() is one
 // line naming the value at fault.
-class WindowStreamError : public std::runtime_error {
+class WindowStreamError : public bla::Error {
  public:
-  using std::runtime_error::runtime_error;
+  using bla::Error::Error;
 };
 
 enum class WindowKind { Cue, Sliding };

@@ -1,5 +1,5 @@
-// The numeric kernels of the transformer runtime: a small thread pool and linear layers whose
-// weights are held in fp32, bf16 or 8-bit with per-group scales.
+// The numeric kernels of the transformer runtime: linear layers whose weights are held in
+// fp32, bf16 or 8-bit with per-group scales, run on the common thread pool.
 //
 // Shapes follow the Hugging Face convention: a linear weight is [out, in] (rows = outputs),
 // activations are row-major [n, in], results [n, out].
@@ -12,37 +12,12 @@
 #include <string>
 #include <vector>
 
+#include "bla_drone/common/thread_pool.h"
 #include "bla_drone/lm/safetensors.h"  // TensorView, LmError
 
 namespace bla::lm {
 
-// Fixed set of worker threads. parallel_for runs on the calling thread plus size() - 1
-// workers and returns when every chunk is done. Not re-entrant: one parallel_for at a time
-// per pool (each Session owns its pool).
-class ThreadPool {
- public:
-  explicit ThreadPool(int threads = 0);  // <= 0: std::thread::hardware_concurrency()
-  ~ThreadPool();
-  ThreadPool(const ThreadPool&) = delete;
-  ThreadPool& operator=(const ThreadPool&) = delete;
-
-  int size() const;
-  // Calls fn(begin, end) on disjoint ranges that cover [0, n); ranges hold at least `grain`
-  // items (except possibly the last). n <= grain runs inline on the caller.
-  void parallel_for(std::int64_t n, std::int64_t grain,
-                    const std::function<void(std::int64_t, std::int64_t)>& fn);
-  // Calls fn(i) once for every i in [0, size()), each call on its own thread (the caller
-  // takes one): for tasks that wait for each other, which parallel_for could run one after
-  // the other on one thread. The first exception is rethrown once all calls have returned.
-  void run_per_thread(const std::function<void(int)>& fn);
-
- private:
-  void run(std::int64_t n, std::int64_t chunks, const std::function<void(std::int64_t, std::int64_t)>& fn,
-           bool one_each);
-
-  struct Impl;
-  std::unique_ptr<Impl> impl_;
-};
+using bla::common::ThreadPool;
 
 // How the runtime stores a weight matrix.
 //   F32: as is.  BF16: upper 16 bits of fp32, rounded to nearest even.

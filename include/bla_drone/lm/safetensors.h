@@ -15,13 +15,15 @@
 #include <string>
 #include <vector>
 
+#include "bla_drone/common/error.h"
+
 namespace bla::lm {
 
 // Error raised by every lm reader, writer and loader. `what()` always names the file, and
 // where it applies the tensor, field or byte offset at fault.
-class LmError : public std::runtime_error {
+class LmError : public bla::Error {
  public:
-  using std::runtime_error::runtime_error;
+  using bla::Error::Error;
 };
 
 enum class DType { F32, F16, BF16, I8, U8, I32, I64 };

@@ -19,13 +19,15 @@
 #include <string_view>
 #include <vector>
 
+#include "bla_drone/common/error.h"
+
 namespace bla::lm {
 
 // Thrown for a malformed or unsupported tokenizer.json (the message names the file and the
 // field) and for lookups of ids that do not exist.
-class TokenizerError : public std::runtime_error {
+class TokenizerError : public bla::Error {
  public:
-  using std::runtime_error::runtime_error;
+  using bla::Error::Error;
 };
 
 class Tokenizer {

@@ -11,15 +11,16 @@
 #include <vector>
 
 #include "bla_drone/BrainTokens.h"
+#include "bla_drone/common/error.h"
 #include "bla_drone/encoder/eeg_inception.h"
 
 namespace bla::conversions {
 
 // A BrainTokens message that cannot be used (sizes that disagree, a class out of range).
 // what() names the field and the sizes.
-class BrainTokensError : public std::runtime_error {
+class BrainTokensError : public bla::Error {
  public:
-  using std::runtime_error::runtime_error;
+  using bla::Error::Error;
 };
 
 // Where a window came from: what the message carries besides the encoder's numbers.

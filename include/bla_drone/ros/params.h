@@ -9,11 +9,13 @@
 #include <stdexcept>
 #include <string>
 
+#include "bla_drone/common/error.h"
+
 namespace bla::ros_params {
 
-class ParamError : public std::runtime_error {
+class ParamError : public bla::Error {
  public:
-  using std::runtime_error::runtime_error;
+  using bla::Error::Error;
 };
 
 // An int or a double.

@@ -12,11 +12,13 @@
 #include <string>
 #include <vector>
 
+#include "bla_drone/common/error.h"
+
 namespace bla::sim {
 
-class SimError : public std::runtime_error {
+class SimError : public bla::Error {
  public:
-  using std::runtime_error::runtime_error;
+  using bla::Error::Error;
 };
 
 struct Rotor {
