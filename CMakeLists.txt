@@ -22,7 +22,7 @@ endif()
 
 if(BLA_WITH_ROS)
   find_package(catkin QUIET COMPONENTS roscpp std_msgs message_generation rosbag rostest
-    geometry_msgs nav_msgs sensor_msgs visualization_msgs std_srvs tf2 tf2_ros)
+    geometry_msgs nav_msgs sensor_msgs visualization_msgs std_srvs rosgraph_msgs tf2 tf2_ros)
   if(NOT catkin_FOUND)
     message(STATUS "catkin not found: building the core libraries only")
     set(BLA_WITH_ROS OFF)
@@ -51,7 +51,7 @@ if(BLA_WITH_ROS)
     INCLUDE_DIRS include
     LIBRARIES bla_common bla_eeg bla_actions bla_sim bla_lm bla_encoder bla_policy
     CATKIN_DEPENDS roscpp std_msgs message_runtime geometry_msgs nav_msgs sensor_msgs
-      visualization_msgs std_srvs tf2_ros)
+      visualization_msgs std_srvs rosgraph_msgs tf2_ros)
   set(BLA_RUNTIME_DIR ${CATKIN_DEVEL_PREFIX}/${CATKIN_PACKAGE_BIN_DESTINATION})
 else()
   set(BLA_RUNTIME_DIR ${CMAKE_BINARY_DIR}/bin)
@@ -228,6 +228,16 @@ if(BLA_WITH_ROS)
       target_compile_options(${name} PRIVATE ${BLA_WARNINGS})
       add_dependencies(${name} bla)
     endforeach()
+    # Every launch file parses, its arguments resolve and the nodes it names exist.
+    find_package(roslaunch REQUIRED)
+    file(GLOB BLA_LAUNCH_FILES RELATIVE ${CMAKE_CURRENT_SOURCE_DIR} CONFIGURE_DEPENDS launch/*.launch)
+    foreach(launch_file ${BLA_LAUNCH_FILES})
+      if(launch_file STREQUAL "launch/replay.launch")
+        roslaunch_add_file_check(${launch_file} bag:=recording.bag)  # its one required argument
+      else()
+        roslaunch_add_file_check(${launch_file})
+      endif()
+    endforeach()
     file(GLOB BLA_ROS_TESTS CONFIGURE_DEPENDS test/ros/*.test)
     foreach(t ${BLA_ROS_TESTS})
       get_filename_component(name ${t} NAME_WE)
@@ -257,8 +267,20 @@ else()
 endif()
 
 if(BLA_WITH_ROS)
-  install(TARGETS bla_eeg bla_actions bla_sim bla_lm bla_encoder bla_policy bla ARCHIVE DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
+  # Every library, the tool and the nodes (their interface names), the headers and the
+  # package's data.
+  set(BLA_INSTALL_TARGETS bla_common bla_eeg bla_actions bla_sim bla_lm bla_encoder bla_policy bla_ros bla)
+  if(TARGET bla_dashboard)
+    list(APPEND BLA_INSTALL_TARGETS bla_dashboard)
+  endif()
+  if(TARGET bla_train)
+    list(APPEND BLA_INSTALL_TARGETS bla_train)
+  endif()
+  foreach(node ${BLA_NODES})
+    list(APPEND BLA_INSTALL_TARGETS node_${node})
+  endforeach()
+  install(TARGETS ${BLA_INSTALL_TARGETS} ARCHIVE DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
     LIBRARY DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION} RUNTIME DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
   install(DIRECTORY include/ DESTINATION ${CATKIN_GLOBAL_INCLUDE_DESTINATION})
-  install(DIRECTORY launch config urdf DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION})
+  install(DIRECTORY launch config urdf models DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION})
 endif()

@@ -12,6 +12,7 @@
 
   <buildtool_depend>catkin</buildtool_depend>
 
+  <!-- ROS -->
   <depend>roscpp</depend>
   <depend>std_msgs</depend>
   <depend>rosbag</depend>
@@ -22,17 +23,44 @@
   <depend>sensor_msgs</depend>
   <depend>visualization_msgs</depend>
   <depend>std_srvs</depend>
+  <depend>rosgraph_msgs</depend>
   <depend>tf2</depend>
   <depend>tf2_ros</depend>
+  <exec_depend>robot_state_publisher</exec_depend>
+  <exec_depend>rviz</exec_depend>
+
+  <!-- core libraries (Debian package names, as scripts/setup installs them) -->
+  <depend>eigen</depend>
   <depend>urdfdom</depend>
   <depend>bullet</depend>
   <depend>tinyxml2</depend>
-  <exec_depend>robot_state_publisher</exec_depend>
-  <exec_depend>rviz</exec_depend>
-  <depend>eigen</depend>
   <depend>biosig</depend>
   <depend>libmatio-dev</depend>
   <depend>nlohmann-json-dev</depend>
+  <depend>libpcre2-dev</depend>
+  <depend>libutf8proc-dev</depend>
+  <depend>libopencv-dev</depend>
+  <!-- optional: training and the LibTorch reference tests (built when found), OpenBLAS
+       for its matrix products, the `bla bench` harness -->
+  <build_depend>libtorch-dev</build_depend>
+  <exec_depend>libopenblas0-pthread</exec_depend>
+  <build_depend>libbenchmark-dev</build_depend>
+
+  <!-- tests: rostests, independent readers of the files we write (BioSig, MNE), rviz
+       screenshots under a virtual display, the llama.cpp and tokenizer references (npm) -->
   <test_depend>rostest</test_depend>
   <test_depend>gtest</test_depend>
+  <test_depend>libgmock-dev</test_depend>
+  <test_depend>roslaunch</test_depend>
+  <test_depend>rostopic</test_depend>
+  <test_depend>rosservice</test_depend>
+  <test_depend>rosnode</test_depend>
+  <test_depend>biosig-tools</test_depend>
+  <test_depend>python3-mne</test_depend>
+  <test_depend>python3-numpy</test_depend>
+  <test_depend>python3-scipy</test_depend>
+  <test_depend>xvfb</test_depend>
+  <test_depend>imagemagick</test_depend>
+  <test_depend>nodejs</test_depend>
+  <test_depend>catkin_lint</test_depend>
 </package>

@@ -29,7 +29,7 @@ T field(const json& j, const char* name, const T& fallback, const std::string& w
   try {
     return j.at(name).get<T>();
   } catch (const json::exception&) {
-    throw LmError(where + ": field " + name + " has the wrong type");
+    throw PolicyError(where + ": field " + name + " has the wrong type");
   }
 }
 
@@ -78,44 +78,44 @@ std::string manifest_json(const BlaManifest& m) {
 void write_manifest(const std::string& dir, const BlaManifest& manifest) {
   fs::create_directories(dir);
   const std::string path = (fs::path(dir) / "bla.json").string();
-  bla::common::write_file<LmError>(path, manifest_json(manifest));
+  bla::common::write_file<PolicyError>(path, manifest_json(manifest));
 }
 
 BlaManifest read_manifest(const std::string& dir) {
   const std::string path = (fs::path(dir) / "bla.json").string();
   json j;
   try {
-    j = json::parse(bla::common::read_file<LmError>(path, "is this a BLA model folder?"));
+    j = json::parse(bla::common::read_file<PolicyError>(path, "is this a BLA model folder?"));
   } catch (const json::parse_error& e) {
-    throw LmError(path + ": not valid JSON (" + e.what() + ")");
+    throw PolicyError(path + ": not valid JSON (" + e.what() + ")");
   }
-  if (!j.is_object()) throw LmError(path + ": expected a JSON object");
+  if (!j.is_object()) throw PolicyError(path + ": expected a JSON object");
   BlaManifest m;
   const auto type = field<std::string>(j, "model_type", "", path);
-  if (type != "bla") throw LmError(path + ": model_type is '" + type + "', expected 'bla'");
+  if (type != "bla") throw PolicyError(path + ": model_type is '" + type + "', expected 'bla'");
   m.format_version = field<int>(j, "format_version", 1, path);
   if (m.format_version != 1)
-    throw LmError(path + ": format_version " + std::to_string(m.format_version) + " is not supported (1)");
+    throw PolicyError(path + ": format_version " + std::to_string(m.format_version) + " is not supported (1)");
   try {
     m.layout = actions::prompt_layout_from_string(field<std::string>(j, "layout", "instruction_first", path));
     m.phrasing = actions::phrasing_from_string(field<std::string>(j, "phrasing", "paper", path));
   } catch (const std::invalid_argument& e) {
-    throw LmError(path + ": " + e.what());
+    throw PolicyError(path + ": " + e.what());
   }
   const auto acts = field<std::vector<std::string>>(j, "act_tokens",
                                                     {m.act_tokens.begin(), m.act_tokens.end()}, path);
   if (acts.size() != static_cast<std::size_t>(kTokenValues))
-    throw LmError(path + ": act_tokens must list 3 tokens, got " + std::to_string(acts.size()));
+    throw PolicyError(path + ": act_tokens must list 3 tokens, got " + std::to_string(acts.size()));
   for (int k = 0; k < kTokenValues; ++k) m.act_tokens[static_cast<std::size_t>(k)] = acts[static_cast<std::size_t>(k)];
   m.brain_tokens = field<int>(j, "brain_tokens", 5, path);
   m.token_dim = field<int>(j, "token_dim", 128, path);
   m.num_classes = field<int>(j, "num_classes", 4, path);
   if (m.brain_tokens < 1 || m.token_dim < 1 || m.num_classes < 1)
-    throw LmError(path + ": brain_tokens, token_dim and num_classes must be positive");
+    throw PolicyError(path + ": brain_tokens, token_dim and num_classes must be positive");
   try {
     m.brain_input = brain_input_from_string(field<std::string>(j, "brain_input", "tokens", path));
   } catch (const std::invalid_argument& e) {
-    throw LmError(path + ": " + e.what());
+    throw PolicyError(path + ": " + e.what());
   }
   m.encoder = field<std::string>(j, "encoder", m.encoder, path);
   m.lm = field<std::string>(j, "lm", m.lm, path);
@@ -164,7 +164,7 @@ Projector Projector::load(const std::string& path, int token_dim, int hidden, Br
 
 void Projector::apply(const float* tokens, int n, float* out, const float* probabilities) const {
   if (uses_probabilities() && !probabilities)
-    throw LmError("projector: this model reads the encoder's class probabilities, and none were given");
+    throw PolicyError("projector: this model reads the encoder's class probabilities, and none were given");
   using Mat = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
   using Vec = Eigen::Map<const Eigen::VectorXf>;
   // The class term (hidden), the same for every row: class_embedding x (the probabilities, or
@@ -242,12 +242,12 @@ BlaPolicy BlaPolicy::load(const std::string& dir, const PolicyOptions& options) 
   impl->options = options;
   const auto& m = impl->manifest;
   if (m.brain_input == BrainInput::OracleClass)
-    throw LmError((fs::path(dir) / "bla.json").string() +
+    throw PolicyError((fs::path(dir) / "bla.json").string() +
                   ": brain_input oracle_class is a training diagnostic (the LM read the true class, not the "
                   "EEG); it is not a policy");
   const fs::path lm_dir = fs::path(dir) / m.lm;
   const std::string tokenizer_path = (lm_dir / "tokenizer.json").string();
-  if (!fs::exists(tokenizer_path)) throw LmError(tokenizer_path + ": missing (the LM folder needs its tokenizer)");
+  if (!fs::exists(tokenizer_path)) throw PolicyError(tokenizer_path + ": missing (the LM folder needs its tokenizer)");
   impl->tokenizer = lm::Tokenizer::from_file(tokenizer_path);
   lm::RuntimeOptions ro;
   ro.format = options.format;
@@ -257,9 +257,9 @@ BlaPolicy BlaPolicy::load(const std::string& dir, const PolicyOptions& options) 
   for (int k = 0; k < kTokenValues; ++k) {
     const auto& name = m.act_tokens[static_cast<std::size_t>(k)];
     const auto id = impl->tokenizer->token_id(name);
-    if (!id) throw LmError(tokenizer_path + ": has no token " + name);
+    if (!id) throw PolicyError(tokenizer_path + ": has no token " + name);
     if (*id < 0 || *id >= config.vocab_size)
-      throw LmError(tokenizer_path + ": token " + name + " has id " + std::to_string(*id) +
+      throw PolicyError(tokenizer_path + ": token " + name + " has id " + std::to_string(*id) +
                     ", outside the model's vocabulary of " + std::to_string(config.vocab_size));
     impl->act_ids[static_cast<std::size_t>(k)] = *id;
   }
@@ -301,9 +301,9 @@ bool BlaPolicy::restrict_to_mapping() const { return impl_->options.restrict_to_
 bool BlaPolicy::uses_probabilities() const { return impl_->projector.uses_probabilities(); }
 
 lm::Prompt BlaPolicy::build_prompt(const float* brain_tokens, const float* class_probabilities) const {
-  if (!impl_->has_mapping) throw LmError(impl_->dir + ": no mapping set (call set_mapping first)");
+  if (!impl_->has_mapping) throw PolicyError(impl_->dir + ": no mapping set (call set_mapping first)");
   if (uses_probabilities() && !class_probabilities)
-    throw LmError(impl_->dir + ": this model reads the encoder's class probabilities with its brain tokens, and "
+    throw PolicyError(impl_->dir + ": this model reads the encoder's class probabilities with its brain tokens, and "
                                "none were given");
   const auto hidden = impl_->model->config().hidden_size;
   impl_->projector.apply(brain_tokens, impl_->manifest.brain_tokens, impl_->projected.data(), class_probabilities);

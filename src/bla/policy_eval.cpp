@@ -14,10 +14,10 @@ TrainingSplit read_training_split(const BlaManifest& manifest, const std::string
   try {
     t = json::parse(manifest.training_json);
   } catch (const json::parse_error&) {
-    throw LmError(where + ": training is not valid JSON");
+    throw PolicyError(where + ": training is not valid JSON");
   }
   auto need = [&](const char* key) -> const json& {
-    if (!t.contains(key)) throw LmError(where + ": training." + key + " is missing (needed to rebuild the split)");
+    if (!t.contains(key)) throw PolicyError(where + ": training." + key + " is missing (needed to rebuild the split)");
     return t.at(key);
   };
   TrainingSplit s;
@@ -34,9 +34,9 @@ TrainingSplit read_training_split(const BlaManifest& manifest, const std::string
       s.held_out_phrasings.push_back(actions::phrasing_from_string(name));
     s.test_per_trial = t.value("test_per_trial", 8);
   } catch (const json::exception& e) {
-    throw LmError(where + ": training: " + e.what());
+    throw PolicyError(where + ": training: " + e.what());
   } catch (const std::invalid_argument& e) {
-    throw LmError(where + ": training: " + e.what());
+    throw PolicyError(where + ": training: " + e.what());
   }
   return s;
 }

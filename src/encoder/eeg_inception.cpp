@@ -445,7 +445,7 @@ EegInceptionEncoder EegInceptionEncoder::from_weights(const EegInceptionConfig& 
     const bool counter = name.size() > suffix.size() &&
                          name.compare(name.size() - suffix.size(), suffix.size(), suffix) == 0;
     if (!expected.count(name) && !counter)
-      throw LmError(weights.source() + ": unexpected tensor " + name + " (not part of this EEG-Inception config)");
+      throw EncoderError(weights.source() + ": unexpected tensor " + name + " (not part of this EEG-Inception config)");
   }
   auto impl = std::make_unique<Impl>();
   impl->cfg = config;
@@ -453,7 +453,7 @@ EegInceptionEncoder EegInceptionEncoder::from_weights(const EegInceptionConfig& 
   impl->build([&](const TensorSpec& spec) {
     const bla::lm::TensorView& t = weights.require(spec.name, spec.shape);
     if (t.dtype != bla::lm::DType::F32 && t.dtype != bla::lm::DType::F16 && t.dtype != bla::lm::DType::BF16)
-      throw LmError(t.file + ": tensor " + spec.name + " has dtype " + bla::lm::to_string(t.dtype) +
+      throw EncoderError(t.file + ": tensor " + spec.name + " has dtype " + bla::lm::to_string(t.dtype) +
                     ", expected F32, F16 or BF16");
     return bla::lm::to_float(t);
   });
@@ -469,11 +469,11 @@ EegInceptionEncoder EegInceptionEncoder::from_tensors(const EegInceptionConfig& 
   impl->set_input_transform(config.input_transform());
   impl->build([&](const TensorSpec& spec) {
     const auto it = tensors.find(spec.name);
-    if (it == tensors.end()) throw LmError(where + ": missing tensor " + spec.name);
+    if (it == tensors.end()) throw EncoderError(where + ": missing tensor " + spec.name);
     std::int64_t n = 1;
     for (auto d : spec.shape) n *= d;
     if (static_cast<std::int64_t>(it->second.size()) != n)
-      throw LmError(where + ": tensor " + spec.name + " has " + std::to_string(it->second.size()) +
+      throw EncoderError(where + ": tensor " + spec.name + " has " + std::to_string(it->second.size()) +
                     " values, expected shape " + bla::lm::shape_to_string(spec.shape));
     return it->second;
   });
@@ -483,8 +483,8 @@ EegInceptionEncoder EegInceptionEncoder::from_tensors(const EegInceptionConfig& 
 
 EegInceptionEncoder EegInceptionEncoder::load(const std::string& dir, int threads) {
   const fs::path cfg_path = fs::path(dir) / "config.json";
-  if (!fs::is_directory(dir)) throw LmError(dir + ": not a model folder (config.json + model.safetensors)");
-  if (!fs::exists(cfg_path)) throw LmError(cfg_path.string() + ": missing (EEG-Inception model config)");
+  if (!fs::is_directory(dir)) throw EncoderError(dir + ": not a model folder (config.json + model.safetensors)");
+  if (!fs::exists(cfg_path)) throw EncoderError(cfg_path.string() + ": missing (EEG-Inception model config)");
   const EegInceptionConfig config = read_eeg_inception_config(cfg_path.string());
   const bla::lm::ModelWeights weights = bla::lm::ModelWeights::open(dir);
   return from_weights(config, weights, threads);
@@ -504,7 +504,7 @@ EncodeResult EegInceptionEncoder::encode(const float* window) const {
 EncodeResult EegInceptionEncoder::encode(const RowMatrix& window) const {
   const auto& c = impl_->cfg;
   if (window.rows() != c.window_samples() || window.cols() != c.in_channels)
-    throw LmError("EEG-Inception encode: window is " + std::to_string(window.rows()) + " x " +
+    throw EncoderError("EEG-Inception encode: window is " + std::to_string(window.rows()) + " x " +
                   std::to_string(window.cols()) + ", expected " + std::to_string(c.window_samples()) + " x " +
                   std::to_string(c.in_channels) + " (samples x channels)");
   return encode(window.data());
@@ -515,7 +515,7 @@ Eigen::MatrixXd session_reference(const EegInceptionConfig& config, const std::v
   filtered.reserve(windows.size());
   for (const auto& w : windows) {
     if (w.rows() != config.window_samples() || w.cols() != config.in_channels)
-      throw LmError("EEG-Inception session reference: window is " + std::to_string(w.rows()) + " x " +
+      throw EncoderError("EEG-Inception session reference: window is " + std::to_string(w.rows()) + " x " +
                     std::to_string(w.cols()) + ", expected " + std::to_string(config.window_samples()) + " x " +
                     std::to_string(config.in_channels));
     filtered.push_back(w);
@@ -524,7 +524,7 @@ Eigen::MatrixXd session_reference(const EegInceptionConfig& config, const std::v
   try {
     return bla::eeg::session_reference(filtered);
   } catch (const bla::eeg::EegError& e) {
-    throw LmError(std::string("EEG-Inception session reference: ") + e.what());
+    throw EncoderError(std::string("EEG-Inception session reference: ") + e.what());
   }
 }
 
@@ -533,7 +533,7 @@ OnlineAlignment::OnlineAlignment(const EegInceptionConfig& config, int min_windo
 
 bool OnlineAlignment::observe(const RowMatrix& window) {
   if (window.rows() != config_.window_samples() || window.cols() != config_.in_channels)
-    throw LmError("EEG-Inception online alignment: window is " + std::to_string(window.rows()) + " x " +
+    throw EncoderError("EEG-Inception online alignment: window is " + std::to_string(window.rows()) + " x " +
                   std::to_string(window.cols()) + ", expected " + std::to_string(config_.window_samples()) + " x " +
                   std::to_string(config_.in_channels));
   RowMatrix filtered = window;
@@ -543,7 +543,7 @@ bool OnlineAlignment::observe(const RowMatrix& window) {
 }
 
 Eigen::MatrixXd OnlineAlignment::reference() const {
-  if (running_.count() == 0) throw LmError("EEG-Inception online alignment: no window seen yet");
+  if (running_.count() == 0) throw EncoderError("EEG-Inception online alignment: no window seen yet");
   return running_.reference();
 }
 

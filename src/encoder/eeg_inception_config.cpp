@@ -32,14 +32,14 @@ EegInceptionConfig EegInceptionConfig::preset_config(const std::string& name) {
     // A quarter of the paper width: 72 module channels, ~1/16 of the mixing work.
     c.filters = 12;
   } else {
-    throw LmError("unknown EEG-Inception preset \"" + name + "\" (paper, compact)");
+    throw EncoderError("unknown EEG-Inception preset \"" + name + "\" (paper, compact)");
   }
   return c;
 }
 
 void EegInceptionConfig::validate(const std::string& where) const {
   auto fail = [&](const std::string& field, const std::string& why) {
-    throw LmError(where + ": " + field + " " + why);
+    throw EncoderError(where + ": " + field + " " + why);
   };
   if (in_channels < 1 || in_channels > 4096) fail("in_channels", "must be in 1..4096");
   if (filters < 1 || filters > 4096) fail("filters", "must be in 1..4096");
@@ -87,18 +87,18 @@ Eigen::MatrixXd EegInceptionConfig::input_transform(const Eigen::MatrixXd* sessi
   Eigen::VectorXd scale;
   if (!input_scale.empty()) scale = Eigen::Map<const Eigen::VectorXd>(input_scale.data(), C);
   if (session_reference && !has_input_alignment())
-    throw LmError("EEG-Inception: this encoder was trained without input alignment; a session reference does not apply");
+    throw EncoderError("EEG-Inception: this encoder was trained without input alignment; a session reference does not apply");
   if (!has_input_alignment())
     return scale.size() ? Eigen::MatrixXd(scale.asDiagonal()) : Eigen::MatrixXd::Identity(C, C);
   if (session_reference && (session_reference->rows() != C || session_reference->cols() != C))
-    throw LmError("EEG-Inception: session reference is " + std::to_string(session_reference->rows()) + " x " +
+    throw EncoderError("EEG-Inception: session reference is " + std::to_string(session_reference->rows()) + " x " +
                   std::to_string(session_reference->cols()) + ", expected " + std::to_string(C) + " x " + std::to_string(C));
   const Eigen::MatrixXd trained =
       Eigen::Map<const Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>>(alignment_reference.data(), C, C);
   try {
     return bla::eeg::alignment_transform(session_reference ? *session_reference : trained, alignment_shrinkage, scale);
   } catch (const bla::eeg::EegError& e) {
-    throw LmError(std::string("EEG-Inception input alignment: ") + e.what());
+    throw EncoderError(std::string("EEG-Inception input alignment: ") + e.what());
   }
 }
 
@@ -114,9 +114,9 @@ namespace {
 int get_int(const json& j, const char* field, int fallback, const std::string& where) {
   if (!j.contains(field)) return fallback;
   const json& v = j.at(field);
-  if (!v.is_number_integer()) throw LmError(where + ": field \"" + field + "\" must be an integer");
+  if (!v.is_number_integer()) throw EncoderError(where + ": field \"" + field + "\" must be an integer");
   const auto x = v.get<std::int64_t>();
-  if (x < -(1LL << 30) || x > (1LL << 30)) throw LmError(where + ": field \"" + field + "\" out of range");
+  if (x < -(1LL << 30) || x > (1LL << 30)) throw EncoderError(where + ": field \"" + field + "\" out of range");
   return static_cast<int>(x);
 }
 
@@ -127,14 +127,14 @@ EegInceptionConfig parse_eeg_inception_config(const std::string& json_text, cons
   try {
     j = json::parse(json_text);
   } catch (const json::exception& e) {
-    throw LmError(where + ": not valid JSON (" + e.what() + ")");
+    throw EncoderError(where + ": not valid JSON (" + e.what() + ")");
   }
-  if (!j.is_object()) throw LmError(where + ": expected a JSON object");
+  if (!j.is_object()) throw EncoderError(where + ": expected a JSON object");
   if (j.contains("model_type") && !(j["model_type"].is_string() && j["model_type"] == "eeg_inception"))
-    throw LmError(where + ": field \"model_type\" must be \"eeg_inception\"");
+    throw EncoderError(where + ": field \"model_type\" must be \"eeg_inception\"");
   EegInceptionConfig c;
   if (j.contains("preset")) {
-    if (!j["preset"].is_string()) throw LmError(where + ": field \"preset\" must be a string");
+    if (!j["preset"].is_string()) throw EncoderError(where + ": field \"preset\" must be a string");
     c.preset = j["preset"].get<std::string>();
   }
   c.in_channels = get_int(j, "in_channels", c.in_channels, where);
@@ -149,23 +149,23 @@ EegInceptionConfig parse_eeg_inception_config(const std::string& json_text, cons
   c.num_classes = get_int(j, "num_classes", c.num_classes, where);
   if (j.contains("kernel_sizes")) {
     const json& k = j["kernel_sizes"];
-    if (!k.is_array()) throw LmError(where + ": field \"kernel_sizes\" must be an array of integers");
+    if (!k.is_array()) throw EncoderError(where + ": field \"kernel_sizes\" must be an array of integers");
     c.kernel_sizes.clear();
     for (const auto& v : k) {
-      if (!v.is_number_integer()) throw LmError(where + ": field \"kernel_sizes\" must be an array of integers");
+      if (!v.is_number_integer()) throw EncoderError(where + ": field \"kernel_sizes\" must be an array of integers");
       c.kernel_sizes.push_back(static_cast<int>(std::clamp<std::int64_t>(v.get<std::int64_t>(), -1, 1 << 30)));
     }
   }
   if (j.contains("bn_eps")) {
-    if (!j["bn_eps"].is_number()) throw LmError(where + ": field \"bn_eps\" must be a number");
+    if (!j["bn_eps"].is_number()) throw EncoderError(where + ": field \"bn_eps\" must be a number");
     c.bn_eps = j["bn_eps"].get<double>();
   }
   const auto numbers = [&](const json& v, std::size_t n, const char* field) {
     if (!v.is_array() || v.size() != n)
-      throw LmError(where + ": field \"" + field + "\" must hold " + std::to_string(n) + " numbers");
+      throw EncoderError(where + ": field \"" + field + "\" must hold " + std::to_string(n) + " numbers");
     std::vector<double> out;
     for (const auto& x : v) {
-      if (!x.is_number()) throw LmError(where + ": field \"" + field + "\" must hold numbers only");
+      if (!x.is_number()) throw EncoderError(where + ": field \"" + field + "\" must hold numbers only");
       out.push_back(x.get<double>());
     }
     return out;
@@ -175,10 +175,10 @@ EegInceptionConfig parse_eeg_inception_config(const std::string& json_text, cons
   if (j.contains("input_alignment") && !j["input_alignment"].is_null()) {
     const json& a = j["input_alignment"];
     if (!a.is_object() || !a.contains("reference") || !a.contains("shrinkage") || !a["shrinkage"].is_number())
-      throw LmError(where + ": field \"input_alignment\" must be {\"shrinkage\": number, \"reference\": [C x C numbers]}");
+      throw EncoderError(where + ": field \"input_alignment\" must be {\"shrinkage\": number, \"reference\": [C x C numbers]}");
     c.alignment_shrinkage = a["shrinkage"].get<double>();
     const json& r = a["reference"];
-    if (!r.is_array() || r.size() != C) throw LmError(where + ": field \"input_alignment.reference\" must have " + std::to_string(C) + " rows");
+    if (!r.is_array() || r.size() != C) throw EncoderError(where + ": field \"input_alignment.reference\" must have " + std::to_string(C) + " rows");
     for (const auto& row : r) {
       const auto values = numbers(row, C, "input_alignment.reference");
       c.alignment_reference.insert(c.alignment_reference.end(), values.begin(), values.end());
@@ -187,7 +187,7 @@ EegInceptionConfig parse_eeg_inception_config(const std::string& json_text, cons
   if (j.contains("input_band_hz") && !j["input_band_hz"].is_null()) {
     const json& b = j["input_band_hz"];
     if (!b.is_array() || b.size() != 2 || !b[0].is_number() || !b[1].is_number())
-      throw LmError(where + ": field \"input_band_hz\" must be [low, high] in Hz (or null)");
+      throw EncoderError(where + ": field \"input_band_hz\" must be [low, high] in Hz (or null)");
     c.input_band_low_hz = b[0].get<double>();
     c.input_band_high_hz = b[1].get<double>();
   }
@@ -196,7 +196,7 @@ EegInceptionConfig parse_eeg_inception_config(const std::string& json_text, cons
 }
 
 EegInceptionConfig read_eeg_inception_config(const std::string& path) {
-  return parse_eeg_inception_config(bla::common::read_file<LmError>(path), path);
+  return parse_eeg_inception_config(bla::common::read_file<EncoderError>(path), path);
 }
 
 std::string eeg_inception_config_json(const EegInceptionConfig& c) {
@@ -305,28 +305,28 @@ void save_eeg_inception(const std::string& dir, const EegInceptionConfig& config
                         bla::lm::DType dtype) {
   config.validate(dir + "/config.json");
   if (dtype != bla::lm::DType::F32 && dtype != bla::lm::DType::F16 && dtype != bla::lm::DType::BF16)
-    throw LmError(dir + ": EEG-Inception weights are written as F32, F16 or BF16, not " +
+    throw EncoderError(dir + ": EEG-Inception weights are written as F32, F16 or BF16, not " +
                   std::string(bla::lm::to_string(dtype)));
   std::vector<bla::lm::TensorData> data;
   std::set<std::string> expected;
   for (const auto& spec : eeg_inception_tensors(config)) {
     expected.insert(spec.name);
     const auto it = tensors.find(spec.name);
-    if (it == tensors.end()) throw LmError(dir + ": missing tensor " + spec.name);
+    if (it == tensors.end()) throw EncoderError(dir + ": missing tensor " + spec.name);
     std::int64_t n = 1;
     for (auto d : spec.shape) n *= d;
     if (static_cast<std::int64_t>(it->second.size()) != n)
-      throw LmError(dir + ": tensor " + spec.name + " has " + std::to_string(it->second.size()) +
+      throw EncoderError(dir + ": tensor " + spec.name + " has " + std::to_string(it->second.size()) +
                     " values, expected " + std::to_string(n) + " for shape " + bla::lm::shape_to_string(spec.shape));
     data.push_back(bla::lm::TensorData::from_float(spec.name, dtype, spec.shape, it->second));
   }
   for (const auto& [name, values] : tensors)
-    if (!expected.count(name)) throw LmError(dir + ": unexpected tensor " + name + " for this config");
+    if (!expected.count(name)) throw EncoderError(dir + ": unexpected tensor " + name + " for this config");
   std::error_code ec;
   fs::create_directories(dir, ec);
-  if (ec) throw LmError(dir + ": cannot create folder (" + ec.message() + ")");
+  if (ec) throw EncoderError(dir + ": cannot create folder (" + ec.message() + ")");
   const std::string cfg_path = (fs::path(dir) / "config.json").string();
-  bla::common::write_file<LmError>(cfg_path, eeg_inception_config_json(config));
+  bla::common::write_file<EncoderError>(cfg_path, eeg_inception_config_json(config));
   write_safetensors((fs::path(dir) / "model.safetensors").string(), data,
                     {{"format", "pt"}, {"model_type", "eeg_inception"}});
 }

@@ -12,7 +12,7 @@ namespace bla::train {
 
 namespace fs = std::filesystem;
 using bla::encoder::EegInceptionConfig;
-using bla::lm::LmError;
+using bla::encoder::EncoderError;
 
 InceptionModuleImpl::InceptionModuleImpl(const EegInceptionConfig& c, int in_channels, TemporalConv t)
     : temporal(t) {
@@ -176,17 +176,17 @@ bla::encoder::TensorMap eeg_inception_state(EegInception& model) {
   bla::encoder::TensorMap out;
   for (const auto& spec : specs) {
     const auto it = tensors.find(spec.name);
-    if (it == tensors.end()) throw LmError("EegInception: module has no tensor " + spec.name);
+    if (it == tensors.end()) throw EncoderError("EegInception: module has no tensor " + spec.name);
     const torch::Tensor t = it->second.detach().to(torch::kCPU, torch::kFloat32).contiguous();
     const std::vector<std::int64_t> shape(t.sizes().begin(), t.sizes().end());
     if (shape != spec.shape)
-      throw LmError("EegInception: tensor " + spec.name + " has shape " + bla::lm::shape_to_string(shape) +
+      throw EncoderError("EegInception: tensor " + spec.name + " has shape " + bla::lm::shape_to_string(shape) +
                     ", expected " + bla::lm::shape_to_string(spec.shape));
     out[spec.name] = std::vector<float>(t.data_ptr<float>(), t.data_ptr<float>() + t.numel());
   }
   if (out.size() != tensors.size())
     for (const auto& [name, t] : tensors)
-      if (!out.count(name)) throw LmError("EegInception: tensor " + name + " is not in the shared tensor table");
+      if (!out.count(name)) throw EncoderError("EegInception: tensor " + name + " is not in the shared tensor table");
   return out;
 }
 
@@ -198,7 +198,7 @@ void import_eeg_inception(EegInception& model, const std::string& dir) {
   const std::string cfg_path = (fs::path(dir) / "config.json").string();
   const EegInceptionConfig file_cfg = bla::encoder::read_eeg_inception_config(cfg_path);
   const std::string diff = first_config_difference(file_cfg, model->config());
-  if (!diff.empty()) throw LmError(cfg_path + ": field \"" + diff + "\" differs from the module's config");
+  if (!diff.empty()) throw EncoderError(cfg_path + ": field \"" + diff + "\" differs from the module's config");
   const bla::lm::ModelWeights weights = bla::lm::ModelWeights::open(dir);
   auto tensors = named_tensors(model);
   torch::NoGradGuard no_grad;
@@ -215,9 +215,9 @@ void set_eeg_inception_state(EegInception& model, const bla::encoder::TensorMap&
   torch::NoGradGuard no_grad;
   for (const auto& spec : bla::encoder::eeg_inception_tensors(model->config())) {
     const auto it = tensors.find(spec.name);
-    if (it == tensors.end()) throw LmError(where + ": missing tensor " + spec.name);
+    if (it == tensors.end()) throw EncoderError(where + ": missing tensor " + spec.name);
     if (static_cast<std::int64_t>(it->second.size()) != bla::lm::shape_numel(spec.shape, where))
-      throw LmError(where + ": tensor " + spec.name + " has " + std::to_string(it->second.size()) +
+      throw EncoderError(where + ": tensor " + spec.name + " has " + std::to_string(it->second.size()) +
                     " values, expected shape " + bla::lm::shape_to_string(spec.shape));
     std::vector<float> values = it->second;
     params.at(spec.name).copy_(torch::from_blob(values.data(), spec.shape, torch::kFloat32));

@@ -17,10 +17,10 @@ template <class F>
 std::string error_of(F&& f) {
   try {
     f();
-  } catch (const bla::lm::LmError& e) {
+  } catch (const bla::Error& e) {  // LmError, or the policy's and encoder's own errors
     return e.what();
   }
-  ADD_FAILURE() << "expected an LmError";
+  ADD_FAILURE() << "expected a bla::Error";
   return "";
 }
 

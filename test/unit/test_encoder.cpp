@@ -180,7 +180,7 @@ template <typename Fn>
 std::string error_of(Fn fn) {
   try {
     fn();
-  } catch (const bla::lm::LmError& e) {
+  } catch (const bla::Error& e) {  // the encoder's errors and the safetensors reader's
     return e.what();
   }
   return "(no error)";
@@ -197,7 +197,7 @@ TEST(EncoderConfig, PresetsAndTensorTable) {
   EXPECT_EQ(paper.patch_samples, bla::eeg::bci2a::kPatchSamples);
   const auto compact = EegInceptionConfig::preset_config("compact");
   EXPECT_LT(compact.filters, 16);
-  EXPECT_THROW(EegInceptionConfig::preset_config("huge"), bla::lm::LmError);
+  EXPECT_THROW(EegInceptionConfig::preset_config("huge"), bla::encoder::EncoderError);
 
   const auto specs = bla::encoder::eeg_inception_tensors(paper);
   // 6 modules x (2 + 5 x 2 + 2 + 4) + 2 residuals x 6 + proj 2 + head 4.
@@ -470,7 +470,7 @@ TEST(EncoderRuntime, InputBandFiltersEachWindowBeforeTheNetwork) {
   try {
     banded.validate("cfg");
     ADD_FAILURE() << "validate accepted low >= high";
-  } catch (const bla::lm::LmError& e) {
+  } catch (const bla::encoder::EncoderError& e) {
     EXPECT_NE(std::string(e.what()).find("input_band_hz"), std::string::npos) << e.what();
   }
 }

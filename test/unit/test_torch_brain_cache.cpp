@@ -259,7 +259,7 @@ TEST(BrainCache, TheRuntimeRefusesAnOracleFolder) {
   try {
     bla::policy::BlaPolicy::load(dir.string());
     FAIL() << "an oracle folder loaded as a policy";
-  } catch (const bla::policy::LmError& e) {
+  } catch (const bla::policy::PolicyError& e) {
     EXPECT_NE(std::string(e.what()).find("oracle_class is a training diagnostic"), std::string::npos) << e.what();
   }
 }

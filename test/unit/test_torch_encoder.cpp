@@ -127,7 +127,7 @@ TEST_F(TorchEncoderTest, ImportRestoresExportedWeightsAndChecksConfig) {
   try {
     bla::train::import_eeg_inception(paper, (dir_ / "a").string());
     FAIL() << "import of a compact folder into a paper module succeeded";
-  } catch (const bla::lm::LmError& e) {
+  } catch (const bla::encoder::EncoderError& e) {
     EXPECT_NE(std::string(e.what()).find("filters"), std::string::npos) << e.what();
     EXPECT_NE(std::string(e.what()).find("config.json"), std::string::npos) << e.what();
   }

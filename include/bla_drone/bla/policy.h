@@ -31,13 +31,19 @@
 
 #include "bla_drone/bla/actions.h"
 #include "bla_drone/bla/prompt.h"
+#include "bla_drone/common/error.h"
 #include "bla_drone/encoder/eeg_inception.h"
 #include "bla_drone/lm/qwen3.h"
 #include "bla_drone/lm/tokenizer.h"
 
 namespace bla::policy {
 
-using bla::lm::LmError;
+// Errors of the policy layer (model folders, bla.json, inputs): PolicyError, naming the file
+// or field at fault; the LM's own loaders raise their PolicyError.
+class PolicyError : public bla::Error {
+ public:
+  using bla::Error::Error;
+};
 
 // What the LM reads at the brain positions (see the folder format above).
 // TokensAndDecodedClass: each projected token plus the class embedding of the encoder's
@@ -71,7 +77,7 @@ struct BlaManifest {
   std::string training_json = "{}";                   // the "training" object, as JSON text
 };
 
-// Throws LmError naming the file and field (missing file, wrong model_type, unknown layout
+// Throws PolicyError naming the file and field (missing file, wrong model_type, unknown layout
 // or phrasing, a field of the wrong type).
 BlaManifest read_manifest(const std::string& dir);
 void write_manifest(const std::string& dir, const BlaManifest& manifest);
@@ -87,7 +93,7 @@ std::vector<std::pair<std::string, std::vector<std::int64_t>>> projector_tensors
 // input has them.
 class Projector {
  public:
-  // `path`: projector.safetensors (F32/F16/BF16). Throws LmError naming file and tensor.
+  // `path`: projector.safetensors (F32/F16/BF16). Throws PolicyError naming file and tensor.
   static Projector load(const std::string& path, int token_dim, int hidden,
                         BrainInput input = BrainInput::Tokens, int classes = 4);
   BrainInput input() const { return input_; }
@@ -185,7 +191,7 @@ class BlaPolicy {
 
   // brain_tokens: (brain_tokens, token_dim) row-major, the encoder's output;
   // class_probabilities: (4) the encoder head's softmax, required when the manifest's
-  // brain_input reads them. Throws LmError when no mapping is set or the probabilities are
+  // brain_input reads them. Throws PolicyError when no mapping is set or the probabilities are
   // missing. Greedy over the ACT ids (or the mapping's trie), by the options' decoder.
   PolicyDecision decide(const float* brain_tokens, const float* class_probabilities = nullptr);
   // Whether decide() needs the class probabilities.

@@ -15,7 +15,7 @@
 namespace bla::policy {
 
 // What the manifest's "training" object says about the split (the keys `bla train-bla`
-// writes). Throws LmError naming the manifest and the missing or mistyped key.
+// writes). Throws PolicyError naming the manifest and the missing or mistyped key.
 struct TrainingSplit {
   std::string data;                 // the data folder the model was trained on
   int subject = 0;

@@ -38,14 +38,18 @@
 #include <string>
 #include <vector>
 
+#include "bla_drone/common/error.h"
 #include "bla_drone/eeg/alignment.h"
-#include "bla_drone/lm/safetensors.h"  // LmError, ModelWeights, DType
+#include "bla_drone/lm/safetensors.h"  // EncoderError, ModelWeights, DType
 
 namespace bla::encoder {
 
-// Errors are bla::lm::LmError (as the safetensors layer), naming the file and the tensor or
-// config field at fault.
-using bla::lm::LmError;
+// Errors of the encoder: EncoderError, naming the file and the tensor or config field at
+// fault (a file the safetensors reader itself rejects raises its EncoderError).
+class EncoderError : public bla::Error {
+ public:
+  using bla::Error::Error;
+};
 
 struct EegInceptionConfig {
   std::string preset = "paper";
@@ -84,7 +88,7 @@ struct EegInceptionConfig {
   bool has_input_alignment() const { return !alignment_reference.empty(); }
   bool has_input_transform() const { return !input_scale.empty() || has_input_alignment(); }
   // (C, C) A for the training session's reference, or for `session_reference` when given
-  // (needs input_alignment: LmError otherwise). Identity when there is no transform.
+  // (needs input_alignment: EncoderError otherwise). Identity when there is no transform.
   Eigen::MatrixXd input_transform(const Eigen::MatrixXd* session_reference = nullptr) const;
 
   // 6F: channels of a module's output.
@@ -92,9 +96,9 @@ struct EegInceptionConfig {
   int window_samples() const { return patch_samples * patches; }
   int num_modules() const { return modules_per_block * blocks; }
 
-  // "paper" (F = 48) or "compact" (F = 12); throws LmError naming the unknown preset.
+  // "paper" (F = 48) or "compact" (F = 12); throws EncoderError naming the unknown preset.
   static EegInceptionConfig preset_config(const std::string& name);
-  // Throws LmError("<where>: <field> ...") for a value outside its range.
+  // Throws EncoderError("<where>: <field> ...") for a value outside its range.
   void validate(const std::string& where) const;
 };
 
@@ -133,7 +137,7 @@ using TensorMap = std::map<std::string, std::vector<float>>;
 TensorMap random_eeg_inception_weights(const EegInceptionConfig& config, std::uint64_t seed);
 
 // Writes DIR/config.json and DIR/model.safetensors (creates DIR). Checks that `tensors`
-// holds exactly the tensors of eeg_inception_tensors with their sizes (LmError otherwise).
+// holds exactly the tensors of eeg_inception_tensors with their sizes (EncoderError otherwise).
 void save_eeg_inception(const std::string& dir, const EegInceptionConfig& config,
                         const TensorMap& tensors, bla::lm::DType dtype = bla::lm::DType::F32);
 
@@ -168,12 +172,12 @@ class EegInceptionEncoder {
   // Re-centres the input alignment on a session: `reference` (in_channels, in_channels) is
   // that session's mean spatial covariance of band-passed windows (bla::eeg::
   // session_reference over its trials, no labels needed; online: bla::eeg::RunningAlignment).
-  // LmError when the encoder has no input_alignment or the size differs.
+  // EncoderError when the encoder has no input_alignment or the size differs.
   void set_session_reference(const Eigen::MatrixXd& reference);
 
   // window: (window_samples, in_channels) row-major, microvolts as read (875 x 22).
   EncodeResult encode(const float* window) const;
-  EncodeResult encode(const RowMatrix& window) const;  // checks the shape (LmError)
+  EncodeResult encode(const RowMatrix& window) const;  // checks the shape (EncoderError)
   // n windows back to back; tokens (n, patches, token_dim) and probabilities
   // (n, num_classes), row-major; either output may be null. logits optional too.
   void encode_batch(const float* windows, std::int64_t n, float* tokens, float* probabilities,
@@ -188,7 +192,7 @@ class EegInceptionEncoder {
 
 // The mean spatial covariance of a session's windows (raw microvolts, each (window_samples,
 // in_channels)) after the config's band-pass: the reference to re-centre an encoder with
-// input alignment on that session (set_session_reference). Uses no labels. LmError for no
+// input alignment on that session (set_session_reference). Uses no labels. EncoderError for no
 // windows or a wrong shape.
 Eigen::MatrixXd session_reference(const EegInceptionConfig& config, const std::vector<RowMatrix>& windows);
 
@@ -199,7 +203,7 @@ class OnlineAlignment {
  public:
   explicit OnlineAlignment(const EegInceptionConfig& config, int min_windows = 8);
   // Adds one raw (window_samples, in_channels) window; true when reference() should now be
-  // given to the encoder (set_session_reference). LmError for a wrong shape.
+  // given to the encoder (set_session_reference). EncoderError for a wrong shape.
   bool observe(const RowMatrix& window);
   Eigen::MatrixXd reference() const;
   long count() const { return running_.count(); }

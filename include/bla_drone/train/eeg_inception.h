@@ -99,7 +99,7 @@ struct EegInceptionImpl : torch::nn::Module {
 TORCH_MODULE(EegInception);
 
 // Every exported tensor (parameters and BN running statistics) by its shared name, as float
-// CPU tensors; checks the set against eeg_inception_tensors (LmError on a mismatch).
+// CPU tensors; checks the set against eeg_inception_tensors (EncoderError on a mismatch).
 bla::encoder::TensorMap eeg_inception_state(EegInception& model);
 
 // Copies name -> values (the shared names; every tensor of the table required, sizes
@@ -110,7 +110,7 @@ void set_eeg_inception_state(EegInception& model, const bla::encoder::TensorMap&
 // DIR/config.json + DIR/model.safetensors, loadable by bla::encoder::EegInceptionEncoder.
 void export_eeg_inception(EegInception& model, const std::string& dir,
                           bla::lm::DType dtype = bla::lm::DType::F32);
-// Copies the weights of DIR into `model` (its config must equal DIR's: LmError naming the
+// Copies the weights of DIR into `model` (its config must equal DIR's: EncoderError naming the
 // file and field otherwise; shapes and missing tensors are reported by name).
 void import_eeg_inception(EegInception& model, const std::string& dir);
 // A new module built from DIR's config with DIR's weights.
