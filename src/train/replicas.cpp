@@ -120,7 +120,9 @@ int default_replicas(const BrainEncoder& model, int threads) {
   // accuracy (EEG-Inception's layers share the batch statistics instead).
   const bool dropout = arch == EncoderArch::Transformer || arch == EncoderArch::SubTransformer ||
                        (arch == EncoderArch::Inception && model.options().inception_dropout > 0);
-  const bool split_batch_norm = arch == EncoderArch::Cnn || arch == EncoderArch::SubCnn;
+  const bool split_batch_norm =
+      arch == EncoderArch::Cnn || arch == EncoderArch::SubCnn ||
+      (arch == EncoderArch::Inception && model.options().inception_temporal == TemporalConv::Direct);
   return dropout || split_batch_norm ? 1 : std::max(1, threads);
 }
 

@@ -158,6 +158,9 @@ TEST(EncoderReplicas, DropoutAndTorchBatchNormFamiliesKeepOneReplica) {
   EXPECT_EQ(default_replicas(*make_encoder(EncoderArch::Transformer, o), 2), 1);
   EXPECT_EQ(default_replicas(*make_encoder(EncoderArch::Inception, o), 2), 2);  // shared batch statistics
   EXPECT_EQ(default_replicas(*make_encoder(EncoderArch::Cnn, o), 2), 1);        // torch's BatchNorm
+  o.inception_temporal = TemporalConv::Direct;  // the reference path: torch's BatchNorm
+  EXPECT_EQ(default_replicas(*make_encoder(EncoderArch::Inception, o), 2), 1);
+  o.inception_temporal = TemporalConv::Fft;
   o.inception_dropout = 0.2;
   EXPECT_EQ(default_replicas(*make_encoder(EncoderArch::Inception, o), 2), 1);
 }

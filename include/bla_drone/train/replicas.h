@@ -56,7 +56,7 @@ class EncoderReplicas {
 
 // Replicas a training run uses by default for `threads` LibTorch threads: one per thread,
 // except one for the families with dropout (the transformers, EEG-Inception's --dropout) or
-// with torch's BatchNorm (CNN, Sub-CNN). Dropout draws from torch's one generator, so
+// with torch's BatchNorm (CNN, Sub-CNN, EEG-Inception's Direct reference path). Dropout draws from torch's one generator, so
 // replicas would make a run depend on thread timing; BatchNorm over half batches trained
 // worse (EEG-Inception's recipe, before its layers shared the batch statistics, scored lower
 // with two replicas on 8 of 9 subjects: mean 0.648 against 0.676 with one).
