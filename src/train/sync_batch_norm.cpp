@@ -5,6 +5,7 @@
 #include <algorithm>
 #include <cmath>
 #include <string>
+#include <utility>
 
 namespace bla::train {
 
@@ -86,27 +87,36 @@ std::vector<std::int64_t> part_offsets(const torch::autograd::variable_list& par
 // kBlockRows rows (so that the inner loops vectorise) and are added up in double.
 constexpr std::int64_t kBlockRows = 64;
 
-// sum[c] += x[r, c], square[c] += x[r, c]^2 over the rows of x (R, Ci).
-template <typename scalar_t>
-void add_sums(const scalar_t* __restrict x, std::int64_t R, std::int64_t Ci, double* sum, double* square) {
+// first[c] += u, second[c] += v over the rows r of a (R, Ci) block, where (u, v) =
+// terms(r, c): two per-channel sums in one pass.
+template <typename scalar_t, typename Terms>
+void add_channel_sums(std::int64_t R, std::int64_t Ci, double* first, double* second, const Terms& terms) {
   std::vector<scalar_t> s(static_cast<std::size_t>(Ci)), q(s.size());
   for (std::int64_t r0 = 0; r0 < R; r0 += kBlockRows) {
     std::fill(s.begin(), s.end(), scalar_t(0));
     std::fill(q.begin(), q.end(), scalar_t(0));
     scalar_t* __restrict sp = s.data();
     scalar_t* __restrict qp = q.data();
-    for (std::int64_t r = r0; r < std::min(R, r0 + kBlockRows); ++r) {
-      const scalar_t* __restrict row = x + r * Ci;
+    for (std::int64_t r = r0; r < std::min(R, r0 + kBlockRows); ++r)
       for (std::int64_t c = 0; c < Ci; ++c) {
-        sp[c] += row[c];
-        qp[c] += row[c] * row[c];
+        const auto [u, v] = terms(r, c);
+        sp[c] += u;
+        qp[c] += v;
       }
-    }
     for (std::int64_t c = 0; c < Ci; ++c) {
-      sum[c] += s[static_cast<std::size_t>(c)];
-      square[c] += q[static_cast<std::size_t>(c)];
+      first[c] += s[static_cast<std::size_t>(c)];
+      second[c] += q[static_cast<std::size_t>(c)];
     }
   }
+}
+
+// sum[c] += x[r, c], square[c] += x[r, c]^2 over the rows of x (R, Ci).
+template <typename scalar_t>
+void add_sums(const scalar_t* __restrict x, std::int64_t R, std::int64_t Ci, double* sum, double* square) {
+  add_channel_sums<scalar_t>(R, Ci, sum, square, [&](std::int64_t r, std::int64_t c) {
+    const scalar_t v = x[r * Ci + c];
+    return std::pair<scalar_t, scalar_t>(v, v * v);
+  });
 }
 
 // With the ReLU mask m = (x a + b > 0) and g the output gradient (stride ldg):
@@ -115,26 +125,11 @@ template <typename scalar_t>
 void add_masked_gradient_sums(const scalar_t* __restrict x, const scalar_t* __restrict g, std::int64_t ldg,
                               std::int64_t R, std::int64_t Ci, const scalar_t* __restrict a,
                               const scalar_t* __restrict b, double* sum_g, double* sum_gx) {
-  std::vector<scalar_t> s(static_cast<std::size_t>(Ci)), q(s.size());
-  for (std::int64_t r0 = 0; r0 < R; r0 += kBlockRows) {
-    std::fill(s.begin(), s.end(), scalar_t(0));
-    std::fill(q.begin(), q.end(), scalar_t(0));
-    scalar_t* __restrict sp = s.data();
-    scalar_t* __restrict qp = q.data();
-    for (std::int64_t r = r0; r < std::min(R, r0 + kBlockRows); ++r) {
-      const scalar_t* __restrict xr = x + r * Ci;
-      const scalar_t* __restrict gr = g + r * ldg;
-      for (std::int64_t c = 0; c < Ci; ++c) {
-        const scalar_t gm = xr[c] * a[c] + b[c] > scalar_t(0) ? gr[c] : scalar_t(0);
-        sp[c] += gm;
-        qp[c] += gm * xr[c];
-      }
-    }
-    for (std::int64_t c = 0; c < Ci; ++c) {
-      sum_g[c] += s[static_cast<std::size_t>(c)];
-      sum_gx[c] += q[static_cast<std::size_t>(c)];
-    }
-  }
+  add_channel_sums<scalar_t>(R, Ci, sum_g, sum_gx, [&](std::int64_t r, std::int64_t c) {
+    const scalar_t v = x[r * Ci + c];
+    const scalar_t gm = v * a[c] + b[c] > scalar_t(0) ? g[r * ldg + c] : scalar_t(0);
+    return std::pair<scalar_t, scalar_t>(gm, gm * v);
+  });
 }
 
 struct BatchNormRelu : torch::autograd::Function<BatchNormRelu> {
