@@ -49,7 +49,7 @@ if(BLA_WITH_ROS)
   generate_messages(DEPENDENCIES std_msgs geometry_msgs)
   catkin_package(
     INCLUDE_DIRS include
-    LIBRARIES bla_common bla_eeg bla_actions bla_sim bla_lm bla_encoder bla_policy
+    LIBRARIES bla_common bla_eeg bla_actions bla_sim bla_io bla_lm bla_encoder bla_policy
     CATKIN_DEPENDS roscpp std_msgs message_runtime geometry_msgs nav_msgs sensor_msgs
       visualization_msgs std_srvs rosgraph_msgs tf2_ros)
   set(BLA_RUNTIME_DIR ${CATKIN_DEVEL_PREFIX}/${CATKIN_PACKAGE_BIN_DESTINATION})
@@ -94,11 +94,19 @@ target_link_libraries(bla_sim PUBLIC bla_common Eigen3::Eigen PRIVATE ${BULLET_L
 target_compile_options(bla_sim PRIVATE ${BLA_WARNINGS} PUBLIC ${BLA_ARCH})
 target_compile_definitions(bla_sim PUBLIC BLA_DEFAULT_URDF="${CMAKE_CURRENT_SOURCE_DIR}/urdf/quadrotor.urdf")
 
+# ---------------------------------------------------------------- core: io (weight files)
+# safetensors, the format the LM, the encoder and the trainers read and write.
+file(GLOB BLA_IO_SOURCES CONFIGURE_DEPENDS src/io/*.cpp)
+add_library(bla_io ${BLA_IO_SOURCES})
+target_include_directories(bla_io PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>)
+target_link_libraries(bla_io PUBLIC bla_common PRIVATE nlohmann_json::nlohmann_json)
+target_compile_options(bla_io PRIVATE ${BLA_WARNINGS} PUBLIC ${BLA_ARCH})
+
 # ---------------------------------------------------------------- core: lm (transformer runtime)
 file(GLOB BLA_LM_SOURCES CONFIGURE_DEPENDS src/lm/*.cpp)
 add_library(bla_lm ${BLA_LM_SOURCES})
 target_include_directories(bla_lm PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>)
-target_link_libraries(bla_lm PUBLIC bla_common Eigen3::Eigen PRIVATE nlohmann_json::nlohmann_json PkgConfig::PCRE2
+target_link_libraries(bla_lm PUBLIC bla_common bla_io Eigen3::Eigen PRIVATE nlohmann_json::nlohmann_json PkgConfig::PCRE2
   PkgConfig::UTF8PROC Threads::Threads)
 target_compile_options(bla_lm PRIVATE ${BLA_WARNINGS} PUBLIC ${BLA_ARCH})
 
@@ -106,7 +114,7 @@ target_compile_options(bla_lm PRIVATE ${BLA_WARNINGS} PUBLIC ${BLA_ARCH})
 file(GLOB BLA_ENCODER_SOURCES CONFIGURE_DEPENDS src/encoder/*.cpp)
 add_library(bla_encoder ${BLA_ENCODER_SOURCES})
 target_include_directories(bla_encoder PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>)
-target_link_libraries(bla_encoder PUBLIC bla_common bla_eeg bla_lm Eigen3::Eigen PRIVATE nlohmann_json::nlohmann_json
+target_link_libraries(bla_encoder PUBLIC bla_common bla_eeg bla_io Eigen3::Eigen PRIVATE nlohmann_json::nlohmann_json
   Threads::Threads)
 target_compile_options(bla_encoder PRIVATE ${BLA_WARNINGS} PUBLIC ${BLA_ARCH})
 
@@ -131,7 +139,31 @@ elseif(BLA_WITH_ROS)
   message(FATAL_ERROR "OpenCV (libopencv-dev) is needed for the dashboard node")
 endif()
 
+# LibTorch's headers cost ~20 s of parsing in every translation unit that includes them. The
+# files of a target that include <torch/...> or <ATen/...> share one precompiled
+# <torch/torch.h>; the other files of the target skip it (loading it costs ~5 s). Targets
+# given REUSE reuse another's (the test binaries, whose flags are the same).
+function(bla_torch_precompiled_header target)
+  cmake_parse_arguments(P "" "REUSE" "" ${ARGN})
+  get_target_property(sources ${target} SOURCES)
+  foreach(src ${sources})
+    if(NOT IS_ABSOLUTE ${src})
+      set(src ${CMAKE_CURRENT_SOURCE_DIR}/${src})
+    endif()
+    file(STRINGS ${src} torch_includes REGEX "^#include <(torch|ATen)/")
+    if(NOT torch_includes)
+      set_source_files_properties(${src} PROPERTIES SKIP_PRECOMPILE_HEADERS ON)
+    endif()
+  endforeach()
+  if(P_REUSE)
+    target_precompile_headers(${target} REUSE_FROM ${P_REUSE})
+  else()
+    target_precompile_headers(${target} PRIVATE <torch/torch.h>)
+  endif()
+endfunction()
+
 # ---------------------------------------------------------------- training (LibTorch, optional)
+
 # Models for training and the independent reference implementations the runtime is tested
 # against. Inference never links it.
 set(BLA_HAVE_TORCH OFF)
@@ -152,14 +184,28 @@ if(BLA_HAVE_TORCH)
     PRIVATE nlohmann_json::nlohmann_json)
   target_compile_options(bla_train PRIVATE ${BLA_WARNINGS} PUBLIC ${BLA_ARCH})
   target_compile_definitions(bla_train PUBLIC BLA_HAVE_TORCH=1)
+  bla_torch_precompiled_header(bla_train)
 endif()
 
 # ---------------------------------------------------------------- the `bla` tool
-file(GLOB BLA_TOOL_SOURCES CONFIGURE_DEPENDS src/tools/*.cpp)
+# src/tools: main.cpp, commands/ (one file per command family), bench/ (`bla bench` targets)
+# and support/ (argument parser, reports, figures, the llama.cpp harness).
+# The llama.cpp peer (node-llama-cpp run by `node`): bench and test support, a library of its
+# own so that no inference library starts processes.
+add_library(bla_llama_cpp_harness STATIC src/tools/support/llama_cpp_harness.cpp)
+target_include_directories(bla_llama_cpp_harness PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/src/tools)
+target_link_libraries(bla_llama_cpp_harness PUBLIC bla_common)
+target_compile_options(bla_llama_cpp_harness PRIVATE ${BLA_WARNINGS})
+file(GLOB BLA_TOOL_SOURCES CONFIGURE_DEPENDS src/tools/*.cpp src/tools/commands/*.cpp src/tools/bench/*.cpp
+  src/tools/support/*.cpp)
+list(REMOVE_ITEM BLA_TOOL_SOURCES ${CMAKE_CURRENT_SOURCE_DIR}/src/tools/support/llama_cpp_harness.cpp)
 add_executable(bla ${BLA_TOOL_SOURCES})
-target_link_libraries(bla PRIVATE bla_eeg bla_actions bla_sim bla_lm bla_encoder bla_policy nlohmann_json::nlohmann_json Threads::Threads)
+target_include_directories(bla PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/src/tools)
+target_link_libraries(bla PRIVATE bla_eeg bla_actions bla_sim bla_lm bla_encoder bla_policy bla_llama_cpp_harness
+  nlohmann_json::nlohmann_json Threads::Threads)
 if(BLA_HAVE_TORCH)
   target_link_libraries(bla PRIVATE bla_train)
+  bla_torch_precompiled_header(bla)
 endif()
 # Figures of the training reports (PNG); without OpenCV the tool says so instead.
 if(OpenCV_FOUND)
@@ -200,76 +246,142 @@ endif()
 
 # ---------------------------------------------------------------- tests
 # Unit tests: one gtest binary per file in test/unit, run with the data they need next to
-# them (test/data) and a scratch folder.
+# them (test/data) and a scratch folder. Each links only the libraries whose headers it
+# includes (their PUBLIC dependencies come with them), so a test that reaches past its layer
+# fails to link; TOOL marks the tests that run the `bla` executable. A test whose library is
+# not built here (LibTorch's bla_train, OpenCV's bla_dashboard) is left out, and says so.
 set(BLA_TEST_DATA_DIR ${CMAKE_CURRENT_SOURCE_DIR}/test/data)
-file(GLOB BLA_UNIT_TESTS CONFIGURE_DEPENDS test/unit/test_*.cpp)
-# test_torch_*.cpp compare the runtime with LibTorch; they exist only where LibTorch does.
-set(BLA_UNIT_TEST_LIBS bla_common bla_eeg bla_actions bla_sim bla_lm bla_encoder bla_policy)
-if(OpenCV_FOUND)
-  list(APPEND BLA_UNIT_TEST_LIBS bla_dashboard)
+file(GLOB BLA_UNIT_TEST_SOURCES CONFIGURE_DEPENDS test/unit/test_*.cpp)
+set(BLA_DECLARED_UNIT_TESTS)
+if(BLA_WITH_ROS AND NOT CATKIN_ENABLE_TESTING)
+  set(BLA_BUILD_UNIT_TESTS OFF)
 else()
-  list(FILTER BLA_UNIT_TESTS EXCLUDE REGEX "/test_dashboard[^/]*\\.cpp$")
-endif()
-if(BLA_HAVE_TORCH)
-  list(APPEND BLA_UNIT_TEST_LIBS bla_train)
-else()
-  list(FILTER BLA_UNIT_TESTS EXCLUDE REGEX "/test_torch_[^/]*\\.cpp$")
-endif()
-if(BLA_WITH_ROS)
-  if(CATKIN_ENABLE_TESTING)
-    foreach(src ${BLA_UNIT_TESTS})
-      get_filename_component(name ${src} NAME_WE)
-      catkin_add_gtest(${name} ${src} WORKING_DIRECTORY ${CMAKE_BINARY_DIR})
-      # catkin links gtest without its main(); the unit tests, as in the plain build, use it.
-      target_link_libraries(${name} ${BLA_UNIT_TEST_LIBS} nlohmann_json::nlohmann_json
-        PkgConfig::MATIO ${BIOSIG_LIBRARY} GTest::gtest_main)
-      target_compile_definitions(${name} PRIVATE BLA_TEST_DATA_DIR="${BLA_TEST_DATA_DIR}"
-        BLA_TOOL="$<TARGET_FILE:bla>" BLA_SOURCE_DIR="${CMAKE_CURRENT_SOURCE_DIR}")
-      target_compile_options(${name} PRIVATE ${BLA_WARNINGS})
-      add_dependencies(${name} bla)
-    endforeach()
-    # Every launch file parses, its arguments resolve and the nodes it names exist.
-    find_package(roslaunch REQUIRED)
-    file(GLOB BLA_LAUNCH_FILES RELATIVE ${CMAKE_CURRENT_SOURCE_DIR} CONFIGURE_DEPENDS launch/*.launch)
-    foreach(launch_file ${BLA_LAUNCH_FILES})
-      if(launch_file STREQUAL "launch/replay.launch")
-        roslaunch_add_file_check(${launch_file} bag:=recording.bag)  # its one required argument
-      else()
-        roslaunch_add_file_check(${launch_file})
-      endif()
-    endforeach()
-    file(GLOB BLA_ROS_TESTS CONFIGURE_DEPENDS test/ros/*.test)
-    foreach(t ${BLA_ROS_TESTS})
-      get_filename_component(name ${t} NAME_WE)
-      add_rostest_gtest(${name}_node ${t} test/ros/${name}.cpp)
-      target_link_libraries(${name}_node bla_ros)
-      add_dependencies(${name}_node ${PROJECT_NAME}_generate_messages_cpp bla)
-      foreach(node ${BLA_NODES})
-        add_dependencies(${name}_node node_${node})
-      endforeach()
-      target_compile_definitions(${name}_node PRIVATE BLA_TOOL="$<TARGET_FILE:bla>"
-        BLA_EEG_REPLAY="$<TARGET_FILE:node_eeg_replay>" BLA_SOURCE_DIR="${CMAKE_CURRENT_SOURCE_DIR}")
-    endforeach()
+  set(BLA_BUILD_UNIT_TESTS ON)
+  if(NOT BLA_WITH_ROS)
+    find_package(GTest REQUIRED)
   endif()
-else()
-  find_package(GTest REQUIRED)
-  foreach(src ${BLA_UNIT_TESTS})
-    get_filename_component(name ${src} NAME_WE)
+endif()
+
+function(bla_unit_test name)
+  cmake_parse_arguments(T "TOOL" "" "LIBS" ${ARGN})
+  set(BLA_DECLARED_UNIT_TESTS ${BLA_DECLARED_UNIT_TESTS} ${name} PARENT_SCOPE)
+  if(NOT BLA_BUILD_UNIT_TESTS)
+    return()
+  endif()
+  foreach(lib ${T_LIBS})
+    if(lib MATCHES "^bla_" AND NOT TARGET ${lib})
+      message(STATUS "${name}: skipped (${lib} is not built here)")
+      return()
+    endif()
+  endforeach()
+  set(src ${CMAKE_CURRENT_SOURCE_DIR}/test/unit/${name}.cpp)
+  if(BLA_WITH_ROS)
+    catkin_add_gtest(${name} ${src} WORKING_DIRECTORY ${CMAKE_BINARY_DIR})
+    # catkin links gtest without its main(); the unit tests, as in the plain build, use it.
+    target_link_libraries(${name} ${T_LIBS} GTest::gtest_main)
+  else()
     add_executable(${name} ${src})
-    target_link_libraries(${name} ${BLA_UNIT_TEST_LIBS} nlohmann_json::nlohmann_json
-      PkgConfig::MATIO ${BIOSIG_LIBRARY} GTest::gtest GTest::gtest_main Threads::Threads)
-    target_compile_definitions(${name} PRIVATE BLA_TEST_DATA_DIR="${BLA_TEST_DATA_DIR}"
-      BLA_TOOL="$<TARGET_FILE:bla>" BLA_SOURCE_DIR="${CMAKE_CURRENT_SOURCE_DIR}")
-    target_compile_options(${name} PRIVATE ${BLA_WARNINGS})
-    add_dependencies(${name} bla)
+    target_link_libraries(${name} ${T_LIBS} GTest::gtest GTest::gtest_main Threads::Threads)
     add_test(NAME ${name} COMMAND ${name} WORKING_DIRECTORY ${CMAKE_BINARY_DIR})
+  endif()
+  target_compile_definitions(${name} PRIVATE BLA_TEST_DATA_DIR="${BLA_TEST_DATA_DIR}"
+    BLA_SOURCE_DIR="${CMAKE_CURRENT_SOURCE_DIR}")
+  target_compile_options(${name} PRIVATE ${BLA_WARNINGS})
+  if(T_TOOL)
+    target_compile_definitions(${name} PRIVATE BLA_TOOL="$<TARGET_FILE:bla>")
+    add_dependencies(${name} bla)
+  endif()
+  if(name MATCHES "^test_torch_")
+    # One precompiled LibTorch header for all of them: the first builds it.
+    get_property(pch_owner GLOBAL PROPERTY BLA_TORCH_TEST_PCH)
+    if(pch_owner)
+      bla_torch_precompiled_header(${name} REUSE ${pch_owner})
+    else()
+      set_property(GLOBAL PROPERTY BLA_TORCH_TEST_PCH ${name})
+      bla_torch_precompiled_header(${name})
+    endif()
+  endif()
+endfunction()
+
+# common, eeg, actions, sim, io, lm, encoder, policy, dashboard
+bla_unit_test(test_common LIBS bla_common)
+bla_unit_test(test_alignment LIBS bla_eeg)
+bla_unit_test(test_bnci_mat LIBS bla_eeg PkgConfig::MATIO)  # writes .mat files with matio itself
+bla_unit_test(test_csp_lda LIBS bla_eeg)
+bla_unit_test(test_gdf LIBS bla_eeg ${BIOSIG_LIBRARY})       # reads back with libbiosig itself
+bla_unit_test(test_montage LIBS bla_eeg)
+bla_unit_test(test_replay LIBS bla_eeg)
+bla_unit_test(test_synthetic LIBS bla_eeg)
+bla_unit_test(test_window_stream LIBS bla_eeg)
+bla_unit_test(test_actions LIBS bla_actions)
+bla_unit_test(test_evaluation LIBS bla_actions)
+bla_unit_test(test_instruction LIBS bla_actions)
+bla_unit_test(test_sim LIBS bla_sim bla_actions)
+bla_unit_test(test_safetensors LIBS bla_io bla_lm)  # and the Qwen3 config.json beside the weights
+bla_unit_test(test_kernels LIBS bla_lm)
+bla_unit_test(test_qwen3 LIBS bla_lm)
+bla_unit_test(test_tokenizer LIBS bla_lm)
+bla_unit_test(test_gguf TOOL LIBS bla_lm bla_llama_cpp_harness)
+bla_unit_test(test_encoder LIBS bla_encoder)
+bla_unit_test(test_policy LIBS bla_policy)
+bla_unit_test(test_live_policy LIBS bla_policy)
+bla_unit_test(test_dashboard LIBS bla_dashboard)
+# the `bla` tool's commands
+bla_unit_test(test_cli TOOL LIBS bla_common)
+bla_unit_test(test_cli_encode TOOL LIBS bla_encoder)
+bla_unit_test(test_cli_eval TOOL LIBS bla_policy)
+bla_unit_test(test_cli_lm TOOL LIBS bla_lm)
+# train (LibTorch): the runtime against LibTorch, and the trainers
+bla_unit_test(test_torch_bla_export LIBS bla_train)
+bla_unit_test(test_torch_bla_model LIBS bla_train)
+bla_unit_test(test_torch_bla_trainer TOOL LIBS bla_train)
+bla_unit_test(test_torch_brain_cache TOOL LIBS bla_train)
+bla_unit_test(test_torch_distributed TOOL LIBS bla_train)
+bla_unit_test(test_torch_encoder LIBS bla_train)
+bla_unit_test(test_torch_encoder_trainer LIBS bla_train)
+bla_unit_test(test_torch_encoders LIBS bla_train)
+bla_unit_test(test_torch_fft_conv LIBS bla_train)
+bla_unit_test(test_torch_qwen3 LIBS bla_train)
+bla_unit_test(test_torch_replicas LIBS bla_train)
+
+# A new test file needs its line above: the libraries it tests are part of its definition.
+foreach(src ${BLA_UNIT_TEST_SOURCES})
+  get_filename_component(name ${src} NAME_WE)
+  if(NOT name IN_LIST BLA_DECLARED_UNIT_TESTS)
+    message(FATAL_ERROR "test/unit/${name}.cpp has no bla_unit_test(${name} LIBS ...) line in CMakeLists.txt")
+  endif()
+endforeach()
+
+# rostests and launch-file checks
+if(BLA_WITH_ROS AND CATKIN_ENABLE_TESTING)
+  # Every launch file parses, its arguments resolve and the nodes it names exist.
+  find_package(roslaunch REQUIRED)
+  file(GLOB BLA_LAUNCH_FILES RELATIVE ${CMAKE_CURRENT_SOURCE_DIR} CONFIGURE_DEPENDS launch/*.launch)
+  foreach(launch_file ${BLA_LAUNCH_FILES})
+    if(launch_file STREQUAL "launch/replay.launch")
+      roslaunch_add_file_check(${launch_file} bag:=recording.bag)  # its one required argument
+    else()
+      roslaunch_add_file_check(${launch_file})
+    endif()
+  endforeach()
+  file(GLOB BLA_ROS_TESTS CONFIGURE_DEPENDS test/ros/*.test)
+  foreach(t ${BLA_ROS_TESTS})
+    get_filename_component(name ${t} NAME_WE)
+    add_rostest_gtest(${name}_node ${t} test/ros/${name}.cpp)
+    target_link_libraries(${name}_node bla_ros)
+    add_dependencies(${name}_node ${PROJECT_NAME}_generate_messages_cpp bla)
+    foreach(node ${BLA_NODES})
+      add_dependencies(${name}_node node_${node})
+    endforeach()
+    target_compile_definitions(${name}_node PRIVATE BLA_TOOL="$<TARGET_FILE:bla>"
+      BLA_EEG_REPLAY="$<TARGET_FILE:node_eeg_replay>" BLA_SOURCE_DIR="${CMAKE_CURRENT_SOURCE_DIR}")
   endforeach()
 endif()
 
 if(BLA_WITH_ROS)
   # Every library, the tool and the nodes (their interface names), the headers and the
   # package's data.
-  set(BLA_INSTALL_TARGETS bla_common bla_eeg bla_actions bla_sim bla_lm bla_encoder bla_policy bla_ros bla)
+  set(BLA_INSTALL_TARGETS bla_common bla_eeg bla_actions bla_sim bla_io bla_lm bla_encoder bla_policy bla_ros bla)
   if(TARGET bla_dashboard)
     list(APPEND BLA_INSTALL_TARGETS bla_dashboard)
   endif()

@@ -11,7 +11,7 @@
 #include <sstream>
 
 #include "bla_drone/common/files.h"
-#include "bla_drone/lm/safetensors.h"
+#include "bla_drone/io/safetensors.h"
 
 namespace bla::policy {
 
@@ -147,7 +147,7 @@ std::vector<std::pair<std::string, std::vector<std::int64_t>>> projector_tensors
 }
 
 Projector Projector::load(const std::string& path, int token_dim, int hidden, BrainInput input, int classes) {
-  const auto weights = lm::ModelWeights::open(path);
+  const auto weights = io::ModelWeights::open(path);
   Projector p;
   p.token_dim_ = token_dim;
   p.hidden_ = hidden;
@@ -158,7 +158,7 @@ Projector Projector::load(const std::string& path, int token_dim, int hidden, Br
       {"fc1.bias", &p.fc1_bias_},       {"fc2.weight", &p.fc2_weight_}, {"fc2.bias", &p.fc2_bias_},
       {"class_embedding.weight", &p.class_embedding_}};
   for (const auto& [name, shape] : projector_tensors(token_dim, hidden, input, classes))
-    *targets.at(name) = lm::to_float(weights.require(name, shape));
+    *targets.at(name) = io::to_float(weights.require(name, shape));
   return p;
 }
 

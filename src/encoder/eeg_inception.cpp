@@ -436,7 +436,7 @@ void EegInceptionEncoder::set_threads(int threads) {
 int EegInceptionEncoder::threads() const { return impl_->team.size(); }
 
 EegInceptionEncoder EegInceptionEncoder::from_weights(const EegInceptionConfig& config,
-                                                      const bla::lm::ModelWeights& weights, int threads) {
+                                                      const bla::io::ModelWeights& weights, int threads) {
   config.validate(weights.source());
   std::set<std::string> expected;
   for (const auto& s : eeg_inception_tensors(config)) expected.insert(s.name);
@@ -451,11 +451,11 @@ EegInceptionEncoder EegInceptionEncoder::from_weights(const EegInceptionConfig& 
   impl->cfg = config;
   impl->set_input_transform(config.input_transform());
   impl->build([&](const TensorSpec& spec) {
-    const bla::lm::TensorView& t = weights.require(spec.name, spec.shape);
-    if (t.dtype != bla::lm::DType::F32 && t.dtype != bla::lm::DType::F16 && t.dtype != bla::lm::DType::BF16)
-      throw EncoderError(t.file + ": tensor " + spec.name + " has dtype " + bla::lm::to_string(t.dtype) +
+    const bla::io::TensorView& t = weights.require(spec.name, spec.shape);
+    if (t.dtype != bla::io::DType::F32 && t.dtype != bla::io::DType::F16 && t.dtype != bla::io::DType::BF16)
+      throw EncoderError(t.file + ": tensor " + spec.name + " has dtype " + bla::io::to_string(t.dtype) +
                     ", expected F32, F16 or BF16");
-    return bla::lm::to_float(t);
+    return bla::io::to_float(t);
   });
   impl->team.resize(threads);
   return EegInceptionEncoder(std::move(impl));
@@ -474,7 +474,7 @@ EegInceptionEncoder EegInceptionEncoder::from_tensors(const EegInceptionConfig& 
     for (auto d : spec.shape) n *= d;
     if (static_cast<std::int64_t>(it->second.size()) != n)
       throw EncoderError(where + ": tensor " + spec.name + " has " + std::to_string(it->second.size()) +
-                    " values, expected shape " + bla::lm::shape_to_string(spec.shape));
+                    " values, expected shape " + bla::io::shape_to_string(spec.shape));
     return it->second;
   });
   impl->team.resize(threads);
@@ -486,7 +486,7 @@ EegInceptionEncoder EegInceptionEncoder::load(const std::string& dir, int thread
   if (!fs::is_directory(dir)) throw EncoderError(dir + ": not a model folder (config.json + model.safetensors)");
   if (!fs::exists(cfg_path)) throw EncoderError(cfg_path.string() + ": missing (EEG-Inception model config)");
   const EegInceptionConfig config = read_eeg_inception_config(cfg_path.string());
-  const bla::lm::ModelWeights weights = bla::lm::ModelWeights::open(dir);
+  const bla::io::ModelWeights weights = bla::io::ModelWeights::open(dir);
   return from_weights(config, weights, threads);
 }
 

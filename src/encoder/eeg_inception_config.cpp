@@ -302,12 +302,12 @@ TensorMap random_eeg_inception_weights(const EegInceptionConfig& config, std::ui
 }
 
 void save_eeg_inception(const std::string& dir, const EegInceptionConfig& config, const TensorMap& tensors,
-                        bla::lm::DType dtype) {
+                        bla::io::DType dtype) {
   config.validate(dir + "/config.json");
-  if (dtype != bla::lm::DType::F32 && dtype != bla::lm::DType::F16 && dtype != bla::lm::DType::BF16)
+  if (dtype != bla::io::DType::F32 && dtype != bla::io::DType::F16 && dtype != bla::io::DType::BF16)
     throw EncoderError(dir + ": EEG-Inception weights are written as F32, F16 or BF16, not " +
-                  std::string(bla::lm::to_string(dtype)));
-  std::vector<bla::lm::TensorData> data;
+                  std::string(bla::io::to_string(dtype)));
+  std::vector<bla::io::TensorData> data;
   std::set<std::string> expected;
   for (const auto& spec : eeg_inception_tensors(config)) {
     expected.insert(spec.name);
@@ -317,8 +317,8 @@ void save_eeg_inception(const std::string& dir, const EegInceptionConfig& config
     for (auto d : spec.shape) n *= d;
     if (static_cast<std::int64_t>(it->second.size()) != n)
       throw EncoderError(dir + ": tensor " + spec.name + " has " + std::to_string(it->second.size()) +
-                    " values, expected " + std::to_string(n) + " for shape " + bla::lm::shape_to_string(spec.shape));
-    data.push_back(bla::lm::TensorData::from_float(spec.name, dtype, spec.shape, it->second));
+                    " values, expected " + std::to_string(n) + " for shape " + bla::io::shape_to_string(spec.shape));
+    data.push_back(bla::io::TensorData::from_float(spec.name, dtype, spec.shape, it->second));
   }
   for (const auto& [name, values] : tensors)
     if (!expected.count(name)) throw EncoderError(dir + ": unexpected tensor " + name + " for this config");

@@ -9,6 +9,10 @@
 
 namespace bla::lm {
 
+// The weight-file types of bla::io, used throughout this file.
+using io::ModelWeights;
+using io::shape_numel;
+
 using json = nlohmann::json;
 
 namespace {

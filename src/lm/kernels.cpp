@@ -20,6 +20,17 @@
 
 namespace bla::lm {
 
+// The weight-file types of bla::io, used throughout this file.
+using io::DType;
+using io::TensorView;
+using io::bf16_to_float;
+using io::element_size;
+using io::f16_to_float;
+using io::float_to_bf16;
+using io::float_to_f16;
+using io::shape_to_string;
+using io::to_float;
+
 // ------------------------------------------------------------------ formats
 
 const char* to_string(WeightFormat format) {

@@ -16,6 +16,12 @@
 
 namespace bla::lm {
 
+// The weight-file types of bla::io, used throughout this file.
+using io::DType;
+using io::ModelWeights;
+using io::TensorView;
+using io::to_float;
+
 // ------------------------------------------------------------------ prompt
 
 Prompt::Prompt(std::int64_t hidden_size) : hidden_size_(hidden_size) {

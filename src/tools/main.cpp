@@ -6,7 +6,7 @@
 #include <string>
 
 #include "bla_drone/eeg/recording.h"
-#include "cli.h"
+#include "support/cli.h"
 
 namespace {
 

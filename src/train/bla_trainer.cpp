@@ -17,8 +17,8 @@
 #include "bla_drone/bla/instruction.h"
 #include "bla_drone/bla/prompt.h"
 #include "bla_drone/common/random.h"
+#include "bla_drone/io/safetensors.h"
 #include "bla_drone/lm/config.h"
-#include "bla_drone/lm/safetensors.h"
 #include "train_util.h"
 
 namespace fs = std::filesystem;
@@ -416,7 +416,7 @@ void detail::finish_bla_epoch(BlaModel& model, const BlaTrainOptions& options, i
 
 void export_bla_language_part(BlaModel& model, const std::string& dir, const std::string& lm_folder,
                               const std::string& projector_file, const std::string& tokenizer_json_path,
-                              bla::lm::DType lm_dtype) {
+                              bla::io::DType lm_dtype) {
   if (!fs::is_regular_file(tokenizer_json_path))
     throw std::invalid_argument(tokenizer_json_path + ": no such tokenizer file");
   torch::NoGradGuard no_grad;
@@ -434,17 +434,17 @@ void export_bla_language_part(BlaModel& model, const std::string& dir, const std
   const int classes = static_cast<int>(model->projector->class_embedding->options.in_features());
   std::map<std::string, torch::Tensor> params;
   for (const auto& p : model->projector->named_parameters()) params[p.key()] = p.value();
-  std::vector<bla::lm::TensorData> tensors;
+  std::vector<bla::io::TensorData> tensors;
   for (const auto& [name, shape] : policy::projector_tensors(token_dim, hidden, model->brain_input, classes)) {
     const auto it = params.find(name);
     if (it == params.end()) throw std::logic_error("export: the projector has no parameter " + name);
     const auto t = it->second.detach().to(torch::kFloat32).contiguous();
     if (std::vector<std::int64_t>(t.sizes().begin(), t.sizes().end()) != shape)
-      throw std::logic_error("export: projector parameter " + name + " is not " + bla::lm::shape_to_string(shape));
-    tensors.push_back(bla::lm::TensorData::from_float(name, bla::lm::DType::F32, shape, t.data_ptr<float>(),
+      throw std::logic_error("export: projector parameter " + name + " is not " + bla::io::shape_to_string(shape));
+    tensors.push_back(bla::io::TensorData::from_float(name, bla::io::DType::F32, shape, t.data_ptr<float>(),
                                                       static_cast<std::size_t>(t.numel())));
   }
-  bla::lm::write_safetensors((root / projector_file).string(), tensors, {{"format", "pt"}});
+  bla::io::write_safetensors((root / projector_file).string(), tensors, {{"format", "pt"}});
 }
 
 void export_bla_subject(BrainEncoder& encoder, const BlaModel& model, const std::string& dir,
@@ -465,7 +465,7 @@ void export_bla_subject(BrainEncoder& encoder, const BlaModel& model, const std:
 }
 
 void export_bla(BlaModel& model, const std::string& dir, const std::string& tokenizer_json_path,
-                policy::BlaManifest manifest, bla::lm::DType lm_dtype) {
+                policy::BlaManifest manifest, bla::io::DType lm_dtype) {
   if (!inception_network(*model->encoder))
     throw std::invalid_argument(std::string("export: the runtime reads EEG-Inception encoders only; this model's "
                                             "encoder is ") +
@@ -522,7 +522,7 @@ std::shared_ptr<BrainEncoder> load_stage1_encoder(const std::string& path, Encod
     import_eeg_inception(*inception_network(*encoder), p.string());
     return encoder;
   }
-  const auto file = bla::lm::SafetensorsFile::open(path);
+  const auto file = bla::io::SafetensorsFile::open(path);
   const auto it = file.metadata().find("arch");
   if (it == file.metadata().end())
     throw std::invalid_argument(path + ": no \"arch\" in the metadata (not an encoder written by train-encoder)");

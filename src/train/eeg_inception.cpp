@@ -180,8 +180,8 @@ bla::encoder::TensorMap eeg_inception_state(EegInception& model) {
     const torch::Tensor t = it->second.detach().to(torch::kCPU, torch::kFloat32).contiguous();
     const std::vector<std::int64_t> shape(t.sizes().begin(), t.sizes().end());
     if (shape != spec.shape)
-      throw EncoderError("EegInception: tensor " + spec.name + " has shape " + bla::lm::shape_to_string(shape) +
-                    ", expected " + bla::lm::shape_to_string(spec.shape));
+      throw EncoderError("EegInception: tensor " + spec.name + " has shape " + bla::io::shape_to_string(shape) +
+                    ", expected " + bla::io::shape_to_string(spec.shape));
     out[spec.name] = std::vector<float>(t.data_ptr<float>(), t.data_ptr<float>() + t.numel());
   }
   if (out.size() != tensors.size())
@@ -190,7 +190,7 @@ bla::encoder::TensorMap eeg_inception_state(EegInception& model) {
   return out;
 }
 
-void export_eeg_inception(EegInception& model, const std::string& dir, bla::lm::DType dtype) {
+void export_eeg_inception(EegInception& model, const std::string& dir, bla::io::DType dtype) {
   bla::encoder::save_eeg_inception(dir, model->config(), eeg_inception_state(model), dtype);
 }
 
@@ -199,12 +199,12 @@ void import_eeg_inception(EegInception& model, const std::string& dir) {
   const EegInceptionConfig file_cfg = bla::encoder::read_eeg_inception_config(cfg_path);
   const std::string diff = first_config_difference(file_cfg, model->config());
   if (!diff.empty()) throw EncoderError(cfg_path + ": field \"" + diff + "\" differs from the module's config");
-  const bla::lm::ModelWeights weights = bla::lm::ModelWeights::open(dir);
+  const bla::io::ModelWeights weights = bla::io::ModelWeights::open(dir);
   auto tensors = named_tensors(model);
   torch::NoGradGuard no_grad;
   for (const auto& spec : bla::encoder::eeg_inception_tensors(model->config())) {
-    const bla::lm::TensorView& view = weights.require(spec.name, spec.shape);
-    std::vector<float> values = bla::lm::to_float(view);
+    const bla::io::TensorView& view = weights.require(spec.name, spec.shape);
+    std::vector<float> values = bla::io::to_float(view);
     const torch::Tensor src = torch::from_blob(values.data(), spec.shape, torch::kFloat32);
     tensors.at(spec.name).copy_(src);
   }
@@ -216,9 +216,9 @@ void set_eeg_inception_state(EegInception& model, const bla::encoder::TensorMap&
   for (const auto& spec : bla::encoder::eeg_inception_tensors(model->config())) {
     const auto it = tensors.find(spec.name);
     if (it == tensors.end()) throw EncoderError(where + ": missing tensor " + spec.name);
-    if (static_cast<std::int64_t>(it->second.size()) != bla::lm::shape_numel(spec.shape, where))
+    if (static_cast<std::int64_t>(it->second.size()) != bla::io::shape_numel(spec.shape, where))
       throw EncoderError(where + ": tensor " + spec.name + " has " + std::to_string(it->second.size()) +
-                    " values, expected shape " + bla::lm::shape_to_string(spec.shape));
+                    " values, expected shape " + bla::io::shape_to_string(spec.shape));
     std::vector<float> values = it->second;
     params.at(spec.name).copy_(torch::from_blob(values.data(), spec.shape, torch::kFloat32));
   }

@@ -13,9 +13,9 @@
 
 #include "bla_drone/common/random.h"
 #include "bla_drone/eeg/alignment.h"
-#include "bla_drone/eeg/filters.h"
 #include "bla_drone/eeg/dataset.h"
-#include "bla_drone/lm/safetensors.h"
+#include "bla_drone/eeg/filters.h"
+#include "bla_drone/io/safetensors.h"
 #include "train_util.h"
 
 namespace bla::train {
@@ -399,30 +399,30 @@ EncoderTrainResult train_encoder(BrainEncoder& model, const SubjectData& data,
 
 void save_encoder_safetensors(torch::nn::Module& model, const std::string& path,
                               const std::map<std::string, std::string>& metadata) {
-  std::vector<bla::lm::TensorData> tensors;
+  std::vector<bla::io::TensorData> tensors;
   const auto add = [&](const std::string& name, const torch::Tensor& t) {
     const auto c = t.detach().to(torch::kFloat32).contiguous();
     std::vector<std::int64_t> shape(c.sizes().begin(), c.sizes().end());
-    tensors.push_back(bla::lm::TensorData::from_float(name, bla::lm::DType::F32, shape,
+    tensors.push_back(bla::io::TensorData::from_float(name, bla::io::DType::F32, shape,
                                                        c.data_ptr<float>(), static_cast<std::size_t>(c.numel())));
   };
   for (const auto& p : model.named_parameters()) add(p.key(), p.value());
   for (const auto& b : model.named_buffers())
     if (!detail::is_batch_counter(b.key())) add(b.key(), b.value());
-  bla::lm::write_safetensors(path, tensors, metadata);
+  bla::io::write_safetensors(path, tensors, metadata);
 }
 
 void load_encoder_safetensors(torch::nn::Module& model, const std::string& path) {
-  const auto file = bla::lm::SafetensorsFile::open(path);
+  const auto file = bla::io::SafetensorsFile::open(path);
   torch::NoGradGuard no_grad;
   const auto load = [&](const std::string& name, torch::Tensor& dst) {
-    const bla::lm::TensorView& view = file.at(name);  // throws naming file and tensor
+    const bla::io::TensorView& view = file.at(name);  // throws naming file and tensor
     const std::vector<std::int64_t> expected(dst.sizes().begin(), dst.sizes().end());
     if (view.shape != expected)
-      throw bla::lm::LmError(path + ": tensor " + name + " has shape " + bla::lm::shape_to_string(view.shape) +
-                             ", the model needs " + bla::lm::shape_to_string(expected) +
+      throw bla::io::IoError(path + ": tensor " + name + " has shape " + bla::io::shape_to_string(view.shape) +
+                             ", the model needs " + bla::io::shape_to_string(expected) +
                              " (a checkpoint of another architecture or width?)");
-    auto values = bla::lm::to_float(view);
+    auto values = bla::io::to_float(view);
     dst.copy_(torch::from_blob(values.data(), dst.sizes(), torch::kFloat32).to(dst.dtype()));
   };
   for (auto& p : model.named_parameters()) load(p.key(), p.value());

@@ -61,8 +61,8 @@ std::pair<torch::Tensor, torch::Tensor> Qwen3KvCache::update(std::int64_t layer,
   if (layer < 0) throw Qwen3Error("Qwen3KvCache::update: negative layer");
   if (k.dim() != 4 || !k.sizes().equals(v.sizes())) {
     throw Qwen3Error("Qwen3KvCache::update: layer " + std::to_string(layer) + ": k " +
-                     bla::lm::shape_to_string(sizes_of(k)) + " and v " +
-                     bla::lm::shape_to_string(sizes_of(v)) +
+                     bla::io::shape_to_string(sizes_of(k)) + " and v " +
+                     bla::io::shape_to_string(sizes_of(v)) +
                      " must both be [batch, kv_heads, t, head_dim]");
   }
   if (static_cast<std::size_t>(layer) >= keys_.size()) {
@@ -88,8 +88,8 @@ std::pair<torch::Tensor, torch::Tensor> Qwen3KvCache::update(std::int64_t layer,
                            K.size(3) == k.size(3) && K.scalar_type() == k.scalar_type();
   if (K.defined() && !same_layout && length_ > 0) {
     throw Qwen3Error("Qwen3KvCache::update: layer " + std::to_string(layer) + ": new keys " +
-                     bla::lm::shape_to_string(sizes_of(k)) + " do not match the cached " +
-                     bla::lm::shape_to_string(sizes_of(K)) + " (batch, heads, head_dim, dtype)");
+                     bla::io::shape_to_string(sizes_of(k)) + " do not match the cached " +
+                     bla::io::shape_to_string(sizes_of(K)) + " (batch, heads, head_dim, dtype)");
   }
   if (!same_layout || K.size(2) < need) {
     const std::int64_t old_cap = same_layout ? K.size(2) : 0;
@@ -266,7 +266,7 @@ torch::Tensor Qwen3ForCausalLMImpl::head_weight() const {
 torch::Tensor Qwen3ForCausalLMImpl::embed(const torch::Tensor& ids) {
   if (ids.dim() != 2) {
     throw Qwen3Error("Qwen3ForCausalLM::embed: ids must be [batch, T], got " +
-                     bla::lm::shape_to_string(sizes_of(ids)));
+                     bla::io::shape_to_string(sizes_of(ids)));
   }
   if (ids.numel() > 0) {
     const auto lo = ids.min().item<std::int64_t>(), hi = ids.max().item<std::int64_t>();
@@ -292,7 +292,7 @@ torch::Tensor Qwen3ForCausalLMImpl::forward_hidden(const torch::Tensor& inputs_e
   if (inputs_embeds.dim() != 3 || inputs_embeds.size(2) != config_.hidden_size) {
     throw Qwen3Error("Qwen3ForCausalLM::forward: inputs_embeds must be [batch, T, " +
                      std::to_string(config_.hidden_size) + "], got " +
-                     bla::lm::shape_to_string(sizes_of(inputs_embeds)));
+                     bla::io::shape_to_string(sizes_of(inputs_embeds)));
   }
   const std::int64_t B = inputs_embeds.size(0), T = inputs_embeds.size(1);
   if (T == 0) throw Qwen3Error("Qwen3ForCausalLM::forward: empty sequence (T = 0)");
@@ -318,7 +318,7 @@ torch::Tensor Qwen3ForCausalLMImpl::forward_hidden(const torch::Tensor& inputs_e
       if (m.dim() != 2 || m.size(0) != B || m.size(1) != S) {
         throw Qwen3Error("Qwen3ForCausalLM::forward: attention_mask must be [" + std::to_string(B) +
                          ", " + std::to_string(S) + "] (batch, past + T), got " +
-                         bla::lm::shape_to_string(sizes_of(m)));
+                         bla::io::shape_to_string(sizes_of(m)));
       }
       allowed = allowed.logical_and(m.to(torch::kBool).view({B, 1, 1, S}));
     }
@@ -344,47 +344,47 @@ torch::Tensor Qwen3ForCausalLMImpl::forward(const torch::Tensor& inputs_embeds,
   return head(h);  // [B, T', vocab]
 }
 
-void Qwen3ForCausalLMImpl::load_weights(const bla::lm::ModelWeights& weights) {
+void Qwen3ForCausalLMImpl::load_weights(const bla::io::ModelWeights& weights) {
   bla::lm::check_weights(config_, weights);
   torch::NoGradGuard no_grad;
   for (auto& item : named_parameters()) {
     const std::string& name = item.key();
     torch::Tensor& param = item.value();
     const auto& view = weights.require(name, sizes_of(param));
-    if (view.dtype != bla::lm::DType::F32 && view.dtype != bla::lm::DType::F16 &&
-        view.dtype != bla::lm::DType::BF16) {
-      throw Qwen3Error(view.file + ": tensor " + name + " has dtype " + bla::lm::to_string(view.dtype) +
+    if (view.dtype != bla::io::DType::F32 && view.dtype != bla::io::DType::F16 &&
+        view.dtype != bla::io::DType::BF16) {
+      throw Qwen3Error(view.file + ": tensor " + name + " has dtype " + bla::io::to_string(view.dtype) +
                        ", expected F32, F16 or BF16");
     }
     if (param.scalar_type() == torch::kFloat32 && param.is_contiguous()) {
-      bla::lm::to_float(view, param.data_ptr<float>());
+      bla::io::to_float(view, param.data_ptr<float>());
     } else {
       auto tmp = torch::empty(param.sizes(), torch::kFloat32);
-      bla::lm::to_float(view, tmp.data_ptr<float>());
+      bla::io::to_float(view, tmp.data_ptr<float>());
       param.copy_(tmp);
     }
   }
 }
 
-void Qwen3ForCausalLMImpl::save_pretrained(const std::string& dir, bla::lm::DType dtype) const {
-  if (dtype != bla::lm::DType::F32 && dtype != bla::lm::DType::F16 && dtype != bla::lm::DType::BF16) {
-    throw Qwen3Error(dir + ": cannot save weights as " + std::string(bla::lm::to_string(dtype)) +
+void Qwen3ForCausalLMImpl::save_pretrained(const std::string& dir, bla::io::DType dtype) const {
+  if (dtype != bla::io::DType::F32 && dtype != bla::io::DType::F16 && dtype != bla::io::DType::BF16) {
+    throw Qwen3Error(dir + ": cannot save weights as " + std::string(bla::io::to_string(dtype)) +
                      " (F32, F16 or BF16)");
   }
   std::error_code ec;
   std::filesystem::create_directories(dir, ec);
   if (ec) throw Qwen3Error(dir + ": cannot create the folder: " + ec.message());
   Qwen3Config cfg = config_;
-  cfg.torch_dtype = dtype == bla::lm::DType::F32 ? "float32"
-                    : dtype == bla::lm::DType::F16 ? "float16" : "bfloat16";
+  cfg.torch_dtype = dtype == bla::io::DType::F32 ? "float32"
+                    : dtype == bla::io::DType::F16 ? "float16" : "bfloat16";
   bla::lm::save_qwen3_config(cfg, dir + "/config.json");
-  std::vector<bla::lm::TensorData> tensors;
+  std::vector<bla::io::TensorData> tensors;
   for (const auto& item : named_parameters()) {
     auto t = item.value().detach().to(torch::kFloat32).contiguous();
-    tensors.push_back(bla::lm::TensorData::from_float(item.key(), dtype, sizes_of(t), t.data_ptr<float>(),
+    tensors.push_back(bla::io::TensorData::from_float(item.key(), dtype, sizes_of(t), t.data_ptr<float>(),
                                                       static_cast<std::size_t>(t.numel())));
   }
-  bla::lm::write_safetensors(dir + "/model.safetensors", tensors, {{"format", "pt"}});
+  bla::io::write_safetensors(dir + "/model.safetensors", tensors, {{"format", "pt"}});
 }
 
 Qwen3ForCausalLM load_qwen3(const std::string& dir, torch::Dtype dtype) {
@@ -392,7 +392,7 @@ Qwen3ForCausalLM load_qwen3(const std::string& dir, torch::Dtype dtype) {
     throw Qwen3Error(dir + ": load_qwen3: dtype must be float32 or bfloat16");
   }
   const auto config = bla::lm::load_qwen3_config(dir + "/config.json");
-  const auto weights = bla::lm::ModelWeights::open(dir);
+  const auto weights = bla::io::ModelWeights::open(dir);
   Qwen3ForCausalLM m(config, dtype, /*initialize=*/false);
   m->load_weights(weights);
   m->eval();

@@ -10,8 +10,8 @@
 
 #include "bla_drone/bla/policy.h"
 #include "bla_drone/encoder/eeg_inception.h"
+#include "bla_drone/io/safetensors.h"
 #include "bla_drone/lm/config.h"
-#include "bla_drone/lm/safetensors.h"
 
 namespace bla::test {
 
@@ -62,27 +62,27 @@ inline std::string write_random_bla(const std::string& dir, const BlaFixtureOpti
   const fs::path lm_dir = fs::path(dir) / "lm";
   fs::create_directories(lm_dir);
   lm::save_qwen3_config(config, (lm_dir / "config.json").string());
-  std::vector<lm::TensorData> tensors;
+  std::vector<io::TensorData> tensors;
   for (const auto& [name, shape] : lm::expected_tensor_shapes(config)) {
     const bool norm = name.find("norm") != std::string::npos;
-    tensors.push_back(lm::TensorData::from_float(
-        name, lm::DType::F32, shape,
-        random_values(lm::shape_numel(shape, name), norm ? 0.1f : o.weight_scale, norm ? 1.0f : 0.0f)));
+    tensors.push_back(io::TensorData::from_float(
+        name, io::DType::F32, shape,
+        random_values(io::shape_numel(shape, name), norm ? 0.1f : o.weight_scale, norm ? 1.0f : 0.0f)));
   }
-  lm::write_safetensors((lm_dir / "model.safetensors").string(), tensors);
+  io::write_safetensors((lm_dir / "model.safetensors").string(), tensors);
   fs::copy_file(std::string(BLA_MODELS_DIR) + "/tiny_tokenizer/tokenizer.json", lm_dir / "tokenizer.json",
                 fs::copy_options::overwrite_existing);
-  std::vector<lm::TensorData> proj;
+  std::vector<io::TensorData> proj;
   for (const auto& [name, shape] :
        policy::projector_tensors(128, static_cast<int>(config.hidden_size), o.brain_input)) {
     const bool norm = name.rfind("norm.", 0) == 0;
     const bool weight = name.find("weight") != std::string::npos;
-    proj.push_back(lm::TensorData::from_float(
-        name, lm::DType::F32, shape,
-        random_values(lm::shape_numel(shape, name), norm ? 0.1f : (weight ? 0.1f : 0.02f),
+    proj.push_back(io::TensorData::from_float(
+        name, io::DType::F32, shape,
+        random_values(io::shape_numel(shape, name), norm ? 0.1f : (weight ? 0.1f : 0.02f),
                       norm && weight ? 1.0f : 0.0f)));
   }
-  lm::write_safetensors((fs::path(dir) / "projector.safetensors").string(), proj);
+  io::write_safetensors((fs::path(dir) / "projector.safetensors").string(), proj);
   policy::BlaManifest m;
   m.layout = o.layout;
   m.brain_input = o.brain_input;

@@ -5,7 +5,7 @@
 
 #include <string>
 
-#include "bla_drone/lm/safetensors.h"
+#include "bla_drone/io/safetensors.h"
 
 #define EXPECT_CONTAINS(haystack, needle) \
   EXPECT_NE(std::string(haystack).find(needle), std::string::npos) << "message: " << (haystack)

@@ -17,13 +17,14 @@
 #include <string>
 #include <vector>
 
+#include "bla_drone/io/safetensors.h"
 #include "bla_drone/lm/config.h"
 #include "bla_drone/lm/qwen3.h"
-#include "bla_drone/lm/safetensors.h"
 #include "bla_drone/lm/tokenizer.h"
 
 namespace fs = std::filesystem;
 using nlohmann::json;
+using namespace bla::io;
 using namespace bla::lm;
 
 namespace {

@@ -336,8 +336,8 @@ TEST_F(EncoderTest, FolderRoundTripInEveryDtype) {
   const auto direct = EegInceptionEncoder::from_tensors(cfg, w);
   const auto window = random_windows(cfg, 1, 4);
   const auto expected = direct.encode(window.data());
-  for (auto dtype : {bla::lm::DType::F32, bla::lm::DType::F16, bla::lm::DType::BF16}) {
-    const fs::path d = dir_ / bla::lm::to_string(dtype);
+  for (auto dtype : {bla::io::DType::F32, bla::io::DType::F16, bla::io::DType::BF16}) {
+    const fs::path d = dir_ / bla::io::to_string(dtype);
     bla::encoder::save_eeg_inception(d.string(), cfg, w, dtype);
     ASSERT_TRUE(fs::exists(d / "config.json"));
     ASSERT_TRUE(fs::exists(d / "model.safetensors"));
@@ -345,8 +345,8 @@ TEST_F(EncoderTest, FolderRoundTripInEveryDtype) {
     EXPECT_TRUE(loaded.config() == cfg);
     const auto got = loaded.encode(window.data());
     const double scale = std::max(1.0f, expected.tokens.cwiseAbs().maxCoeff());
-    const double tol = dtype == bla::lm::DType::F32 ? 1e-6 : dtype == bla::lm::DType::F16 ? 2e-2 : 1e-1;
-    EXPECT_LT((got.tokens - expected.tokens).cwiseAbs().maxCoeff(), tol * scale) << bla::lm::to_string(dtype);
+    const double tol = dtype == bla::io::DType::F32 ? 1e-6 : dtype == bla::io::DType::F16 ? 2e-2 : 1e-1;
+    EXPECT_LT((got.tokens - expected.tokens).cwiseAbs().maxCoeff(), tol * scale) << bla::io::to_string(dtype);
   }
 }
 
@@ -369,11 +369,11 @@ TEST_F(EncoderTest, BadFilesNameFileAndTensor) {
     const fs::path d = dir_ / "missing";
     fs::create_directories(d);
     fs::copy_file(fs::path(good) / "config.json", d / "config.json");
-    std::vector<bla::lm::TensorData> data;
+    std::vector<bla::io::TensorData> data;
     for (const auto& s : bla::encoder::eeg_inception_tensors(cfg))
       if (s.name != "inception.2.convs.3.weight")
-        data.push_back(bla::lm::TensorData::from_float(s.name, bla::lm::DType::F32, s.shape, w.at(s.name)));
-    bla::lm::write_safetensors((d / "model.safetensors").string(), data);
+        data.push_back(bla::io::TensorData::from_float(s.name, bla::io::DType::F32, s.shape, w.at(s.name)));
+    bla::io::write_safetensors((d / "model.safetensors").string(), data);
     e = error_of([&] { EegInceptionEncoder::load(d.string()); });
     EXPECT_NE(e.find("inception.2.convs.3.weight"), std::string::npos) << e;
     EXPECT_NE(e.find("model.safetensors"), std::string::npos) << e;
@@ -405,16 +405,16 @@ TEST_F(EncoderTest, BadFilesNameFileAndTensor) {
     const fs::path d = dir_ / "int";
     fs::create_directories(d);
     fs::copy_file(fs::path(good) / "config.json", d / "config.json");
-    std::vector<bla::lm::TensorData> data;
+    std::vector<bla::io::TensorData> data;
     for (const auto& s : bla::encoder::eeg_inception_tensors(cfg)) {
       if (s.name == "proj.bias") {
-        data.push_back(bla::lm::TensorData::from_bytes(s.name, bla::lm::DType::I32, s.shape,
+        data.push_back(bla::io::TensorData::from_bytes(s.name, bla::io::DType::I32, s.shape,
                                                        std::vector<std::uint8_t>(4 * s.shape[0], 0)));
       } else {
-        data.push_back(bla::lm::TensorData::from_float(s.name, bla::lm::DType::F32, s.shape, w.at(s.name)));
+        data.push_back(bla::io::TensorData::from_float(s.name, bla::io::DType::F32, s.shape, w.at(s.name)));
       }
     }
-    bla::lm::write_safetensors((d / "model.safetensors").string(), data);
+    bla::io::write_safetensors((d / "model.safetensors").string(), data);
     e = error_of([&] { EegInceptionEncoder::load(d.string()); });
     EXPECT_NE(e.find("proj.bias"), std::string::npos) << e;
     EXPECT_NE(e.find("I32"), std::string::npos) << e;

@@ -17,15 +17,19 @@
 #include <set>
 #include <sstream>
 
+#include "bla_drone/io/safetensors.h"
 #include "bla_drone/lm/config.h"
 #include "bla_drone/lm/gguf.h"
 #include "bla_drone/lm/kernels.h"
 #include "bla_drone/lm/qwen3.h"
-#include "bla_drone/lm/safetensors.h"
 #include "bla_drone/lm/tokenizer.h"
+#include "support/llama_cpp_harness.h"
 
 namespace fs = std::filesystem;
+using namespace bla::io;
 using namespace bla::lm;
+using bla::tools::find_llama_cpp_dir;
+using bla::tools::run_llama_cpp_harness;
 using nlohmann::json;
 
 namespace {

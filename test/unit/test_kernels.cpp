@@ -17,9 +17,10 @@
 #include <thread>
 #include <vector>
 
+#include "bla_drone/io/safetensors.h"
 #include "bla_drone/lm/kernels.h"
-#include "bla_drone/lm/safetensors.h"
 
+using namespace bla::io;
 using namespace bla::lm;
 
 namespace {

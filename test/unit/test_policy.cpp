@@ -59,8 +59,8 @@ TEST(Manifest, RoundTripsAndRejectsBadFields) {
 TEST(Projector, MatchesADoublePrecisionReference) {
   const auto dir = bla::test::write_random_bla(scratch("projector"));
   const auto p = policy::Projector::load(dir + "/projector.safetensors", 128, 64);
-  const auto w = lm::ModelWeights::open(dir + "/projector.safetensors");
-  auto get = [&](const char* n) { return lm::to_float(w.at(n)); };
+  const auto w = io::ModelWeights::open(dir + "/projector.safetensors");
+  auto get = [&](const char* n) { return io::to_float(w.at(n)); };
   const auto g = get("norm.weight"), b = get("norm.bias"), w1 = get("fc1.weight"), b1 = get("fc1.bias"),
              w2 = get("fc2.weight"), b2 = get("fc2.bias");
   const auto tokens = bla::test::random_tokens(3, 20.0f);  // microvolt-scale inputs
@@ -143,8 +143,8 @@ TEST(BlaPolicy, ClassProbabilitiesReachTheLmThroughTheClassEmbedding) {
   auto e = bla::test::error_of([&] { policy.decide(tokens.data()); });
   EXPECT_CONTAINS(e, "class probabilities");
   // Each brain row is the token projection plus class_embedding.weight x p.
-  const auto w = lm::ModelWeights::open(dir + "/projector.safetensors");
-  const auto wc = lm::to_float(w.at("class_embedding.weight"));  // (64, 4)
+  const auto w = io::ModelWeights::open(dir + "/projector.safetensors");
+  const auto wc = io::to_float(w.at("class_embedding.weight"));  // (64, 4)
   const std::vector<float> p = {0.7f, 0.1f, 0.1f, 0.1f}, q = {0.1f, 0.1f, 0.1f, 0.7f};
   std::vector<float> with_p(5 * 64), with_q(5 * 64);
   policy.projector().apply(tokens.data(), 5, with_p.data(), p.data());
@@ -175,8 +175,8 @@ TEST(BlaPolicy, ClassProbabilitiesReachTheLmThroughTheClassEmbedding) {
 TEST(BlaPolicy, DecodedClassInputUsesTheArgmaxOfTheProbabilities) {
   auto [dir, policy] = random_policy("decoded", policy::BrainInput::TokensAndDecodedClass);
   const auto tokens = bla::test::random_tokens(6);
-  const auto w = lm::ModelWeights::open(dir + "/projector.safetensors");
-  const auto wc = lm::to_float(w.at("class_embedding.weight"));  // (64, 4)
+  const auto w = io::ModelWeights::open(dir + "/projector.safetensors");
+  const auto wc = io::to_float(w.at("class_embedding.weight"));  // (64, 4)
   const std::vector<float> sure = {0.02f, 0.9f, 0.04f, 0.04f}, unsure = {0.3f, 0.34f, 0.2f, 0.16f},
                            other = {0.3f, 0.2f, 0.16f, 0.34f}, none = {0, 0, 0, 0};
   std::vector<float> rows_sure(5 * 64), rows_unsure(5 * 64), rows_other(5 * 64), rows_tokens(5 * 64);
@@ -207,9 +207,9 @@ TEST(BlaPolicy, DecodedClassInputUsesTheArgmaxOfTheProbabilities) {
 // class's column, and the tokens do not matter.
 TEST(BlaPolicy, DecodedClassAloneIgnoresTheTokens) {
   auto [dir, policy] = random_policy("decoded_only", policy::BrainInput::DecodedClass);
-  const auto w = lm::ModelWeights::open(dir + "/projector.safetensors");
-  EXPECT_THROW(w.at("fc1.weight"), lm::LmError);  // only class_embedding.weight is stored
-  const auto wc = lm::to_float(w.at("class_embedding.weight"));  // (64, 4)
+  const auto w = io::ModelWeights::open(dir + "/projector.safetensors");
+  EXPECT_THROW(w.at("fc1.weight"), io::IoError);  // only class_embedding.weight is stored
+  const auto wc = io::to_float(w.at("class_embedding.weight"));  // (64, 4)
   const std::vector<float> p = {0.1f, 0.2f, 0.6f, 0.1f};
   const auto a_tokens = bla::test::random_tokens(1), b_tokens = bla::test::random_tokens(2);
   std::vector<float> rows(5 * 64);

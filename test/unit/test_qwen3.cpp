@@ -17,11 +17,12 @@
 #include <string>
 #include <vector>
 
+#include "bla_drone/io/safetensors.h"
 #include "bla_drone/lm/config.h"
 #include "bla_drone/lm/qwen3.h"
-#include "bla_drone/lm/safetensors.h"
 
 namespace fs = std::filesystem;
+using namespace bla::io;
 using namespace bla::lm;
 
 namespace {

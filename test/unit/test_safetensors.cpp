@@ -14,10 +14,11 @@
 #include <random>
 #include <sstream>
 
+#include "bla_drone/io/safetensors.h"
 #include "bla_drone/lm/config.h"
-#include "bla_drone/lm/safetensors.h"
 
 namespace fs = std::filesystem;
+using namespace bla::io;
 using namespace bla::lm;
 
 namespace {

@@ -42,14 +42,14 @@ struct Exported {
 
 // The tiny preset with the compact EEG-Inception, a few AdamW steps away from its
 // initialisation (so that the weights are not the symmetric ones), exported in `dtype`.
-Exported& exported(bla::lm::DType dtype,
+Exported& exported(bla::io::DType dtype,
                    bla::policy::BrainInput input = bla::policy::BrainInput::TokensAndDecodedClass) {
-  static std::map<std::pair<bla::lm::DType, bla::policy::BrainInput>, Exported> cache;
+  static std::map<std::pair<bla::io::DType, bla::policy::BrainInput>, Exported> cache;
   auto it = cache.find({dtype, input});
   if (it != cache.end()) return it->second;
   Exported e;
   e.dir = fs::temp_directory_path() /
-          ("bla_export_" + std::to_string(::getpid()) + "_" + bla::lm::to_string(dtype) + "_" +
+          ("bla_export_" + std::to_string(::getpid()) + "_" + bla::io::to_string(dtype) + "_" +
            bla::policy::to_string(input));
   const auto tokenizer = bla::lm::Tokenizer::from_file(kTokenizer);
   e.act = act_token_ids(tokenizer, kTokenizer);
@@ -125,7 +125,7 @@ Comparison compare(Exported& e, int windows, const std::vector<std::uint16_t>& m
 }
 
 TEST(BlaExport, RuntimeMatchesLibTorchInF32) {
-  auto& e = exported(bla::lm::DType::F32);
+  auto& e = exported(bla::io::DType::F32);
   for (const char* f : {"bla.json", "projector.safetensors", "encoder/config.json", "lm/config.json", "lm/tokenizer.json"})
     EXPECT_TRUE(fs::is_regular_file(e.dir / f)) << f;
   const auto manifest = bla::policy::read_manifest(e.dir.string());
@@ -147,7 +147,7 @@ TEST(BlaExport, RuntimeMatchesLibTorchInF32) {
 // class alone (no token path).
 TEST(BlaExport, RuntimeMatchesLibTorchForTheOtherClassInputs) {
   for (auto input : {bla::policy::BrainInput::TokensAndProbabilities, bla::policy::BrainInput::DecodedClass}) {
-    auto& e = exported(bla::lm::DType::F32, input);
+    auto& e = exported(bla::io::DType::F32, input);
     EXPECT_EQ(bla::policy::read_manifest(e.dir.string()).brain_input, input);
     const auto c = compare(e, 3, {3, 611});
     EXPECT_LT(c.max_rel_diff, 1e-4) << bla::policy::to_string(input) << ": step logits";
@@ -156,7 +156,7 @@ TEST(BlaExport, RuntimeMatchesLibTorchForTheOtherClassInputs) {
 }
 
 TEST(BlaExport, Bf16ExportStaysClose) {
-  auto& e = exported(bla::lm::DType::BF16);
+  auto& e = exported(bla::io::DType::BF16);
   const auto c = compare(e, 2, {5, 600});
   std::cout << "bf16 export: max step-logit difference " << c.max_rel_diff << " (relative), " << c.agreeing << "/"
             << c.decisions << " decisions agree" << std::endl;

@@ -14,8 +14,8 @@
 
 #include "bla_drone/bla/instruction.h"
 #include "bla_drone/eeg/synthetic.h"
+#include "bla_drone/io/safetensors.h"
 #include "bla_drone/lm/config.h"
-#include "bla_drone/lm/safetensors.h"
 #include "bla_drone/train/bla_trainer.h"
 #include "cli_runner.h"
 
@@ -384,11 +384,11 @@ TEST(BlaTrainerCli, TrainsAndExportsTheRuntimeFolder) {
   EXPECT_TRUE(metrics.at("test").contains("held_out_phrasings"));
   EXPECT_GT(metrics.at("test").at("overall").at("n").get<int>(), 0);
   // The LM is bf16 by default and the projector f32.
-  const auto lm_weights = bla::lm::SafetensorsFile::open((out / "lm/model.safetensors").string());
-  EXPECT_EQ(lm_weights.at("model.embed_tokens.weight").dtype, bla::lm::DType::BF16);
+  const auto lm_weights = bla::io::SafetensorsFile::open((out / "lm/model.safetensors").string());
+  EXPECT_EQ(lm_weights.at("model.embed_tokens.weight").dtype, bla::io::DType::BF16);
   // The default brain input is the decoded class: the projector is its class embedding alone.
   EXPECT_EQ(manifest.brain_input, bla::policy::BrainInput::DecodedClass);
-  const auto projector = bla::lm::SafetensorsFile::open((out / "projector.safetensors").string());
+  const auto projector = bla::io::SafetensorsFile::open((out / "projector.safetensors").string());
   EXPECT_EQ(projector.at("class_embedding.weight").shape,
             (std::vector<std::int64_t>{bla::lm::qwen3_tiny().hidden_size, 4}));
   EXPECT_EQ(projector.size(), 1u);

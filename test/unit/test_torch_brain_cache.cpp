@@ -254,7 +254,7 @@ TEST(BrainCache, TheRuntimeRefusesAnOracleFolder) {
   manifest.training_json = R"({"note": "oracle test"})";
   BlaModel exported(inception, model->lm);
   exported->brain_input = bla::policy::BrainInput::OracleClass;
-  export_bla(exported, dir.string(), kTokenizer, manifest, bla::lm::DType::F32);
+  export_bla(exported, dir.string(), kTokenizer, manifest, bla::io::DType::F32);
   EXPECT_EQ(bla::policy::read_manifest(dir.string()).brain_input, bla::policy::BrainInput::OracleClass);
   try {
     bla::policy::BlaPolicy::load(dir.string());

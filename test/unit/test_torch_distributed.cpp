@@ -10,7 +10,7 @@
 #include <sstream>
 
 #include "bla_drone/eeg/synthetic.h"
-#include "bla_drone/lm/safetensors.h"
+#include "bla_drone/io/safetensors.h"
 #include "bla_drone/train/distributed.h"
 
 namespace fs = std::filesystem;
@@ -50,14 +50,14 @@ TEST(DataParallel, TwoProcessesMatchOneWithTheSameGlobalBatch) {
   rc >> rank1_status;
   EXPECT_EQ(rank1_status, 0) << "rank 1 failed, see " << (root / "rank1.log");
 
-  const auto one = bla::lm::SafetensorsFile::open((root / "one/mlp/A02/encoder.safetensors").string());
-  const auto two = bla::lm::SafetensorsFile::open((root / "two/mlp/A02/encoder.safetensors").string());
+  const auto one = bla::io::SafetensorsFile::open((root / "one/mlp/A02/encoder.safetensors").string());
+  const auto two = bla::io::SafetensorsFile::open((root / "two/mlp/A02/encoder.safetensors").string());
   ASSERT_EQ(one.names(), two.names());
   double max_diff = 0, sum_diff = 0, max_weight = 0;
   std::size_t count = 0;
   for (const auto& name : one.names()) {
-    const auto a = bla::lm::to_float(one.at(name));
-    const auto b = bla::lm::to_float(two.at(name));
+    const auto a = bla::io::to_float(one.at(name));
+    const auto b = bla::io::to_float(two.at(name));
     ASSERT_EQ(a.size(), b.size());
     for (std::size_t i = 0; i < a.size(); ++i) {
       const double d = std::fabs(double(a[i]) - double(b[i]));

@@ -8,7 +8,7 @@
 #include "bla_drone/eeg/dataset.h"
 #include "bla_drone/eeg/synthetic.h"
 #include "bla_drone/encoder/eeg_inception.h"
-#include "bla_drone/lm/safetensors.h"
+#include "bla_drone/io/safetensors.h"
 #include "bla_drone/train/encoder_trainer.h"
 
 namespace fs = std::filesystem;
@@ -140,7 +140,7 @@ TEST(EncoderTrainer, CheckpointsRoundTripAndOtherArchitecturesAreRejected) {
   try {
     load_encoder_safetensors(*gru, path);
     ADD_FAILURE() << "a CNN checkpoint loaded into a GRU";
-  } catch (const bla::lm::LmError& e) {
+  } catch (const bla::io::IoError& e) {
     EXPECT_NE(std::string(e.what()).find(path), std::string::npos) << e.what();
   }
 }

@@ -21,17 +21,16 @@
 #include <unistd.h>
 #include <vector>
 
+#include "bla_drone/io/safetensors.h"
 #include "bla_drone/lm/config.h"
 #include "bla_drone/lm/kernels.h"
 #include "bla_drone/lm/qwen3.h"
-#include "bla_drone/lm/safetensors.h"
 #include "bla_drone/train/qwen3.h"
 
 namespace {
 
 namespace fs = std::filesystem;
-using bla::lm::DType;
-using bla::lm::LmError;
+using bla::io::DType;
 using bla::lm::Prompt;
 using bla::lm::Qwen3Config;
 using bla::lm::Qwen3Model;
@@ -96,15 +95,15 @@ void write_random_checkpoint(const Qwen3Config& c, const std::string& dir, DType
   cfg.torch_dtype = dtype == DType::F32 ? "float32" : "bfloat16";
   bla::lm::save_qwen3_config(cfg, dir + "/config.json");
   torch::manual_seed(seed);
-  std::vector<bla::lm::TensorData> tensors;
+  std::vector<bla::io::TensorData> tensors;
   for (auto [name, shape] : bla::lm::expected_tensor_shapes(c)) {
     if (name == faults.skip) continue;
     if (name == faults.bad_shape) shape[0] += 1;
     torch::Tensor t = shape.size() == 1 ? 1.0 + 0.1 * torch::randn(shape) : 0.02 * torch::randn(shape);
-    tensors.push_back(bla::lm::TensorData::from_float(name, dtype, shape, t.data_ptr<float>(),
+    tensors.push_back(bla::io::TensorData::from_float(name, dtype, shape, t.data_ptr<float>(),
                                                       static_cast<std::size_t>(t.numel())));
   }
-  bla::lm::write_safetensors(dir + "/model.safetensors", tensors, {{"format", "pt"}});
+  bla::io::write_safetensors(dir + "/model.safetensors", tensors, {{"format", "pt"}});
 }
 
 // One stretch of a prompt: token ids, or caller embeddings [n, hidden] fp32.
@@ -289,7 +288,7 @@ void quantize_weights_q8_0(Qwen3ForCausalLM& m) {
       for (int j = 0; j < bla::lm::kQ8Block; ++j) amax = std::max(amax, std::fabs(x[j]));
       const float d = amax / 127.0f;
       const float id = d != 0.0f ? 1.0f / d : 0.0f;
-      const float stored = bla::lm::f16_to_float(bla::lm::float_to_f16(d));
+      const float stored = bla::io::f16_to_float(bla::io::float_to_f16(d));
       for (int j = 0; j < bla::lm::kQ8Block; ++j) x[j] = std::round(x[j] * id) * stored;
     }
   }
@@ -477,7 +476,7 @@ TEST(TorchQwen3, SavePretrainedRoundTrips) {
   for (const auto& p : b->named_parameters()) {
     EXPECT_TRUE(torch::equal(p.value(), params[p.key()].to(torch::kBFloat16))) << p.key();
   }
-  const auto w = bla::lm::ModelWeights::open(bf16.path());
+  const auto w = bla::io::ModelWeights::open(bf16.path());
   EXPECT_EQ(w.at("model.norm.weight").dtype, DType::BF16);
   EXPECT_EQ(w.size(), static_cast<std::size_t>(m->named_parameters().size()));
   // The bf16 model runs and stays near fp32 (bf16 keeps ~3 significant digits).
@@ -497,7 +496,7 @@ TEST(TorchQwen3, LoadErrorsNameTheTensor) {
     try {
       bla::train::load_qwen3(dir.path());
       FAIL() << "a missing tensor must throw";
-    } catch (const LmError& e) {
+    } catch (const bla::Error& e) {  // LmError or the weight file's IoError
       EXPECT_NE(std::string(e.what()).find("model.layers.1.mlp.up_proj.weight"), std::string::npos) << e.what();
     }
   }
@@ -507,7 +506,7 @@ TEST(TorchQwen3, LoadErrorsNameTheTensor) {
     try {
       bla::train::load_qwen3(dir.path());
       FAIL() << "a wrong shape must throw";
-    } catch (const LmError& e) {
+    } catch (const bla::Error& e) {  // LmError or the weight file's IoError
       EXPECT_NE(std::string(e.what()).find("lm_head.weight"), std::string::npos) << e.what();
     }
   }
@@ -519,8 +518,8 @@ TEST(TorchQwen3, LoadErrorsNameTheTensor) {
     tied.tie_word_embeddings = true;
     bla::lm::save_qwen3_config(tied, dir.path() + "/config.json");
     auto m = bla::train::load_qwen3(dir.path());
-    const auto w = bla::lm::ModelWeights::open(dir.path());
-    auto embed = torch::from_blob(bla::lm::to_float(w.at("model.embed_tokens.weight")).data(), {300, 64}).clone();
+    const auto w = bla::io::ModelWeights::open(dir.path());
+    auto embed = torch::from_blob(bla::io::to_float(w.at("model.embed_tokens.weight")).data(), {300, 64}).clone();
     EXPECT_TRUE(torch::equal(m->head_weight(), embed));
   }
 }

@@ -40,7 +40,7 @@
 
 #include "bla_drone/common/error.h"
 #include "bla_drone/eeg/alignment.h"
-#include "bla_drone/lm/safetensors.h"  // EncoderError, ModelWeights, DType
+#include "bla_drone/io/safetensors.h"  // ModelWeights, DType
 
 namespace bla::encoder {
 
@@ -139,7 +139,7 @@ TensorMap random_eeg_inception_weights(const EegInceptionConfig& config, std::ui
 // Writes DIR/config.json and DIR/model.safetensors (creates DIR). Checks that `tensors`
 // holds exactly the tensors of eeg_inception_tensors with their sizes (EncoderError otherwise).
 void save_eeg_inception(const std::string& dir, const EegInceptionConfig& config,
-                        const TensorMap& tensors, bla::lm::DType dtype = bla::lm::DType::F32);
+                        const TensorMap& tensors, bla::io::DType dtype = bla::io::DType::F32);
 
 using RowMatrix = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
 
@@ -156,7 +156,7 @@ class EegInceptionEncoder {
   static EegInceptionEncoder load(const std::string& dir, int threads = 1);
   // From already opened weights; shapes are checked against `config`.
   static EegInceptionEncoder from_weights(const EegInceptionConfig& config,
-                                          const bla::lm::ModelWeights& weights, int threads = 1);
+                                          const bla::io::ModelWeights& weights, int threads = 1);
   static EegInceptionEncoder from_tensors(const EegInceptionConfig& config, const TensorMap& tensors,
                                           int threads = 1, const std::string& where = "tensors");
 

@@ -7,7 +7,8 @@
 #include <utility>
 #include <vector>
 
-#include "bla_drone/lm/safetensors.h"  // LmError
+#include "bla_drone/io/safetensors.h"  // ModelWeights
+#include "bla_drone/lm/error.h"
 
 namespace bla::lm {
 
@@ -68,6 +69,6 @@ std::int64_t parameter_count(const Qwen3Config& config);
 // Checks that `weights` holds every expected tensor with the expected shape (require()).
 // Extra tensors are allowed: a tied model that also stores lm_head.weight loads in
 // transformers (the tie overrides it), so it is not an error here either.
-void check_weights(const Qwen3Config& config, const ModelWeights& weights);
+void check_weights(const Qwen3Config& config, const io::ModelWeights& weights);
 
 }  // namespace bla::lm

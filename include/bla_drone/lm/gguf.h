@@ -20,7 +20,7 @@
 #include <variant>
 #include <vector>
 
-#include "bla_drone/lm/safetensors.h"  // LmError
+#include "bla_drone/lm/error.h"
 
 namespace bla::lm {
 
@@ -110,19 +110,5 @@ struct GgufExportSummary {
 // tokenizer that does not fit the config's vocabulary, ...).
 GgufExportSummary export_gguf(const std::string& model_dir, const std::string& tokenizer_json,
                               const std::string& out_path, const GgufExportOptions& options = {});
-
-// ------------------------------------------------------------------ llama.cpp harness
-// llama.cpp runs through the npm package node-llama-cpp and scripts/llama_cpp/llama_bench.mjs,
-// installed by scripts/install_llama_cpp into $BLA_LLAMA_CPP_DIR or ~/.cache/bla_drone/llama_cpp.
-
-// That folder when node-llama-cpp is installed there and `node` runs; "" otherwise, with the
-// reason in *why_not (when given).
-std::string find_llama_cpp_dir(std::string* why_not = nullptr);
-
-// Runs `node SCRIPT ARGS...` (arguments shell-quoted) with BLA_LLAMA_CPP_DIR set to `dir`
-// and returns its standard output. Throws LmError with the script's last error line when it
-// exits non-zero.
-std::string run_llama_cpp_harness(const std::string& script, const std::vector<std::string>& args,
-                                  const std::string& dir);
 
 }  // namespace bla::lm

@@ -13,7 +13,8 @@
 #include <vector>
 
 #include "bla_drone/common/thread_pool.h"
-#include "bla_drone/lm/safetensors.h"  // TensorView, LmError
+#include "bla_drone/io/safetensors.h"  // TensorView
+#include "bla_drone/lm/error.h"
 
 namespace bla::lm {
 
@@ -42,7 +43,7 @@ class PackedMatrix {
 
   // Converts a 2-D F32/F16/BF16 tensor; throws LmError naming the tensor and file if it is
   // not 2-D or has another dtype.
-  static PackedMatrix from_tensor(const TensorView& tensor, WeightFormat format);
+  static PackedMatrix from_tensor(const io::TensorView& tensor, WeightFormat format);
   // `values` is [rows, cols] row-major.
   static PackedMatrix from_float(const float* values, std::int64_t rows, std::int64_t cols,
                                  WeightFormat format);

@@ -15,9 +15,10 @@
 #include <string>
 #include <vector>
 
+#include "bla_drone/io/safetensors.h"
 #include "bla_drone/lm/config.h"
+#include "bla_drone/lm/error.h"
 #include "bla_drone/lm/kernels.h"
-#include "bla_drone/lm/safetensors.h"
 
 namespace bla::lm {
 
@@ -61,7 +62,7 @@ class Qwen3Model {
   static std::shared_ptr<const Qwen3Model> load(const std::string& dir,
                                                 const RuntimeOptions& options = {});
   static std::shared_ptr<const Qwen3Model> from_weights(const Qwen3Config& config,
-                                                        const ModelWeights& weights,
+                                                        const io::ModelWeights& weights,
                                                         const RuntimeOptions& options = {});
   ~Qwen3Model();
 

@@ -170,14 +170,14 @@ std::vector<eval::Decision> evaluate_bla(BlaModel& model, const SubjectData& dat
 // tokenizer.json, and tokenizer_config.json when it sits next to it), DIR/projector.safetensors
 // (F32) and DIR/bla.json (`manifest`, token_dim and brain_tokens from the encoder).
 void export_bla(BlaModel& model, const std::string& dir, const std::string& tokenizer_json_path,
-                policy::BlaManifest manifest, bla::lm::DType lm_dtype = bla::lm::DType::BF16);
+                policy::BlaManifest manifest, bla::io::DType lm_dtype = bla::io::DType::BF16);
 
 // The two halves of export_bla, for one LM and projector shared by per-subject encoders:
 // DIR/<lm_folder> (LM + tokenizer) and DIR/<projector_file>; and a subject's folder DIR
 // (encoder/ and bla.json, whose lm and projector may point elsewhere, e.g. "../lm").
 void export_bla_language_part(BlaModel& model, const std::string& dir, const std::string& lm_folder,
                               const std::string& projector_file, const std::string& tokenizer_json_path,
-                              bla::lm::DType lm_dtype = bla::lm::DType::BF16);
+                              bla::io::DType lm_dtype = bla::io::DType::BF16);
 void export_bla_subject(BrainEncoder& encoder, const BlaModel& model, const std::string& dir,
                         policy::BlaManifest manifest);
 

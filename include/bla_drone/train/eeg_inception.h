@@ -109,7 +109,7 @@ void set_eeg_inception_state(EegInception& model, const bla::encoder::TensorMap&
 
 // DIR/config.json + DIR/model.safetensors, loadable by bla::encoder::EegInceptionEncoder.
 void export_eeg_inception(EegInception& model, const std::string& dir,
-                          bla::lm::DType dtype = bla::lm::DType::F32);
+                          bla::io::DType dtype = bla::io::DType::F32);
 // Copies the weights of DIR into `model` (its config must equal DIR's: EncoderError naming the
 // file and field otherwise; shapes and missing tensors are reported by name).
 void import_eeg_inception(EegInception& model, const std::string& dir);

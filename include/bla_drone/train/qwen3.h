@@ -31,8 +31,8 @@
 #include <string>
 #include <vector>
 
+#include "bla_drone/io/safetensors.h"
 #include "bla_drone/lm/config.h"
-#include "bla_drone/lm/safetensors.h"
 
 namespace bla::train {
 
@@ -200,10 +200,10 @@ class Qwen3ForCausalLMImpl : public torch::nn::Module {
   // Copies every tensor from `weights` (F32/F16/BF16, converted to the model dtype). Checks
   // the tensor list first (bla::lm::check_weights); a stored lm_head.weight of a tied model
   // is ignored, as transformers does. Throws LmError / Qwen3Error naming file and tensor.
-  void load_weights(const bla::lm::ModelWeights& weights);
+  void load_weights(const bla::io::ModelWeights& weights);
   // Writes DIR/config.json and DIR/model.safetensors (every named parameter in `dtype`:
   // F32, F16 or BF16; lm_head.weight omitted when tied). Creates DIR if needed.
-  void save_pretrained(const std::string& dir, bla::lm::DType dtype = bla::lm::DType::BF16) const;
+  void save_pretrained(const std::string& dir, bla::io::DType dtype = bla::io::DType::BF16) const;
 
   Qwen3Backbone model{nullptr};
   Qwen3Linear lm_head{nullptr};  // null when tie_word_embeddings

@@ -12,9 +12,9 @@
 #include <string>
 #include <vector>
 
-#include "bench.h"
+#include "bench/bench.h"
 #include "bla_drone/encoder/eeg_inception.h"
-#include "cli.h"
+#include "support/cli.h"
 
 #ifdef BLA_HAVE_TORCH
 #include "bla_drone/train/eeg_inception.h"

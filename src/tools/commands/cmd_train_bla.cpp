@@ -15,14 +15,14 @@
 #include <nlohmann/json.hpp>
 #include <sstream>
 
+#include "bla_drone/io/safetensors.h"
 #include "bla_drone/lm/config.h"
-#include "bla_drone/lm/safetensors.h"
 #include "bla_drone/train/bla_trainer.h"
 #include "bla_drone/train/brain_cache.h"
-#include "cli.h"
-#include "train_cli.h"
-#include "eval_report.h"
-#include "plots.h"
+#include "support/cli.h"
+#include "support/train_cli.h"
+#include "support/eval_report.h"
+#include "support/plots.h"
 
 namespace fs = std::filesystem;
 using nlohmann::json;
@@ -187,11 +187,11 @@ BLA_COMMAND(run_train_bla, "train-bla",
   if (finetune && !bla::policy::reads_tokens(brain_input))
     throw bla::tools::UsageError("--finetune-encoder needs a brain input that reads the tokens (--brain-input "
                                  "tokens_and_probabilities, tokens_and_decoded_class or tokens)");
-  bla::lm::DType lm_dtype;
+  bla::io::DType lm_dtype;
   if (args.get("lm-dtype") == "bf16")
-    lm_dtype = bla::lm::DType::BF16;
+    lm_dtype = bla::io::DType::BF16;
   else if (args.get("lm-dtype") == "f32")
-    lm_dtype = bla::lm::DType::F32;
+    lm_dtype = bla::io::DType::F32;
   else
     throw bla::tools::UsageError("--lm-dtype must be bf16 or f32");
   bla::train::BlaTrainOptions options;
@@ -502,7 +502,7 @@ BLA_COMMAND(run_train_bla, "train-bla",
        << "| projector | " << params_projector << " parameters |\n"
        << "| LM | " << lm_name << ", " << params_lm << " parameters (hidden " << model->lm->config().hidden_size
        << ", " << model->lm->config().num_hidden_layers << " layers, vocabulary " << model->lm->config().vocab_size
-       << "), exported as " << bla::lm::to_string(lm_dtype) << " |\n"
+       << "), exported as " << bla::io::to_string(lm_dtype) << " |\n"
        << "| prompt layout | " << bla::actions::to_string(layout) << "; live phrasing "
        << bla::actions::to_string(manifest.phrasing) << " |\n"
        << "| mappings | " << mappings.train_mappings.size() << " trained, " << mappings.held_out_mappings.size()

@@ -1,5 +1,6 @@
 // safetensors files (the Hugging Face weight format): a memory-mapped reader, a writer for
-// the models this project makes itself, and a multi-file view (sharded checkpoints).
+// the models this project makes itself, and a multi-file view (sharded checkpoints). The
+// neutral home of the format: the LM, the encoder and the trainers all read and write it.
 //
 // Layout: u64 little-endian header length N, N bytes of JSON
 //   {"name": {"dtype": "F32", "shape": [4, 8], "data_offsets": [begin, end]}, ...,
@@ -17,11 +18,11 @@
 
 #include "bla_drone/common/error.h"
 
-namespace bla::lm {
+namespace bla::io {
 
-// Error raised by every lm reader, writer and loader. `what()` always names the file, and
+// Error raised by the safetensors reader and writer. `what()` always names the file, and
 // where it applies the tensor, field or byte offset at fault.
-class LmError : public bla::Error {
+class IoError : public bla::Error {
  public:
   using bla::Error::Error;
 };
@@ -30,13 +31,13 @@ enum class DType { F32, F16, BF16, I8, U8, I32, I64 };
 
 const char* to_string(DType dtype);               // the safetensors spelling: "F32", "BF16", ...
 std::size_t element_size(DType dtype);            // bytes per element
-// Throws LmError("<where>: unsupported dtype \"X\"") for a string safetensors may hold but
+// Throws IoError("<where>: unsupported dtype \"X\"") for a string safetensors may hold but
 // this runtime does not (F64, BOOL, F8_E4M3, ...).
 DType dtype_from_string(const std::string& name, const std::string& where);
 
 // "[3, 4]"; used in every shape message so they read alike.
 std::string shape_to_string(const std::vector<std::int64_t>& shape);
-// Product of the dims (1 for a scalar []); throws LmError naming `where` on overflow or a
+// Product of the dims (1 for a scalar []); throws IoError naming `where` on overflow or a
 // negative dim.
 std::int64_t shape_numel(const std::vector<std::int64_t>& shape, const std::string& where);
 
@@ -70,7 +71,7 @@ void to_float(const TensorView& t, float* out);
 class SafetensorsFile {
  public:
   // Maps and validates the whole header (dtypes, shapes, offsets inside the data, sizes
-  // matching shape x element size, no overlaps). Throws LmError naming `path`.
+  // matching shape x element size, no overlaps). Throws IoError naming `path`.
   static SafetensorsFile open(const std::string& path);
 
   SafetensorsFile(SafetensorsFile&& other) noexcept;
@@ -104,7 +105,7 @@ class SafetensorsFile {
 class ModelWeights {
  public:
   // `path` is a folder (index.json preferred when both exist, as transformers does), a
-  // .safetensors file, or an index .json file. Throws LmError naming the file at fault.
+  // .safetensors file, or an index .json file. Throws IoError naming the file at fault.
   static ModelWeights open(const std::string& path);
 
   const std::string& source() const { return source_; }
@@ -146,7 +147,7 @@ struct TensorData {
 // Writes one file: tensors in sorted-name order, header padded with spaces to a multiple of
 // 8 bytes (as the HF writer does, so every tensor starts 8-byte aligned in the file).
 // Deterministic: same input, same bytes. Written to a temporary file then renamed.
-// Throws LmError naming `path` and the tensor (duplicate name, size != shape, "__metadata__").
+// Throws IoError naming `path` and the tensor (duplicate name, size != shape, "__metadata__").
 void write_safetensors(const std::string& path, const std::vector<TensorData>& tensors,
                        const std::map<std::string, std::string>& metadata = {});
 
@@ -158,4 +159,4 @@ std::vector<std::string> write_sharded_safetensors(
     const std::string& dir, const std::vector<TensorData>& tensors, std::size_t max_shard_bytes,
     const std::map<std::string, std::string>& metadata = {});
 
-}  // namespace bla::lm
+}  // namespace bla::io

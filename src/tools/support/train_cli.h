@@ -4,7 +4,7 @@
 #ifdef BLA_HAVE_TORCH
 
 #include "bla_drone/train/distributed.h"
-#include "cli.h"
+#include "support/cli.h"
 
 namespace bla::tools {
 

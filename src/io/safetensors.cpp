@@ -1,4 +1,4 @@
-#include "bla_drone/lm/safetensors.h"
+#include "bla_drone/io/safetensors.h"
 
 #include <fcntl.h>
 #include <sys/mman.h>
@@ -17,14 +17,14 @@
 #include <sstream>
 #include <tuple>
 
-namespace bla::lm {
+namespace bla::io {
 
 namespace fs = std::filesystem;
 using json = nlohmann::json;
 
 namespace {
 
-[[noreturn]] void fail(const std::string& msg) { throw LmError(msg); }
+[[noreturn]] void fail(const std::string& msg) { throw IoError(msg); }
 
 std::uint32_t float_bits(float f) {
   std::uint32_t u;
@@ -435,7 +435,7 @@ ModelWeights ModelWeights::open(const std::string& path) {
     const std::string shard = it->get<std::string>();
     auto s = shards.find(shard);
     if (s == shards.end()) {
-      // A shard that cannot be opened raises its own LmError, which names the shard file.
+      // A shard that cannot be opened raises its own IoError, which names the shard file.
       w.files_.push_back(std::make_unique<SafetensorsFile>(SafetensorsFile::open((dir / shard).string())));
       s = shards.emplace(shard, w.files_.back().get()).first;
     }
@@ -636,4 +636,4 @@ std::vector<std::string> write_sharded_safetensors(const std::string& dir,
   return names;
 }
 
-}  // namespace bla::lm
+}  // namespace bla::io

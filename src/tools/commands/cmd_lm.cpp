@@ -10,12 +10,13 @@
 #include <string>
 #include <vector>
 
+#include "bla_drone/io/safetensors.h"
 #include "bla_drone/lm/qwen3.h"
-#include "bla_drone/lm/safetensors.h"
 #include "bla_drone/lm/tokenizer.h"
-#include "cli.h"
+#include "support/cli.h"
 
 using nlohmann::json;
+namespace io = bla::io;
 namespace lm = bla::lm;
 namespace tools = bla::tools;
 
@@ -166,18 +167,18 @@ BLA_COMMAND(cmd_generate, "generate", "greedy continuation of a prompt with a Qw
       throw tools::UsageError("--at must be 0.." + std::to_string(ids.size()) + " (the prompt has " +
                               std::to_string(ids.size()) + " tokens), got " + args.get("at"));
     const std::string path = args.get("embeddings");
-    const lm::SafetensorsFile file = lm::SafetensorsFile::open(path);
-    const lm::TensorView* t = file.find("embeddings");
+    const io::SafetensorsFile file = io::SafetensorsFile::open(path);
+    const io::TensorView* t = file.find("embeddings");
     if (!t && file.size() == 1) t = file.find(file.names().front());
     if (!t)
       throw lm::LmError(path + ": no tensor \"embeddings\" (and " + std::to_string(file.size()) +
                         " tensors, so none is taken instead)");
-    if (t->dtype != lm::DType::F32 || t->shape.size() != 2 || t->shape[1] != config.hidden_size)
-      throw lm::LmError(path + ": tensor " + t->name + " is " + lm::to_string(t->dtype) + " " +
-                        lm::shape_to_string(t->shape) + ", expected F32 [rows, " +
+    if (t->dtype != io::DType::F32 || t->shape.size() != 2 || t->shape[1] != config.hidden_size)
+      throw lm::LmError(path + ": tensor " + t->name + " is " + io::to_string(t->dtype) + " " +
+                        io::shape_to_string(t->shape) + ", expected F32 [rows, " +
                         std::to_string(config.hidden_size) + "]");
     rows = t->shape[0];
-    const std::vector<float> values = lm::to_float(*t);  // [rows, hidden]
+    const std::vector<float> values = io::to_float(*t);  // [rows, hidden]
     prompt.add_tokens(std::vector<std::int32_t>(ids.begin(), ids.begin() + at));
     prompt.add_embeddings(values.data(), rows);
     prompt.add_tokens(std::vector<std::int32_t>(ids.begin() + at, ids.end()));

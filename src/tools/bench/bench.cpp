@@ -18,7 +18,7 @@
 #include "bla_drone/common/clock.h"
 #include "bla_drone/eeg/replay.h"
 #include "bla_drone/sim/quadrotor.h"
-#include "cli.h"
+#include "support/cli.h"
 
 using nlohmann::json;
 

@@ -12,11 +12,11 @@
 #include <string>
 #include <vector>
 
-#include "bench.h"
+#include "bench/bench.h"
 #include "bla_drone/bla/policy.h"
 #include "bla_drone/eeg/synthetic.h"
 #include "bla_drone/eeg/window_stream.h"
-#include "cli.h"
+#include "support/cli.h"
 
 using nlohmann::json;
 

@@ -15,7 +15,7 @@
 #include "bla_drone/eeg/montage.h"
 #include "bla_drone/eeg/trials.h"
 #include "bla_drone/encoder/eeg_inception.h"
-#include "cli.h"
+#include "support/cli.h"
 
 using nlohmann::json;
 namespace bci2a = bla::eeg::bci2a;

@@ -13,9 +13,9 @@
 #include <string>
 #include <vector>
 
-#include "bench.h"
-#include "bench_lm.h"
-#include "bla_drone/lm/safetensors.h"
+#include "bench/bench.h"
+#include "bench/bench_lm.h"
+#include "bla_drone/io/safetensors.h"
 #include "bla_drone/train/qwen3.h"
 
 namespace bla::tools {

@@ -22,13 +22,15 @@
 #include <sys/mman.h>
 #include <vector>
 
-#include "bench.h"
 #include "bench_lm.h"
+
+#include "bench/bench.h"
+#include "bla_drone/io/safetensors.h"
 #include "bla_drone/lm/config.h"
 #include "bla_drone/lm/gguf.h"
 #include "bla_drone/lm/qwen3.h"
-#include "bla_drone/lm/safetensors.h"
-#include "cli.h"
+#include "support/cli.h"
+#include "support/llama_cpp_harness.h"
 
 namespace fs = std::filesystem;
 using nlohmann::json;
@@ -175,7 +177,7 @@ void make_random_model(const std::string& dir, int layers) {
   c.torch_dtype = "bfloat16";
   fs::create_directories(dir);
   std::cout << "bench lm: writing random Qwen3-0.6B weights (" << layers << " layers, BF16) to " << dir << std::endl;
-  std::vector<bla::lm::TensorData> tensors;
+  std::vector<bla::io::TensorData> tensors;
   std::uint64_t seed = 1;
   for (const auto& [name, shape] : bla::lm::expected_tensor_shapes(c)) {
     std::int64_t n = 1;
@@ -186,12 +188,12 @@ void make_random_model(const std::string& dir, int layers) {
     const float a = 0.02f * std::sqrt(3.0f);
     for (std::int64_t i = 0; i < n; ++i) {
       const float v = norm ? 1.0f + noise.next(0.1f) : noise.next(a);
-      const std::uint16_t h = bla::lm::float_to_bf16(v);
+      const std::uint16_t h = bla::io::float_to_bf16(v);
       std::memcpy(bytes.data() + 2 * i, &h, 2);
     }
-    tensors.push_back(bla::lm::TensorData::from_bytes(name, bla::lm::DType::BF16, shape, std::move(bytes)));
+    tensors.push_back(bla::io::TensorData::from_bytes(name, bla::io::DType::BF16, shape, std::move(bytes)));
   }
-  bla::lm::write_safetensors(dir + "/model.safetensors", tensors, {{"format", "pt"}});
+  bla::io::write_safetensors(dir + "/model.safetensors", tensors, {{"format", "pt"}});
   const std::string tok = find_qwen3_tokenizer();
   if (!tok.empty()) fs::copy_file(tok, dir + "/tokenizer.json", fs::copy_options::overwrite_existing);
   else write_minimal_tokenizer(dir + "/tokenizer.json", c);
@@ -208,15 +210,15 @@ std::string truncated_model(const std::string& src, int layers) {
       fs::last_write_time(dir + "/config.json") >= fs::last_write_time(src + "/config.json"))
     return dir;
   fs::create_directories(dir);
-  const auto w = bla::lm::ModelWeights::open(src);
+  const auto w = bla::io::ModelWeights::open(src);
   c.num_hidden_layers = layers;
-  std::vector<bla::lm::TensorData> tensors;
+  std::vector<bla::io::TensorData> tensors;
   for (const auto& [name, shape] : bla::lm::expected_tensor_shapes(c)) {
     const auto& v = w.require(name, shape);
-    tensors.push_back(bla::lm::TensorData::from_bytes(name, v.dtype, v.shape,
+    tensors.push_back(bla::io::TensorData::from_bytes(name, v.dtype, v.shape,
                                                       std::vector<std::uint8_t>(v.data, v.data + v.bytes)));
   }
-  bla::lm::write_safetensors(dir + "/model.safetensors", tensors);
+  bla::io::write_safetensors(dir + "/model.safetensors", tensors);
   if (fs::exists(src + "/tokenizer.json"))
     fs::copy_file(src + "/tokenizer.json", dir + "/tokenizer.json", fs::copy_options::overwrite_existing);
   bla::lm::save_qwen3_config(c, dir + "/config.json");
@@ -454,7 +456,7 @@ LmBenchResult bench_llama_cpp(const LmBenchWorkload& w, const std::string& token
   std::string lengths;
   for (int n : w.prefill_lengths) lengths += (lengths.empty() ? "" : ",") + std::to_string(n);
   const int decision_len = w.instruction_tokens + w.brain_tokens + w.suffix_tokens;
-  const std::string out = bla::lm::run_llama_cpp_harness(
+  const std::string out = bla::tools::run_llama_cpp_harness(
       harness,
       {"bench", "--model", gguf, "--threads", std::to_string(w.threads), "--prefill", lengths, "--decode-steps",
        std::to_string(w.decode_steps), "--decision", std::to_string(decision_len) + "," + std::to_string(w.action_tokens),
@@ -572,7 +574,7 @@ BLA_BENCH_TARGET(bench_lm, "lm", "Qwen3 runtime vs LibTorch eager vs llama.cpp o
   if (args.has("tiny")) models.push_back({"tiny", args.get("tiny")});
 
   std::string llama_why;
-  const std::string llama_dir = bla::lm::find_llama_cpp_dir(&llama_why);
+  const std::string llama_dir = bla::tools::find_llama_cpp_dir(&llama_why);
   std::string harness = args.has("harness") ? args.get("harness") : (llama_dir.empty() ? "" : llama_dir + "/llama_bench.mjs");
   if (!llama_dir.empty() && !fs::exists(harness)) llama_why = "harness " + harness + " not found (run scripts/install_llama_cpp)";
 

@@ -8,7 +8,7 @@
 #include <sstream>
 
 #include "bla_drone/lm/gguf.h"
-#include "cli.h"
+#include "support/cli.h"
 
 namespace fs = std::filesystem;
 using nlohmann::json;

@@ -21,8 +21,8 @@
 #include "bla_drone/bla/policy_eval.h"
 #include "bla_drone/eeg/dataset.h"
 #include "bla_drone/eeg/synthetic.h"
-#include "cli.h"
-#include "eval_report.h"
+#include "support/cli.h"
+#include "support/eval_report.h"
 
 using nlohmann::json;
 namespace fs = std::filesystem;

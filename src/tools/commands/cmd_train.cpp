@@ -15,9 +15,9 @@
 
 #include "bla_drone/eeg/csp_lda.h"
 #include "bla_drone/train/encoder_trainer.h"
-#include "cli.h"
-#include "train_cli.h"
-#include "plots.h"
+#include "support/cli.h"
+#include "support/train_cli.h"
+#include "support/plots.h"
 
 namespace fs = std::filesystem;
 using nlohmann::json;

@@ -15,13 +15,13 @@
 #include <string>
 #include <vector>
 
-#include "bench.h"
+#include "bench/bench.h"
 #include "bla_drone/train/brain_cache.h"
 #include "bla_drone/train/replicas.h"
 #include "bla_drone/train/threads.h"
 #include "bla_drone/lm/config.h"
 #include "bla_drone/train/bla_trainer.h"
-#include "cli.h"
+#include "support/cli.h"
 
 using nlohmann::json;
 

@@ -14,7 +14,7 @@
 
 #include "bla_drone/bla/actions.h"
 #include "bla_drone/sim/quadrotor.h"
-#include "cli.h"
+#include "support/cli.h"
 
 using nlohmann::json;
 namespace act = bla::actions;

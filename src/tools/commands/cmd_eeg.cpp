@@ -14,7 +14,7 @@
 #include "bla_drone/eeg/synthetic.h"
 #include "bla_drone/eeg/dataset.h"
 #include "bla_drone/eeg/trials.h"
-#include "cli.h"
+#include "support/cli.h"
 
 namespace fs = std::filesystem;
 using nlohmann::json;
