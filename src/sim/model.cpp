@@ -1,6 +1,6 @@
 // The quadrotor model from the URDF: urdfdom for links, joints, mass and inertia; tinyxml2
 // for the <bla_rotors> (constants) and <bla_rotor> (one per rotor joint) extension elements,
-// which urdfdom skips. Also the small free functions of the public header.
+// which urdfdom skips. Also the small free functions of model.h.
 #include <cmath>
 #include <fstream>
 #include <map>
@@ -8,7 +8,7 @@
 #include <tinyxml2.h>
 #include <urdf_parser/urdf_parser.h>
 
-#include "bla_drone/sim/quadrotor.h"
+#include "bla_drone/sim/model.h"
 
 namespace bla::sim {
 
