@@ -1,7 +1,8 @@
 // `bla validate-sim`: flies every action of every one of the 840 mappings (x 4 classes =
 // 3,360 scenarios) in the Bullet quadrotor, each from the same settled hover, and checks
-// direction and magnitude on the commanded axis and stillness on the others. This replaces
-// the reference validation, which checked no direction, no yaw, and never reset the state.
+// direction and magnitude on the commanded axis and stillness on the others (one scenario:
+// sim/validation.h; here the options, the loop, the table and the JSON). This replaces the
+// reference validation, which checked no direction, no yaw, and never reset the state.
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -14,6 +15,7 @@
 
 #include "bla_drone/bla/actions.h"
 #include "bla_drone/sim/quadrotor.h"
+#include "bla_drone/sim/validation.h"
 #include "cli.h"
 
 using nlohmann::json;
@@ -22,95 +24,18 @@ namespace sim = bla::sim;
 
 namespace {
 
-struct Thresholds {
-  double min_move = 0.5;     // m along the commanded axis (forward/backward/ascend/descend)
-  double min_turn = 0.5;     // rad of yaw (turns)
-  double off_axis = 0.15;    // m on the other axes
-  double off_yaw = 0.1;      // rad of yaw when not turning
-  double hover_move = 0.1;   // m, hover
-  double hover_yaw = 0.05;   // rad, hover
-};
-
-struct Measured {
-  double commanded = 0;  // signed displacement on the commanded axis (m or rad); hover: |move|
-  double off_m = 0;      // worst off-axis position deviation over the flight, m
-  double off_rad = 0;    // worst yaw deviation over the flight (not turning), rad
-  bool pass = false;
-  bla::sim::FlightStatus status = bla::sim::FlightStatus::Flying;
-};
-
-double wrap(double a) { return std::atan2(std::sin(a), std::cos(a)); }
-
-// One scenario: fresh reset to the start, settle, then the action re-sent every `resend` s
-// (a command stream, as the policy node gives) for `seconds`.
-Measured fly(sim::QuadrotorSim& s, act::Action a, double settle, double seconds, double resend,
-             const Thresholds& th) {
-  s.reset(Eigen::Vector3d(0, 0, 2), 0);
-  s.advance(settle);
-  const Eigen::Vector3d p0 = s.state().position;
-  const double yaw0 = s.state().yaw();
-  const Eigen::Vector3d heading(std::cos(yaw0), std::sin(yaw0), 0), left(-std::sin(yaw0), std::cos(yaw0), 0);
-  const act::Tokens tokens = act::action_tokens(a);
-  const auto n = static_cast<long>(std::llround(seconds / s.dt()));
-  const long every = std::max(1L, static_cast<long>(std::llround(resend / s.dt())));
-  double yaw_change = 0, yaw_prev = yaw0;
-  Measured m;
-  double hover_move = 0;
-  for (long i = 0; i < n; ++i) {
-    if (i % every == 0) s.set_action(tokens);
-    s.step();
-    const double y = s.state().yaw();
-    yaw_change += wrap(y - yaw_prev);
-    yaw_prev = y;
-    const Eigen::Vector3d d = s.state().position - p0;
-    switch (a) {
-      case act::Action::Forward:
-      case act::Action::Backward:
-        m.off_m = std::max({m.off_m, std::abs(d.dot(left)), std::abs(d.z())});
-        m.off_rad = std::max(m.off_rad, std::abs(yaw_change));
-        break;
-      case act::Action::TurnLeft:
-      case act::Action::TurnRight:
-        m.off_m = std::max(m.off_m, d.norm());
-        break;
-      case act::Action::Ascend:
-      case act::Action::Descend:
-        m.off_m = std::max(m.off_m, d.head<2>().norm());
-        m.off_rad = std::max(m.off_rad, std::abs(yaw_change));
-        break;
-      case act::Action::Hover:
-        hover_move = std::max(hover_move, d.norm());
-        m.off_m = hover_move;
-        m.off_rad = std::max(m.off_rad, std::abs(yaw_change));
-        break;
-    }
-  }
-  const Eigen::Vector3d d = s.state().position - p0;
-  m.status = s.status();
-  const bool flying = m.status == sim::FlightStatus::Flying;
+// The motion each named action should give.
+sim::ExpectedMotion expected_motion(act::Action a) {
   switch (a) {
-    case act::Action::Forward:
-    case act::Action::Backward:
-      m.commanded = (a == act::Action::Forward ? 1 : -1) * d.dot(heading);
-      m.pass = m.commanded >= th.min_move && m.off_m <= th.off_axis && m.off_rad <= th.off_yaw;
-      break;
-    case act::Action::TurnLeft:
-    case act::Action::TurnRight:
-      m.commanded = (a == act::Action::TurnLeft ? 1 : -1) * yaw_change;
-      m.pass = m.commanded >= th.min_turn && m.off_m <= th.off_axis;
-      break;
-    case act::Action::Ascend:
-    case act::Action::Descend:
-      m.commanded = (a == act::Action::Ascend ? 1 : -1) * d.z();
-      m.pass = m.commanded >= th.min_move && m.off_m <= th.off_axis && m.off_rad <= th.off_yaw;
-      break;
-    case act::Action::Hover:
-      m.commanded = hover_move;
-      m.pass = hover_move < th.hover_move && m.off_rad < th.hover_yaw;
-      break;
+    case act::Action::Forward: return sim::ExpectedMotion::Forward;
+    case act::Action::Backward: return sim::ExpectedMotion::Backward;
+    case act::Action::TurnLeft: return sim::ExpectedMotion::TurnLeft;
+    case act::Action::TurnRight: return sim::ExpectedMotion::TurnRight;
+    case act::Action::Ascend: return sim::ExpectedMotion::Ascend;
+    case act::Action::Descend: return sim::ExpectedMotion::Descend;
+    case act::Action::Hover: return sim::ExpectedMotion::Hover;
   }
-  m.pass = m.pass && flying;
-  return m;
+  return sim::ExpectedMotion::Hover;
 }
 
 struct Stats {
@@ -118,7 +43,7 @@ struct Stats {
   double sum = 0, min = std::numeric_limits<double>::infinity(), max = -std::numeric_limits<double>::infinity();
   double off_m_sum = 0, off_m_min = std::numeric_limits<double>::infinity(), off_m_max = 0;
   double off_rad_sum = 0, off_rad_min = std::numeric_limits<double>::infinity(), off_rad_max = 0;
-  void add(const Measured& m) {
+  void add(const sim::ScenarioResult& m) {
     ++n;
     passed += m.pass;
     sum += m.commanded;
@@ -160,7 +85,7 @@ BLA_COMMAND(run_validate_sim, "validate-sim", "fly all 840 mappings x 4 classes 
       "each from the same settled hover at (0, 0, 2) m, and checks it: the commanded axis moves the\n"
       "right way by at least the threshold and the other axes stay within the tolerance (the worst\n"
       "deviation over the flight); hover stays put. Exits 1 on any failure, listing them.");
-  const Thresholds d;
+  const sim::ScenarioThresholds d;
   args.option("urdf", "FILE", "quadrotor model", BLA_DEFAULT_URDF)
       .option("seconds", "S", "flight time per scenario after settling", "3")
       .option("settle", "S", "hover time after the reset before the command", "0.5")
@@ -177,7 +102,7 @@ BLA_COMMAND(run_validate_sim, "validate-sim", "fly all 840 mappings x 4 classes 
       .option("seed", "N", "wind seed", "1")
       .option("json", "FILE", "write the results as JSON");
   if (!args.parse(argc, argv)) return 0;
-  Thresholds th;
+  sim::ScenarioThresholds th;
   th.min_move = args.get_double("min-move");
   th.min_turn = args.get_double("min-turn");
   th.off_axis = args.get_double("off-axis");
@@ -203,6 +128,10 @@ BLA_COMMAND(run_validate_sim, "validate-sim", "fly all 840 mappings x 4 classes 
   world.seed = static_cast<std::uint64_t>(seed);
   sim::ControlConfig control;
   sim::QuadrotorSim s(model, world, control);
+  sim::Scenario scenario;
+  scenario.settle = settle;
+  scenario.seconds = seconds;
+  scenario.resend = resend;
 
   std::cout << "bla validate-sim: " << act::kNumMappings << " mappings x " << act::kNumClasses << " classes, "
             << seconds << " s each at " << rate << " Hz (" << model.source << ", " << model.mass << " kg)\n";
@@ -216,7 +145,9 @@ BLA_COMMAND(run_validate_sim, "validate-sim", "fly all 840 mappings x 4 classes 
     const act::Mapping mapping = act::mapping_at(static_cast<std::uint16_t>(mi));
     for (int c = 0; c < act::kNumClasses; ++c) {
       const act::Action a = mapping[static_cast<std::size_t>(c)];
-      const Measured m = fly(s, a, settle, seconds, resend, th);
+      scenario.tokens = act::action_tokens(a);
+      scenario.expected = expected_motion(a);
+      const sim::ScenarioResult m = sim::fly_scenario(s, scenario, th);
       stats[static_cast<std::size_t>(a)].add(m);
       ++total;
       passed += m.pass;
@@ -278,7 +209,7 @@ BLA_COMMAND(run_validate_sim, "validate-sim", "fly all 840 mappings x 4 classes 
     j["seconds"] = seconds;
     j["settle_s"] = settle;
     j["resend_s"] = resend;
-    j["start"] = {0, 0, 2};
+    j["start"] = {scenario.start.x(), scenario.start.y(), scenario.start.z()};
     j["wind"] = {{"mean", world.wind_mean}, {"gust", world.wind_gust}, {"seed", seed}};
     j["thresholds"] = {{"min_move_m", th.min_move}, {"min_turn_rad", th.min_turn}, {"off_axis_m", th.off_axis},
                        {"off_yaw_rad", th.off_yaw}, {"hover_move_m", th.hover_move}, {"hover_yaw_rad", th.hover_yaw}};
