@@ -317,6 +317,8 @@ bla_unit_test(test_actions LIBS bla_actions)
 bla_unit_test(test_evaluation LIBS bla_actions)
 bla_unit_test(test_instruction LIBS bla_actions)
 bla_unit_test(test_sim LIBS bla_sim bla_actions)
+bla_unit_test(test_controller LIBS bla_sim)
+bla_unit_test(test_validation LIBS bla_sim)
 bla_unit_test(test_safetensors LIBS bla_io bla_lm)  # and the Qwen3 config.json beside the weights
 bla_unit_test(test_kernels LIBS bla_lm)
 bla_unit_test(test_qwen3 LIBS bla_lm)
