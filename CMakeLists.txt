@@ -63,8 +63,12 @@ endif()
 file(GLOB BLA_COMMON_SOURCES CONFIGURE_DEPENDS src/common/*.cpp)
 add_library(bla_common ${BLA_COMMON_SOURCES})
 target_include_directories(bla_common PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>)
-target_link_libraries(bla_common PRIVATE Threads::Threads)
+target_link_libraries(bla_common PRIVATE Threads::Threads ${CMAKE_DL_LIBS})
 target_compile_options(bla_common PRIVATE ${BLA_WARNINGS} PUBLIC ${BLA_ARCH})
+# The source tree's data (models/, urdf/): the last place bla::common::package_share_dir()
+# looks, after $BLA_DRONE_SHARE and the install space beside the loaded library, so that the
+# devel space runs from the checkout and an installed package never needs it.
+target_compile_definitions(bla_common PRIVATE BLA_SOURCE_SHARE="${CMAKE_CURRENT_SOURCE_DIR}")
 
 # ---------------------------------------------------------------- core: eeg
 file(GLOB BLA_EEG_SOURCES CONFIGURE_DEPENDS src/eeg/*.cpp)

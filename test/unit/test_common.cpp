@@ -1,6 +1,6 @@
 // The common layer: the Pacer against a fake and the steady clock, the seeded generator's
 // fixed sequence, file and string helpers, the thread pool (resizing, errors in workers,
-// callers from several threads).
+// callers from several threads), the lookup of the package's data.
 #include <gtest/gtest.h>
 
 #include <algorithm>
@@ -8,8 +8,11 @@
 #include <chrono>
 #include <cmath>
 #include <cstdint>
+#include <cstdlib>
+#include <filesystem>
 #include <fstream>
 #include <mutex>
+#include <optional>
 #include <stdexcept>
 #include <string>
 #include <thread>
@@ -18,6 +21,7 @@
 #include "bla_drone/common/clock.h"
 #include "bla_drone/common/error.h"
 #include "bla_drone/common/files.h"
+#include "bla_drone/common/paths.h"
 #include "bla_drone/common/random.h"
 #include "bla_drone/common/strings.h"
 #include "bla_drone/common/thread_pool.h"
@@ -340,6 +344,92 @@ TEST(SplitMix64, UniformsNormalsAndShuffles) {
   EXPECT_NE(v, sorted);  // this seed moves something
   SplitMix64 again(7);   // same seed, same draws
   EXPECT_EQ(again.uniform_open(), SplitMix64(7).uniform_open());
+}
+
+// ---------------------------------------------------------------------------- package data
+
+// Sets (or unsets, with nullopt) an environment variable for one test and restores what the
+// run was started with, so that a developer's own BLA_DRONE_SHARE does not decide the result.
+class ScopedEnv {
+ public:
+  ScopedEnv(const char* name, const std::optional<std::string>& value) : name_(name) {
+    if (const char* old = std::getenv(name)) old_ = old;
+    if (value)
+      setenv(name, value->c_str(), 1);
+    else
+      unsetenv(name);
+  }
+  ~ScopedEnv() {
+    if (old_)
+      setenv(name_, old_->c_str(), 1);
+    else
+      unsetenv(name_);
+  }
+  ScopedEnv(const ScopedEnv&) = delete;
+  ScopedEnv& operator=(const ScopedEnv&) = delete;
+
+ private:
+  const char* name_;
+  std::optional<std::string> old_;
+};
+
+std::string error_of(std::string (*lookup)()) {
+  try {
+    lookup();
+  } catch (const CommonError& e) {
+    return e.what();
+  }
+  return "";
+}
+
+TEST(PackageShare, TheEnvironmentOverrideWins) {
+  const std::filesystem::path dir = std::filesystem::path(::testing::TempDir()) / "bla_share_override";
+  std::filesystem::create_directories(dir / "models");
+  std::filesystem::create_directories(dir / "urdf");
+  const ScopedEnv share(kShareEnv, dir.string());
+  const ScopedEnv no_fallback(kNoSourceFallbackEnv, std::nullopt);
+  const PackageShare found = find_package_share();
+  EXPECT_EQ(found.dir, dir.string());
+  EXPECT_EQ(found.origin, ShareOrigin::Environment);
+  EXPECT_STREQ(to_string(found.origin), "BLA_DRONE_SHARE");
+  EXPECT_EQ(models_dir(), (dir / "models").string());
+  EXPECT_EQ(default_urdf_path(), (dir / "urdf" / "quadrotor.urdf").string());
+}
+
+TEST(PackageShare, ABadOverrideIsAnErrorThatNamesIt) {
+  const std::filesystem::path half = std::filesystem::path(::testing::TempDir()) / "bla_share_no_urdf";
+  std::filesystem::create_directories(half / "models");
+  for (const std::string& dir : {(std::filesystem::path(::testing::TempDir()) / "bla_no_such_share").string(),
+                                 half.string()}) {
+    const ScopedEnv share(kShareEnv, dir);
+    // Not skipped for the source tree, which holds the data: a typo must not go unnoticed.
+    const std::string what = error_of(&package_share_dir);
+    EXPECT_NE(what.find("BLA_DRONE_SHARE=" + dir), std::string::npos) << what;
+    EXPECT_NE(what.find("models/ and urdf/"), std::string::npos) << what;
+    EXPECT_THROW(models_dir(), CommonError);
+    EXPECT_THROW(default_urdf_path(), CommonError);
+  }
+}
+
+TEST(PackageShare, TheDevelBuildFallsBackToTheSourceTree) {
+  const ScopedEnv share(kShareEnv, std::nullopt);
+  const ScopedEnv no_fallback(kNoSourceFallbackEnv, "0");  // "0" keeps the fallback
+  const PackageShare found = find_package_share();
+  EXPECT_EQ(found.origin, ShareOrigin::SourceTree);
+  EXPECT_TRUE(std::filesystem::equivalent(found.dir, BLA_SOURCE_DIR)) << found.dir;
+  EXPECT_TRUE(std::filesystem::is_directory(models_dir() + "/bla_tiny/A01")) << models_dir();
+  EXPECT_TRUE(std::filesystem::is_regular_file(default_urdf_path())) << default_urdf_path();
+}
+
+TEST(PackageShare, WithoutTheFallbackTheErrorNamesEveryPlaceLookedAt) {
+  const ScopedEnv share(kShareEnv, std::nullopt);
+  const ScopedEnv no_fallback(kNoSourceFallbackEnv, "1");
+  const std::string what = error_of(&package_share_dir);
+  EXPECT_NE(what.find("BLA_DRONE_SHARE (unset)"), std::string::npos) << what;
+  // The devel space's share folder, beside devel/lib/libbla_common.so (or, in the plain CMake
+  // build, the test binary that holds the static library), holds no data.
+  EXPECT_NE(what.find("share/bla_drone (beside "), std::string::npos) << what;
+  EXPECT_NE(what.find(std::string("skipped: ") + kNoSourceFallbackEnv), std::string::npos) << what;
 }
 
 }  // namespace
