@@ -96,7 +96,6 @@ target_include_directories(bla_sim SYSTEM PRIVATE ${BULLET_INCLUDE_DIRS})
 target_link_libraries(bla_sim PUBLIC bla_common Eigen3::Eigen PRIVATE ${BULLET_LIBRARIES} PkgConfig::URDFDOM
   PkgConfig::TINYXML2)
 target_compile_options(bla_sim PRIVATE ${BLA_WARNINGS} PUBLIC ${BLA_ARCH})
-target_compile_definitions(bla_sim PUBLIC BLA_DEFAULT_URDF="${CMAKE_CURRENT_SOURCE_DIR}/urdf/quadrotor.urdf")
 
 # ---------------------------------------------------------------- core: lm (transformer runtime)
 file(GLOB BLA_LM_SOURCES CONFIGURE_DEPENDS src/lm/*.cpp)
@@ -119,8 +118,6 @@ add_library(bla_policy src/bla/policy.cpp src/bla/policy_eval.cpp src/bla/live_p
 target_include_directories(bla_policy PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>)
 target_link_libraries(bla_policy PUBLIC bla_actions bla_encoder bla_lm PRIVATE nlohmann_json::nlohmann_json)
 target_compile_options(bla_policy PRIVATE ${BLA_WARNINGS} PUBLIC ${BLA_ARCH})
-# Where the bundled models and the tiny preset's tokenizer live (defaults of the tools and nodes).
-target_compile_definitions(bla_policy PUBLIC BLA_MODELS_DIR="${CMAKE_CURRENT_SOURCE_DIR}/models")
 
 # ---------------------------------------------------------------- dashboard rendering (OpenCV)
 find_package(OpenCV QUIET COMPONENTS core imgproc imgcodecs)

@@ -11,6 +11,7 @@
 #include <sstream>
 
 #include "bla_drone/common/files.h"
+#include "bla_drone/common/paths.h"
 #include "bla_drone/lm/safetensors.h"
 
 namespace bla::policy {
@@ -439,7 +440,7 @@ PolicyDecision BlaPolicy::decide(const float* brain_tokens, const float* class_p
 std::string bundled_model_dir(int subject) {
   if (subject < 1 || subject > 9)
     throw std::invalid_argument("bundled models exist for subjects 1..9, not " + std::to_string(subject));
-  return (fs::path(BLA_MODELS_DIR) / "bla_tiny" / ("A0" + std::to_string(subject))).string();
+  return (fs::path(common::models_dir()) / "bla_tiny" / ("A0" + std::to_string(subject))).string();
 }
 
 encoder::EegInceptionEncoder load_encoder(const std::string& bla_dir, int threads) {

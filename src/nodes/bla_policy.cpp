@@ -39,7 +39,7 @@ using bla::ros_params::number_param;
 namespace conv = bla::conversions;
 
 struct NodeParams {
-  std::string model = bla::policy::bundled_model_dir(1);
+  std::string model;  // default: the bundled models/bla_tiny/A01
   bla::policy::PolicyOptions options;
   bla::live::LiveConfig live;
   double hover_rate = 5;
@@ -47,7 +47,9 @@ struct NodeParams {
 
 NodeParams read_params(const ros::NodeHandle& pnh) {
   NodeParams p;
-  pnh.param<std::string>("model", p.model, p.model);
+  // Resolved only when not given, so that a model named by the launch file loads even where
+  // the package's own data is not found.
+  if (!pnh.getParam("model", p.model)) p.model = bla::policy::bundled_model_dir(1);
   std::string format = "f32";
   pnh.param<std::string>("format", format, format);
   try {

@@ -45,7 +45,7 @@ using bla::ros_params::ParamError;
 
 
 struct NodeParams {
-  std::string model = bla::policy::bundled_model_dir(1);
+  std::string model;  // default: the bundled models/bla_tiny/A01
   int threads = 1;
   std::string frame_id;
   bla::eeg::WindowStreamOptions stream;
@@ -55,7 +55,9 @@ struct NodeParams {
 
 NodeParams read_params(const ros::NodeHandle& pnh) {
   NodeParams p;
-  pnh.param<std::string>("model", p.model, p.model);
+  // Resolved only when not given, so that a model named by the launch file loads even where
+  // the package's own data is not found.
+  if (!pnh.getParam("model", p.model)) p.model = bla::policy::bundled_model_dir(1);
   std::string mode = "cue";
   pnh.param<std::string>("mode", mode, mode);
   p.stream.mode = bla::eeg::parse_window_kind(mode);

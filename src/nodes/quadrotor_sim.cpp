@@ -36,6 +36,7 @@
 #include "bla_drone/DroneAction.h"
 #include "bla_drone/bla/actions.h"
 #include "bla_drone/common/clock.h"
+#include "bla_drone/common/paths.h"
 #include "bla_drone/ros/conversions.h"
 #include "bla_drone/ros/params.h"
 #include "bla_drone/sim/quadrotor.h"
@@ -50,7 +51,7 @@ using bla::sim::SimError;
 namespace conv = bla::conversions;
 
 struct NodeParams {
-  std::string urdf = BLA_DEFAULT_URDF;
+  std::string urdf;  // default: the package's urdf/quadrotor.urdf
   bla::sim::WorldConfig world;
   bla::sim::ControlConfig control;
   double publish_rate = 50;
@@ -65,7 +66,9 @@ struct NodeParams {
 
 NodeParams read_params(const ros::NodeHandle& pnh) {
   NodeParams p;
-  pnh.param<std::string>("urdf", p.urdf, p.urdf);
+  // Resolved only when not given, so that a URDF named by the launch file loads even where the
+  // package's own data is not found.
+  if (!pnh.getParam("urdf", p.urdf)) p.urdf = bla::common::default_urdf_path();
   bla::sim::WorldConfig& w = p.world;
   w.physics_rate = number_param(pnh, "physics_rate", w.physics_rate);
   XmlRpc::XmlRpcValue v;

@@ -16,6 +16,7 @@
 #include "bench.h"
 #include "bla_drone/bla/actions.h"
 #include "bla_drone/common/clock.h"
+#include "bla_drone/common/paths.h"
 #include "bla_drone/eeg/replay.h"
 #include "bla_drone/sim/quadrotor.h"
 #include "cli.h"
@@ -308,7 +309,7 @@ BLA_BENCH_TARGET(bench_sim, "sim", "Bullet quadrotor: real-time factor at 240 Hz
                              "Real-time factor of the headless Bullet quadrotor (simulated seconds per wall\n"
                              "second, one thread), hovering and flying forward, at 240 Hz and 1 kHz physics,\n"
                              "with Google Benchmark. One iteration = reset + `--flight` s of simulated time.");
-  args.option("urdf", "FILE", "quadrotor model", BLA_DEFAULT_URDF)
+  args.option("urdf", "FILE", "quadrotor model", bla::common::default_urdf_path())
       .option("flight", "S", "simulated seconds per iteration", "1")
       .option("min-time", "S", "minimum time per case", "0.5")
       .option("json", "FILE", "write the results as JSON");

@@ -16,6 +16,7 @@
 #include <vector>
 
 #include "bench.h"
+#include "bla_drone/common/paths.h"
 #include "bla_drone/train/brain_cache.h"
 #include "bla_drone/train/replicas.h"
 #include "bla_drone/train/threads.h"
@@ -195,7 +196,7 @@ BLA_BENCH_TARGET(bench_train, "train", "LibTorch training: windows/s per encoder
       split.train.push_back(id);
     }
     const auto mappings = bla::eval::split_mappings(0.1, {bla::actions::Phrasing::Verbose}, 2025);
-    const std::string tok_path = std::string(BLA_MODELS_DIR) + "/tiny_tokenizer/tokenizer.json";
+    const std::string tok_path = bla::common::models_dir() + "/tiny_tokenizer/tokenizer.json";
     const auto tokenizer = bla::lm::Tokenizer::from_file(tok_path);
     const auto act_ids = bla::train::act_token_ids(tokenizer, tok_path);
     bla::train::EncoderOptions eo;

@@ -13,6 +13,7 @@
 #include <vector>
 
 #include "bla_drone/bla/actions.h"
+#include "bla_drone/common/paths.h"
 #include "bla_drone/sim/quadrotor.h"
 #include "cli.h"
 
@@ -161,7 +162,7 @@ BLA_COMMAND(run_validate_sim, "validate-sim", "fly all 840 mappings x 4 classes 
       "right way by at least the threshold and the other axes stay within the tolerance (the worst\n"
       "deviation over the flight); hover stays put. Exits 1 on any failure, listing them.");
   const Thresholds d;
-  args.option("urdf", "FILE", "quadrotor model", BLA_DEFAULT_URDF)
+  args.option("urdf", "FILE", "quadrotor model", bla::common::default_urdf_path())
       .option("seconds", "S", "flight time per scenario after settling", "3")
       .option("settle", "S", "hover time after the reset before the command", "0.5")
       .option("rate", "HZ", "physics rate (240..1000 recommended)", "240")

@@ -15,6 +15,7 @@
 #include <nlohmann/json.hpp>
 #include <sstream>
 
+#include "bla_drone/common/paths.h"
 #include "bla_drone/lm/config.h"
 #include "bla_drone/lm/safetensors.h"
 #include "bla_drone/train/bla_trainer.h"
@@ -229,7 +230,7 @@ BLA_COMMAND(run_train_bla, "train-bla",
   const auto held_out_phrasings = parse_phrasings(args.get("held-out-phrasings"));
   const std::string lm_name = args.get("lm");
   const std::string tokenizer_path = args.has("tokenizer") ? args.get("tokenizer")
-                                     : lm_name == "tiny"   ? std::string(BLA_MODELS_DIR) + "/tiny_tokenizer/tokenizer.json"
+                                     : lm_name == "tiny"   ? bla::common::models_dir() + "/tiny_tokenizer/tokenizer.json"
                                                            : (fs::path(lm_name) / "tokenizer.json").string();
   const std::string encoder_pattern = args.get("encoder");
   if (several && encoder_pattern.find("{s}") == std::string::npos)

@@ -9,6 +9,7 @@
 #include <vector>
 
 #include "bla_drone/bla/policy.h"
+#include "bla_drone/common/paths.h"
 #include "bla_drone/encoder/eeg_inception.h"
 #include "bla_drone/lm/config.h"
 #include "bla_drone/lm/safetensors.h"
@@ -70,7 +71,7 @@ inline std::string write_random_bla(const std::string& dir, const BlaFixtureOpti
         random_values(lm::shape_numel(shape, name), norm ? 0.1f : o.weight_scale, norm ? 1.0f : 0.0f)));
   }
   lm::write_safetensors((lm_dir / "model.safetensors").string(), tensors);
-  fs::copy_file(std::string(BLA_MODELS_DIR) + "/tiny_tokenizer/tokenizer.json", lm_dir / "tokenizer.json",
+  fs::copy_file(bla::common::models_dir() + "/tiny_tokenizer/tokenizer.json", lm_dir / "tokenizer.json",
                 fs::copy_options::overwrite_existing);
   std::vector<lm::TensorData> proj;
   for (const auto& [name, shape] :

@@ -9,6 +9,7 @@
 #include <sstream>
 
 #include "bla_drone/bla/actions.h"
+#include "bla_drone/common/paths.h"
 #include "bla_drone/sim/quadrotor.h"
 
 namespace fs = std::filesystem;
@@ -21,7 +22,7 @@ constexpr double kG = 9.81;
 constexpr double kPi = 3.14159265358979323846;
 
 const QuadrotorModel& default_model() {
-  static const QuadrotorModel m = load_quadrotor_urdf(BLA_DEFAULT_URDF);
+  static const QuadrotorModel m = load_quadrotor_urdf(bla::common::default_urdf_path());
   return m;
 }
 
@@ -402,7 +403,7 @@ TEST(QuadrotorModel, BadUrdfNamesTheFileAndElement) {
   const std::string missing = "/nonexistent/dir/quadrotor.urdf";
   EXPECT_NE(error_of(missing).find(missing), std::string::npos);
 
-  const std::string text = read_text(BLA_DEFAULT_URDF);
+  const std::string text = read_text(bla::common::default_urdf_path());
   ASSERT_FALSE(text.empty());
   // No <bla_rotor> for rotor_3_joint.
   const std::string no_rotor =

@@ -9,6 +9,7 @@
 #include <iostream>
 
 #include "bla_drone/bla/policy.h"
+#include "bla_drone/common/paths.h"
 #include "bla_drone/lm/config.h"
 #include "bla_drone/train/bla_trainer.h"
 
@@ -17,7 +18,7 @@ using namespace bla::train;
 
 namespace {
 
-const std::string kTokenizer = std::string(BLA_MODELS_DIR) + "/tiny_tokenizer/tokenizer.json";
+const std::string kTokenizer = bla::common::models_dir() + "/tiny_tokenizer/tokenizer.json";
 
 // A stand-in subject of random windows (labels cycling through the classes), all training.
 SubjectData random_subject(int n, bla::eval::TrialSplit& split) {

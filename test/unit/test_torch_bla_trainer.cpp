@@ -13,6 +13,7 @@
 #include <sstream>
 
 #include "bla_drone/bla/instruction.h"
+#include "bla_drone/common/paths.h"
 #include "bla_drone/eeg/synthetic.h"
 #include "bla_drone/lm/config.h"
 #include "bla_drone/lm/safetensors.h"
@@ -30,7 +31,7 @@ EncoderOptions compact_inception_options() {
   return o;
 }
 
-const std::string kTokenizer = std::string(BLA_MODELS_DIR) + "/tiny_tokenizer/tokenizer.json";
+const std::string kTokenizer = bla::common::models_dir() + "/tiny_tokenizer/tokenizer.json";
 
 fs::path scratch() {
   static const fs::path d = fs::temp_directory_path() / ("bla_bla_trainer_" + std::to_string(::getpid()));

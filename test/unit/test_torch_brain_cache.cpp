@@ -11,6 +11,7 @@
 #include <nlohmann/json.hpp>
 
 #include "bla_drone/bla/policy.h"
+#include "bla_drone/common/paths.h"
 #include "bla_drone/eeg/synthetic.h"
 #include "bla_drone/lm/config.h"
 #include "bla_drone/train/brain_cache.h"
@@ -21,7 +22,7 @@ using namespace bla::train;
 
 namespace {
 
-const std::string kTokenizer = std::string(BLA_MODELS_DIR) + "/tiny_tokenizer/tokenizer.json";
+const std::string kTokenizer = bla::common::models_dir() + "/tiny_tokenizer/tokenizer.json";
 
 const bla::lm::Tokenizer& tokenizer() {
   static const bla::lm::Tokenizer t = bla::lm::Tokenizer::from_file(kTokenizer);
