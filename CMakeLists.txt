@@ -63,8 +63,12 @@ endif()
 file(GLOB BLA_COMMON_SOURCES CONFIGURE_DEPENDS src/common/*.cpp)
 add_library(bla_common ${BLA_COMMON_SOURCES})
 target_include_directories(bla_common PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>)
-target_link_libraries(bla_common PRIVATE Threads::Threads)
+target_link_libraries(bla_common PRIVATE Threads::Threads ${CMAKE_DL_LIBS})
 target_compile_options(bla_common PRIVATE ${BLA_WARNINGS} PUBLIC ${BLA_ARCH})
+# The source tree's data (models/, urdf/): the last place bla::common::package_share_dir()
+# looks, after $BLA_DRONE_SHARE and the install space beside the loaded library, so that the
+# devel space runs from the checkout and an installed package never needs it.
+target_compile_definitions(bla_common PRIVATE BLA_SOURCE_SHARE="${CMAKE_CURRENT_SOURCE_DIR}")
 
 # ---------------------------------------------------------------- core: eeg
 file(GLOB BLA_EEG_SOURCES CONFIGURE_DEPENDS src/eeg/*.cpp)
@@ -92,7 +96,6 @@ target_include_directories(bla_sim SYSTEM PRIVATE ${BULLET_INCLUDE_DIRS})
 target_link_libraries(bla_sim PUBLIC bla_common Eigen3::Eigen PRIVATE ${BULLET_LIBRARIES} PkgConfig::URDFDOM
   PkgConfig::TINYXML2)
 target_compile_options(bla_sim PRIVATE ${BLA_WARNINGS} PUBLIC ${BLA_ARCH})
-target_compile_definitions(bla_sim PUBLIC BLA_DEFAULT_URDF="${CMAKE_CURRENT_SOURCE_DIR}/urdf/quadrotor.urdf")
 
 # ---------------------------------------------------------------- core: io (weight files)
 # safetensors, the format the LM, the encoder and the trainers read and write.
@@ -123,8 +126,6 @@ add_library(bla_policy src/bla/policy.cpp src/bla/policy_eval.cpp src/bla/live_p
 target_include_directories(bla_policy PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>)
 target_link_libraries(bla_policy PUBLIC bla_actions bla_encoder bla_lm PRIVATE nlohmann_json::nlohmann_json)
 target_compile_options(bla_policy PRIVATE ${BLA_WARNINGS} PUBLIC ${BLA_ARCH})
-# Where the bundled models and the tiny preset's tokenizer live (defaults of the tools and nodes).
-target_compile_definitions(bla_policy PUBLIC BLA_MODELS_DIR="${CMAKE_CURRENT_SOURCE_DIR}/models")
 
 # ---------------------------------------------------------------- dashboard rendering (OpenCV)
 find_package(OpenCV QUIET COMPONENTS core imgproc imgcodecs)

@@ -9,6 +9,7 @@
 #include <cmath>
 #include <limits>
 
+#include "bla_drone/common/paths.h"
 #include "bla_drone/sim/controller.h"
 #include "bla_drone/sim/model.h"
 
@@ -20,7 +21,7 @@ constexpr double kG = 9.81;
 constexpr double kDt = 1.0 / 240;  // s, the simulator's default tick
 
 const QuadrotorModel& default_model() {
-  static const QuadrotorModel m = load_quadrotor_urdf(BLA_DEFAULT_URDF);
+  static const QuadrotorModel m = load_quadrotor_urdf(bla::common::default_urdf_path());
   return m;
 }
 

@@ -5,6 +5,7 @@
 
 #include <cmath>
 
+#include "bla_drone/common/paths.h"
 #include "bla_drone/sim/quadrotor.h"
 #include "bla_drone/sim/validation.h"
 
@@ -13,7 +14,7 @@ using namespace bla::sim;
 namespace {
 
 const QuadrotorModel& default_model() {
-  static const QuadrotorModel m = load_quadrotor_urdf(BLA_DEFAULT_URDF);
+  static const QuadrotorModel m = load_quadrotor_urdf(bla::common::default_urdf_path());
   return m;
 }
 
