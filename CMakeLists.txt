@@ -49,7 +49,7 @@ if(BLA_WITH_ROS)
   generate_messages(DEPENDENCIES std_msgs geometry_msgs)
   catkin_package(
     INCLUDE_DIRS include
-    LIBRARIES bla_common bla_eeg bla_actions bla_sim bla_io bla_lm bla_encoder bla_policy
+    LIBRARIES bla_common bla_eeg bla_actions bla_eval bla_sim bla_io bla_lm bla_encoder bla_policy
     CATKIN_DEPENDS roscpp std_msgs message_runtime geometry_msgs nav_msgs sensor_msgs
       visualization_msgs std_srvs rosgraph_msgs tf2_ros)
   set(BLA_RUNTIME_DIR ${CATKIN_DEVEL_PREFIX}/${CATKIN_PACKAGE_BIN_DESTINATION})
@@ -82,11 +82,21 @@ target_link_libraries(bla_eeg PUBLIC bla_common Eigen3::Eigen PRIVATE ${BIOSIG_L
 target_compile_options(bla_eeg PRIVATE ${BLA_WARNINGS} PUBLIC ${BLA_ARCH})
 
 # ---------------------------------------------------------------- core: actions (the BLA vocabulary)
-add_library(bla_actions src/bla/actions.cpp src/bla/instruction.cpp src/bla/prompt.cpp src/bla/live_score.cpp
-  src/bla/evaluation.cpp)
+# The 7 actions and the 840 mappings, the instruction language, the prompt layouts.
+file(GLOB BLA_ACTIONS_SOURCES CONFIGURE_DEPENDS src/actions/*.cpp)
+add_library(bla_actions ${BLA_ACTIONS_SOURCES})
 target_include_directories(bla_actions PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>)
 target_link_libraries(bla_actions PUBLIC bla_common)
 target_compile_options(bla_actions PRIVATE ${BLA_WARNINGS} PUBLIC ${BLA_ARCH})
+
+# ---------------------------------------------------------------- core: eval (honest evaluation)
+# Trial splits before expansion, held-out mappings and phrasings, metrics with their floors,
+# the live accuracy of decisions.
+file(GLOB BLA_EVAL_SOURCES CONFIGURE_DEPENDS src/eval/*.cpp)
+add_library(bla_eval ${BLA_EVAL_SOURCES})
+target_include_directories(bla_eval PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>)
+target_link_libraries(bla_eval PUBLIC bla_actions)
+target_compile_options(bla_eval PRIVATE ${BLA_WARNINGS} PUBLIC ${BLA_ARCH})
 
 # ---------------------------------------------------------------- core: sim (Bullet quadrotor)
 file(GLOB BLA_SIM_SOURCES CONFIGURE_DEPENDS src/sim/*.cpp)
@@ -122,9 +132,10 @@ target_link_libraries(bla_encoder PUBLIC bla_common bla_eeg bla_io Eigen3::Eigen
 target_compile_options(bla_encoder PRIVATE ${BLA_WARNINGS} PUBLIC ${BLA_ARCH})
 
 # ---------------------------------------------------------------- core: policy (projector + LM + constrained decoding)
-add_library(bla_policy src/bla/policy.cpp src/bla/policy_eval.cpp src/bla/live_policy.cpp)
+file(GLOB BLA_POLICY_SOURCES CONFIGURE_DEPENDS src/policy/*.cpp)
+add_library(bla_policy ${BLA_POLICY_SOURCES})
 target_include_directories(bla_policy PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>)
-target_link_libraries(bla_policy PUBLIC bla_actions bla_encoder bla_lm PRIVATE nlohmann_json::nlohmann_json)
+target_link_libraries(bla_policy PUBLIC bla_actions bla_eval bla_encoder bla_lm PRIVATE nlohmann_json::nlohmann_json)
 target_compile_options(bla_policy PRIVATE ${BLA_WARNINGS} PUBLIC ${BLA_ARCH})
 
 # ---------------------------------------------------------------- dashboard rendering (OpenCV)
@@ -134,7 +145,7 @@ if(OpenCV_FOUND)
   add_library(bla_dashboard ${BLA_DASHBOARD_SOURCES})
   target_include_directories(bla_dashboard PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>)
   target_include_directories(bla_dashboard SYSTEM PUBLIC ${OpenCV_INCLUDE_DIRS})
-  target_link_libraries(bla_dashboard PUBLIC bla_actions Eigen3::Eigen ${OpenCV_LIBS})
+  target_link_libraries(bla_dashboard PUBLIC bla_actions bla_eval Eigen3::Eigen ${OpenCV_LIBS})
   target_compile_options(bla_dashboard PRIVATE ${BLA_WARNINGS} PUBLIC ${BLA_ARCH})
 elseif(BLA_WITH_ROS)
   message(FATAL_ERROR "OpenCV (libopencv-dev) is needed for the dashboard node")
@@ -181,7 +192,7 @@ if(BLA_HAVE_TORCH)
   add_library(bla_train ${BLA_TRAIN_SOURCES})
   target_include_directories(bla_train PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>)
   target_include_directories(bla_train SYSTEM PUBLIC ${TORCH_INCLUDE_DIRS})
-  target_link_libraries(bla_train PUBLIC ${TORCH_LIBRARIES} bla_policy bla_encoder bla_lm bla_eeg bla_actions
+  target_link_libraries(bla_train PUBLIC ${TORCH_LIBRARIES} bla_policy bla_encoder bla_lm bla_eeg bla_actions bla_eval
     PRIVATE nlohmann_json::nlohmann_json)
   target_compile_options(bla_train PRIVATE ${BLA_WARNINGS} PUBLIC ${BLA_ARCH})
   target_compile_definitions(bla_train PUBLIC BLA_HAVE_TORCH=1)
@@ -202,7 +213,7 @@ file(GLOB BLA_TOOL_SOURCES CONFIGURE_DEPENDS src/tools/*.cpp src/tools/commands/
 list(REMOVE_ITEM BLA_TOOL_SOURCES ${CMAKE_CURRENT_SOURCE_DIR}/src/tools/support/llama_cpp_harness.cpp)
 add_executable(bla ${BLA_TOOL_SOURCES})
 target_include_directories(bla PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/src/tools)
-target_link_libraries(bla PRIVATE bla_eeg bla_actions bla_sim bla_lm bla_encoder bla_policy bla_llama_cpp_harness
+target_link_libraries(bla PRIVATE bla_eeg bla_actions bla_eval bla_sim bla_lm bla_encoder bla_policy bla_llama_cpp_harness
   nlohmann_json::nlohmann_json Threads::Threads)
 if(BLA_HAVE_TORCH)
   target_link_libraries(bla PRIVATE bla_train)
@@ -304,7 +315,7 @@ function(bla_unit_test name)
   endif()
 endfunction()
 
-# common, eeg, actions, sim, io, lm, encoder, policy, dashboard
+# common, eeg, actions, eval, sim, io, lm, encoder, policy, dashboard
 bla_unit_test(test_common LIBS bla_common)
 bla_unit_test(test_alignment LIBS bla_eeg)
 bla_unit_test(test_bnci_mat LIBS bla_eeg PkgConfig::MATIO)  # writes .mat files with matio itself
@@ -315,7 +326,7 @@ bla_unit_test(test_replay LIBS bla_eeg)
 bla_unit_test(test_synthetic LIBS bla_eeg)
 bla_unit_test(test_window_stream LIBS bla_eeg)
 bla_unit_test(test_actions LIBS bla_actions)
-bla_unit_test(test_evaluation LIBS bla_actions)
+bla_unit_test(test_evaluation LIBS bla_eval)
 bla_unit_test(test_instruction LIBS bla_actions)
 bla_unit_test(test_sim LIBS bla_sim bla_actions)
 bla_unit_test(test_controller LIBS bla_sim)
@@ -384,7 +395,7 @@ endif()
 if(BLA_WITH_ROS)
   # Every library, the tool and the nodes (their interface names), the headers and the
   # package's data.
-  set(BLA_INSTALL_TARGETS bla_common bla_eeg bla_actions bla_sim bla_io bla_lm bla_encoder bla_policy bla_ros bla)
+  set(BLA_INSTALL_TARGETS bla_common bla_eeg bla_actions bla_eval bla_sim bla_io bla_lm bla_encoder bla_policy bla_ros bla)
   if(TARGET bla_dashboard)
     list(APPEND BLA_INSTALL_TARGETS bla_dashboard)
   endif()

@@ -370,7 +370,7 @@ void Dashboard::draw_action(cv::Mat& frame) const {
        {r.x + 6, y});
   y += 20;
   text(frame, fit(score_.summary(), r.width - 12, 0.45), {r.x + 6, y}, 0.45,
-       score_.scored() > 0 && score_.exact() > live::LiveScore::kChance ? kText : kDim);
+       score_.scored() > 0 && score_.exact() > eval::LiveScore::kChance ? kText : kDim);
 }
 
 void Dashboard::render(cv::Mat& frame) const {

@@ -1,7 +1,7 @@
 // bla_policy: the BLA policy live. Brain tokens of each EEG window (bla/brain_tokens, from
 // eeg_encoder) and the active mapping (bla/mapping, latched, from mapping_server) in; one
 // bla/action (bla_drone/DroneAction) out per window, or hover when the input is stale or
-// missing. The decision loop is bla::live::LivePolicy over bla::policy::BlaPolicy
+// missing. The decision loop is bla::policy::LivePolicy over bla::policy::BlaPolicy
 // (bla/live_policy.h); this file reads parameters, converts messages and publishes.
 //
 // Each action carries the stamp and window_end_sample of the brain tokens it was decided
@@ -27,8 +27,8 @@
 #include "bla_drone/BrainTokens.h"
 #include "bla_drone/DroneAction.h"
 #include "bla_drone/Mapping.h"
-#include "bla_drone/bla/live_policy.h"
-#include "bla_drone/bla/policy.h"
+#include "bla_drone/policy/live_policy.h"
+#include "bla_drone/policy/policy.h"
 #include "bla_drone/ros/mapping_msgs.h"
 #include "bla_drone/ros/params.h"
 
@@ -41,7 +41,7 @@ namespace conv = bla::conversions;
 struct NodeParams {
   std::string model;  // default: the bundled models/bla_tiny/A01
   bla::policy::PolicyOptions options;
-  bla::live::LiveConfig live;
+  bla::policy::LiveConfig live;
   double hover_rate = 5;
 };
 
@@ -55,11 +55,11 @@ NodeParams read_params(const ros::NodeHandle& pnh) {
   try {
     p.options.format = bla::lm::weight_format_from_string(format);
   } catch (const std::exception& e) {
-    throw bla::live::LiveError("parameter ~format: " + std::string(e.what()));
+    throw bla::policy::LiveError("parameter ~format: " + std::string(e.what()));
   }
   const double threads = number_param(pnh, "threads", 1);
   if (!(threads >= 1) || threads != static_cast<int>(threads))
-    throw bla::live::LiveError("parameter ~threads must be an integer >= 1");
+    throw bla::policy::LiveError("parameter ~threads must be an integer >= 1");
   p.options.threads = static_cast<int>(threads);
   p.options.restrict_to_mapping = bool_param(pnh, "restrict_to_mapping", false);
   p.live.stale_after = number_param(pnh, "stale_after", p.live.stale_after);
@@ -67,10 +67,10 @@ NodeParams read_params(const ros::NodeHandle& pnh) {
   p.hover_rate = number_param(pnh, "hover_rate", p.hover_rate);
   try {
     p.live.validate();
-  } catch (const bla::live::LiveError& e) {
-    throw bla::live::LiveError(std::string("parameter ~") + e.what());
+  } catch (const bla::policy::LiveError& e) {
+    throw bla::policy::LiveError(std::string("parameter ~") + e.what());
   }
-  if (!(p.hover_rate > 0)) throw bla::live::LiveError("parameter ~hover_rate must be > 0");
+  if (!(p.hover_rate > 0)) throw bla::policy::LiveError("parameter ~hover_rate must be > 0");
   return p;
 }
 
@@ -78,7 +78,7 @@ class PolicyNode {
  public:
   PolicyNode(ros::NodeHandle& nh, const NodeParams& params)
       : params_(params),
-        live_(std::make_unique<bla::live::BlaDecider>(bla::policy::BlaPolicy::load(params.model, params.options)),
+        live_(std::make_unique<bla::policy::BlaDecider>(bla::policy::BlaPolicy::load(params.model, params.options)),
               params.live) {
     action_pub_ = nh.advertise<bla_drone::DroneAction>("bla/action", 10);
     mapping_sub_ = nh.subscribe("bla/mapping", 1, &PolicyNode::on_mapping, this);
@@ -103,17 +103,17 @@ class PolicyNode {
   }
 
   void on_tokens(const bla_drone::BrainTokens::ConstPtr& msg) {
-    const bla::live::LiveResult r = live_.on_input(conv::brain_input_from_msg(*msg), ros::Time::now().toSec());
+    const bla::policy::LiveResult r = live_.on_input(conv::brain_input_from_msg(*msg), ros::Time::now().toSec());
     switch (r.outcome) {
-      case bla::live::Outcome::Dropped:
+      case bla::policy::Outcome::Dropped:
         ROS_WARN_THROTTLE(2.0, "bla_policy: dropping brain tokens of window %llu: %s",
                           static_cast<unsigned long long>(msg->window_end_sample), r.reason.c_str());
         return;
-      case bla::live::Outcome::HoverStale:
+      case bla::policy::Outcome::HoverStale:
         ROS_WARN_THROTTLE(2.0, "bla_policy: hover for window %llu: %s",
                           static_cast<unsigned long long>(msg->window_end_sample), r.reason.c_str());
         break;
-      case bla::live::Outcome::HoverNoMapping:
+      case bla::policy::Outcome::HoverNoMapping:
         ROS_WARN_THROTTLE(5.0, "bla_policy: hover for window %llu: %s (is mapping_server running?)",
                           static_cast<unsigned long long>(msg->window_end_sample), r.reason.c_str());
         break;
@@ -121,7 +121,7 @@ class PolicyNode {
         break;
     }
     publish(r, msg->header.stamp);
-    if (r.outcome == bla::live::Outcome::Decided) {
+    if (r.outcome == bla::policy::Outcome::Decided) {
       policy_ms_sum_ += r.decision.policy_ms;
       ROS_INFO_THROTTLE(10.0, "bla_policy: %llu decisions, mean %.1f ms; last window %llu -> %s",
                         static_cast<unsigned long long>(live_.decisions()), policy_ms_sum_ / live_.decisions(),
@@ -137,13 +137,13 @@ class PolicyNode {
     }
   }
 
-  void publish(const bla::live::LiveResult& r, const ros::Time& stamp) {
+  void publish(const bla::policy::LiveResult& r, const ros::Time& stamp) {
     conv::to_msg(r.decision, stamp, r.window_end_sample, action_);
     action_pub_.publish(action_);
   }
 
   NodeParams params_;
-  bla::live::LivePolicy live_;
+  bla::policy::LivePolicy live_;
   ros::Publisher action_pub_;
   ros::Subscriber mapping_sub_, tokens_sub_;
   ros::Timer timer_;

@@ -26,12 +26,12 @@
 #include <string>
 
 #include "bla_drone/BrainTokens.h"
-#include "bla_drone/EegChunk.h"
-#include "bla_drone/EegEvent.h"
-#include "bla_drone/bla/policy.h"
 #include "bla_drone/eeg/bci_iv_2a.h"
 #include "bla_drone/eeg/window_stream.h"
+#include "bla_drone/EegChunk.h"
+#include "bla_drone/EegEvent.h"
 #include "bla_drone/encoder/eeg_inception.h"
+#include "bla_drone/policy/policy.h"
 #include "bla_drone/ros/brain_tokens.h"
 #include "bla_drone/ros/conversions.h"
 #include "bla_drone/ros/params.h"

@@ -1,6 +1,6 @@
 // mapping_server: holds the active class -> action mapping of the BLA policy and changes it
 // on a free-text instruction. The instruction language and the register are in the core
-// (bla/instruction.h, bla::live::MappingRegister); this file reads the parameter, converts
+// (bla/instruction.h, bla::policy::MappingRegister); this file reads the parameter, converts
 // messages and publishes.
 //
 // Topics (relative): subscribes bla/instruction (std_msgs/String, free text); publishes
@@ -20,9 +20,9 @@
 
 #include "bla_drone/GetMapping.h"
 #include "bla_drone/Mapping.h"
-#include "bla_drone/SetMapping.h"
-#include "bla_drone/bla/live_policy.h"
+#include "bla_drone/policy/live_policy.h"
 #include "bla_drone/ros/mapping_msgs.h"
+#include "bla_drone/SetMapping.h"
 
 namespace {
 
@@ -41,8 +41,8 @@ class MappingServer {
   }
 
  private:
-  bla::live::MappingUpdate apply(const std::string& text, const char* via) {
-    const bla::live::MappingUpdate u = register_.apply(text);
+  bla::policy::MappingUpdate apply(const std::string& text, const char* via) {
+    const bla::policy::MappingUpdate u = register_.apply(text);
     if (!u.ok) {
       ROS_WARN("mapping_server: rejected instruction from %s \"%s\": %s; the mapping stays %s", via, text.c_str(),
                u.error.c_str(), u.state.instruction.c_str());
@@ -63,7 +63,7 @@ class MappingServer {
   void on_instruction(const std_msgs::String::ConstPtr& msg) { apply(msg->data, "bla/instruction"); }
 
   bool on_set(bla_drone::SetMapping::Request& req, bla_drone::SetMapping::Response& res) {
-    const bla::live::MappingUpdate u = apply(req.instruction, "bla/set_mapping");
+    const bla::policy::MappingUpdate u = apply(req.instruction, "bla/set_mapping");
     res.ok = u.ok;
     res.error = u.error;
     res.mapping = bla::conversions::to_msg(u.state);
@@ -75,7 +75,7 @@ class MappingServer {
     return true;
   }
 
-  bla::live::MappingRegister register_;
+  bla::policy::MappingRegister register_;
   ros::Publisher mapping_pub_, error_pub_;
   ros::Subscriber instruction_sub_;
   ros::ServiceServer set_srv_, get_srv_;

@@ -33,10 +33,10 @@
 #include <memory>
 #include <string>
 
-#include "bla_drone/DroneAction.h"
-#include "bla_drone/bla/actions.h"
+#include "bla_drone/actions/actions.h"
 #include "bla_drone/common/clock.h"
 #include "bla_drone/common/paths.h"
+#include "bla_drone/DroneAction.h"
 #include "bla_drone/ros/conversions.h"
 #include "bla_drone/ros/params.h"
 #include "bla_drone/sim/quadrotor.h"

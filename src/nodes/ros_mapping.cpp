@@ -1,6 +1,6 @@
 #include <stdexcept>
 
-#include "bla_drone/bla/instruction.h"
+#include "bla_drone/actions/instruction.h"
 #include "bla_drone/eeg/bci_iv_2a.h"
 #include "bla_drone/ros/mapping_msgs.h"
 
@@ -13,9 +13,9 @@ std::string class_field(int class_index) {
   return eeg::bci2a::class_name(class_index);
 }
 
-bla_drone::Mapping to_msg(const acts::Mapping& mapping) { return to_msg(live::make_mapping_state(mapping)); }
+bla_drone::Mapping to_msg(const acts::Mapping& mapping) { return to_msg(policy::make_mapping_state(mapping)); }
 
-bla_drone::Mapping to_msg(const live::MappingState& state) {
+bla_drone::Mapping to_msg(const policy::MappingState& state) {
   bla_drone::Mapping msg;
   msg.instruction = state.instruction;
   msg.index = state.index;
@@ -63,8 +63,8 @@ void to_msg(const policy::PolicyDecision& d, const ros::Time& stamp, std::uint64
   msg.policy_ms = static_cast<float>(d.policy_ms);
 }
 
-live::BrainInput brain_input_from_msg(const bla_drone::BrainTokens& msg) {
-  live::BrainInput in;
+policy::BrainInput brain_input_from_msg(const bla_drone::BrainTokens& msg) {
+  policy::BrainInput in;
   in.tokens = msg.embeddings.data();
   in.n_values = msg.embeddings.size();
   in.n_tokens = msg.n_tokens;

@@ -14,8 +14,8 @@
 
 #include <nlohmann/json.hpp>
 
-#include "bla_drone/bla/instruction.h"
-#include "bla_drone/bla/prompt.h"
+#include "bla_drone/actions/instruction.h"
+#include "bla_drone/actions/prompt.h"
 #include "bla_drone/common/random.h"
 #include "bla_drone/io/safetensors.h"
 #include "bla_drone/lm/config.h"

@@ -23,11 +23,11 @@
 #include <vector>
 
 #include "../unit/bla_fixture.h"
+#include "bla_drone/actions/actions.h"
 #include "bla_drone/BrainTokens.h"
 #include "bla_drone/DroneAction.h"
 #include "bla_drone/Mapping.h"
-#include "bla_drone/bla/actions.h"
-#include "bla_drone/bla/policy.h"
+#include "bla_drone/policy/policy.h"
 #include "bla_drone/ros/mapping_msgs.h"
 
 namespace {

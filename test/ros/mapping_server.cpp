@@ -18,10 +18,10 @@
 #include <string>
 #include <vector>
 
+#include "bla_drone/actions/actions.h"
 #include "bla_drone/GetMapping.h"
 #include "bla_drone/Mapping.h"
 #include "bla_drone/SetMapping.h"
-#include "bla_drone/bla/actions.h"
 
 namespace {
 

@@ -30,13 +30,13 @@
 #include <string>
 #include <vector>
 
+#include "bla_drone/actions/actions.h"
 #include "bla_drone/BrainTokens.h"
 #include "bla_drone/DroneAction.h"
 #include "bla_drone/GetMapping.h"
 #include "bla_drone/Mapping.h"
-#include "bla_drone/SetMapping.h"
-#include "bla_drone/bla/actions.h"
 #include "bla_drone/ros/mapping_msgs.h"
+#include "bla_drone/SetMapping.h"
 
 namespace {
 

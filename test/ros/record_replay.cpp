@@ -20,9 +20,9 @@
 #include <string>
 #include <vector>
 
-#include "bla_drone/bla/policy.h"
+#include "bla_drone/actions/actions.h"
 #include "bla_drone/DroneAction.h"
-#include "bla_drone/bla/actions.h"
+#include "bla_drone/policy/policy.h"
 
 namespace {
 

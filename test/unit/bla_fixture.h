@@ -8,11 +8,11 @@
 #include <string>
 #include <vector>
 
-#include "bla_drone/bla/policy.h"
 #include "bla_drone/common/paths.h"
 #include "bla_drone/encoder/eeg_inception.h"
 #include "bla_drone/io/safetensors.h"
 #include "bla_drone/lm/config.h"
+#include "bla_drone/policy/policy.h"
 
 namespace bla::test {
 

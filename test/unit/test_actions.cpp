@@ -4,7 +4,7 @@
 #include <set>
 #include <stdexcept>
 
-#include "bla_drone/bla/actions.h"
+#include "bla_drone/actions/actions.h"
 
 using namespace bla::actions;
 

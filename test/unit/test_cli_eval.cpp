@@ -7,7 +7,7 @@
 #include <fstream>
 #include <nlohmann/json.hpp>
 
-#include "bla_drone/bla/evaluation.h"
+#include "bla_drone/eval/evaluation.h"
 #include "bla_fixture.h"
 #include "cli_runner.h"
 

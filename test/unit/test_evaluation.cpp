@@ -7,7 +7,7 @@
 #include <map>
 #include <set>
 
-#include "bla_drone/bla/evaluation.h"
+#include "bla_drone/eval/evaluation.h"
 
 namespace {
 

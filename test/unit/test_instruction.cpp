@@ -8,8 +8,8 @@
 #include <string>
 #include <vector>
 
-#include "bla_drone/bla/instruction.h"
-#include "bla_drone/bla/prompt.h"
+#include "bla_drone/actions/instruction.h"
+#include "bla_drone/actions/prompt.h"
 
 namespace {
 

@@ -1,8 +1,8 @@
 // The live policy without ROS: the mapping register (what mapping_server holds) and the
 // decision loop of the policy node (decide on fresh input, hover on stale or missing input,
 // drop malformed input), with a scripted decider and with the real BlaPolicy.
-#include "bla_drone/bla/live_policy.h"
-#include "bla_drone/bla/live_score.h"
+#include "bla_drone/eval/live_score.h"
+#include "bla_drone/policy/live_policy.h"
 
 #include <gtest/gtest.h>
 #include <unistd.h>
@@ -14,13 +14,13 @@
 #include <stdexcept>
 #include <vector>
 
-#include "bla_drone/bla/instruction.h"
+#include "bla_drone/actions/instruction.h"
 #include "bla_fixture.h"
 
 namespace fs = std::filesystem;
 using namespace bla;
 using actions::Action;
-using live::Outcome;
+using policy::Outcome;
 
 namespace {
 
@@ -35,8 +35,8 @@ std::string scratch(const std::string& name) {
 }
 
 
-live::BrainInput input_of(const std::vector<float>& t, double stamp, std::uint64_t end_sample = 875) {
-  live::BrainInput in;
+policy::BrainInput input_of(const std::vector<float>& t, double stamp, std::uint64_t end_sample = 875) {
+  policy::BrainInput in;
   in.tokens = t.data();
   in.n_values = t.size();
   in.n_tokens = 5;
@@ -48,7 +48,7 @@ live::BrainInput input_of(const std::vector<float>& t, double stamp, std::uint64
 
 // Answers the action of the class whose index is the rounded first value of the tokens, so a
 // test chooses the decision through its input; counts its calls.
-class ScriptedDecider : public live::Decider {
+class ScriptedDecider : public policy::Decider {
  public:
   int brain_tokens() const override { return 5; }
   int token_dim() const override { return 128; }
@@ -76,17 +76,17 @@ class ScriptedDecider : public live::Decider {
 
 struct Loop {
   ScriptedDecider* decider = nullptr;
-  std::unique_ptr<live::LivePolicy> policy;
+  std::unique_ptr<policy::LivePolicy> policy;
 };
 
 Loop make_loop(double stale_after = 0.5, double hover_after = 2.0) {
   auto d = std::make_unique<ScriptedDecider>();
   Loop l;
   l.decider = d.get();
-  live::LiveConfig c;
+  policy::LiveConfig c;
   c.stale_after = stale_after;
   c.hover_after = hover_after;
-  l.policy = std::make_unique<live::LivePolicy>(std::move(d), c);
+  l.policy = std::make_unique<policy::LivePolicy>(std::move(d), c);
   return l;
 }
 
@@ -101,7 +101,7 @@ std::vector<float> tokens_choosing(int cls) {
 // ---------------------------------------------------------------------------- mapping register
 
 TEST(MappingRegister, StartsFromTheDefaultInCanonicalForm) {
-  live::MappingRegister reg("feet means hover and left hand go ahead, right hand up, tongue turn left");
+  policy::MappingRegister reg("feet means hover and left hand go ahead, right hand up, tongue turn left");
   EXPECT_EQ(reg.state().mapping, kDefaultMapping);
   EXPECT_EQ(reg.state().instruction, kDefault);
   EXPECT_EQ(reg.state().index, actions::mapping_index(kDefaultMapping));
@@ -109,9 +109,9 @@ TEST(MappingRegister, StartsFromTheDefaultInCanonicalForm) {
 
 TEST(MappingRegister, ABadDefaultIsAnErrorCarryingTheReason) {
   try {
-    live::MappingRegister reg("left hand: forward; right hand: up; tongue: turn left");
+    policy::MappingRegister reg("left hand: forward; right hand: up; tongue: turn left");
     FAIL() << "no exception";
-  } catch (const live::LiveError& e) {
+  } catch (const policy::LiveError& e) {
     const std::string what = e.what();
     EXPECT_NE(what.find("feet has no action"), std::string::npos) << what;
     EXPECT_NE(what.find("default instruction"), std::string::npos) << what;
@@ -119,7 +119,7 @@ TEST(MappingRegister, ABadDefaultIsAnErrorCarryingTheReason) {
 }
 
 TEST(MappingRegister, AValidFreeTextBecomesTheCanonicalMapping) {
-  live::MappingRegister reg(kDefault);
+  policy::MappingRegister reg(kDefault);
   const auto u = reg.apply("left hand: fly backward; right hand: go up; feet means hover and tongue turn right");
   ASSERT_TRUE(u.ok) << u.error;
   EXPECT_TRUE(u.error.empty());
@@ -136,7 +136,7 @@ TEST(MappingRegister, AValidFreeTextBecomesTheCanonicalMapping) {
 }
 
 TEST(MappingRegister, RejectionsKeepTheMappingAndCarryTheParsersReason) {
-  live::MappingRegister reg(kDefault);
+  policy::MappingRegister reg(kDefault);
   const std::vector<std::string> bad = {
       "left hand: forward; right hand: up; tongue: hover; tongue: turn left",  // mapped twice
       "left hand: forward; right hand: up; feet: hover; tongue: spin",        // unknown action
@@ -163,15 +163,15 @@ TEST(MappingRegister, RejectionsKeepTheMappingAndCarryTheParsersReason) {
 // ---------------------------------------------------------------------------- policy loop
 
 TEST(LivePolicy, ConfigIsValidated) {
-  live::LiveConfig c;
+  policy::LiveConfig c;
   c.stale_after = 0;
-  EXPECT_THROW(c.validate(), live::LiveError);
+  EXPECT_THROW(c.validate(), policy::LiveError);
   c.stale_after = 1;
   c.hover_after = std::numeric_limits<double>::quiet_NaN();
-  EXPECT_THROW(c.validate(), live::LiveError);
+  EXPECT_THROW(c.validate(), policy::LiveError);
   c.hover_after = 2;
   EXPECT_NO_THROW(c.validate());
-  EXPECT_THROW(live::LivePolicy(nullptr, c), live::LiveError);
+  EXPECT_THROW(policy::LivePolicy(nullptr, c), policy::LiveError);
 }
 
 TEST(LivePolicy, FreshInputIsDecidedWithTheActiveMapping) {
@@ -351,10 +351,10 @@ TEST(LivePolicy, WithTheBlaPolicyItDecidesAsThePolicyDoes) {
   auto reference = policy::BlaPolicy::load(dir);
   reference.set_mapping(kDefaultMapping);
 
-  auto decider = std::make_unique<live::BlaDecider>(policy::BlaPolicy::load(dir));
+  auto decider = std::make_unique<policy::BlaDecider>(policy::BlaPolicy::load(dir));
   EXPECT_EQ(decider->brain_tokens(), 5);
   EXPECT_EQ(decider->token_dim(), 128);
-  live::LivePolicy loop(std::move(decider), live::LiveConfig{});
+  policy::LivePolicy loop(std::move(decider), policy::LiveConfig{});
   // No mapping yet: the policy itself would throw; the loop hovers.
   const auto t0 = bla::test::random_tokens(1);
   EXPECT_EQ(loop.on_input(input_of(t0, 0.0), 0.0).outcome, Outcome::HoverNoMapping);
@@ -370,7 +370,7 @@ TEST(LivePolicy, WithTheBlaPolicyItDecidesAsThePolicyDoes) {
     EXPECT_GT(r.decision.policy_ms, 0.0);
   }
   // Restricted decoding: every decision is one of the mapping's four actions.
-  auto& bla_decider = static_cast<live::BlaDecider&>(loop.decider());
+  auto& bla_decider = static_cast<policy::BlaDecider&>(loop.decider());
   bla_decider.policy().set_restrict_to_mapping(true);
   for (std::uint64_t seed = 10; seed < 16; ++seed) {
     const auto t = bla::test::random_tokens(seed);
@@ -390,11 +390,11 @@ TEST(LivePolicy, EveryBundledModelLoadsAndDecides) {
   for (int subject = 1; subject <= 9; ++subject) {
     const std::string dir = policy::bundled_model_dir(subject);
     ASSERT_TRUE(fs::exists(fs::path(dir) / "bla.json")) << dir;
-    auto decider = std::make_unique<live::BlaDecider>(policy::BlaPolicy::load(dir));
+    auto decider = std::make_unique<policy::BlaDecider>(policy::BlaPolicy::load(dir));
     EXPECT_EQ(decider->class_probabilities(), 4) << dir;
     const auto encoder = policy::load_encoder(dir);
     EXPECT_EQ(encoder.config().window_samples(), 875) << dir;
-    live::LivePolicy loop(std::move(decider), live::LiveConfig{});
+    policy::LivePolicy loop(std::move(decider), policy::LiveConfig{});
     loop.set_mapping(kDefaultMapping);
     const auto t = bla::test::random_tokens(3);
     auto in = input_of(t, 1.0);
@@ -423,7 +423,7 @@ TEST(LivePolicy, EveryBundledModelLoadsAndDecides) {
 namespace {
 
 TEST(LiveScore, CountsExactAndFidelityOnCueWindowsOfKnownClass) {
-  live::LiveScore s;
+  eval::LiveScore s;
   EXPECT_EQ(s.scored(), 0);
   EXPECT_NE(s.summary().find("no decision"), std::string::npos);
   // Window 100: true left hand, decoded left hand; the action is the mapping's: exact, faithful.

@@ -9,8 +9,8 @@
 #include <random>
 #include <set>
 
-#include "bla_drone/bla/instruction.h"
-#include "bla_drone/bla/policy.h"
+#include "bla_drone/actions/instruction.h"
+#include "bla_drone/policy/policy.h"
 #include "bla_fixture.h"
 #include "lm_test_util.h"
 

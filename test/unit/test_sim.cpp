@@ -8,7 +8,7 @@
 #include <regex>
 #include <sstream>
 
-#include "bla_drone/bla/actions.h"
+#include "bla_drone/actions/actions.h"
 #include "bla_drone/common/paths.h"
 #include "bla_drone/sim/quadrotor.h"
 

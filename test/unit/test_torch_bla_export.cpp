@@ -8,9 +8,9 @@
 #include <filesystem>
 #include <iostream>
 
-#include "bla_drone/bla/policy.h"
 #include "bla_drone/common/paths.h"
 #include "bla_drone/lm/config.h"
+#include "bla_drone/policy/policy.h"
 #include "bla_drone/train/bla_trainer.h"
 
 namespace fs = std::filesystem;

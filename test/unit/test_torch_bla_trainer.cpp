@@ -12,7 +12,7 @@
 #include <nlohmann/json.hpp>
 #include <sstream>
 
-#include "bla_drone/bla/instruction.h"
+#include "bla_drone/actions/instruction.h"
 #include "bla_drone/common/paths.h"
 #include "bla_drone/eeg/synthetic.h"
 #include "bla_drone/io/safetensors.h"

@@ -10,10 +10,10 @@
 #include <fstream>
 #include <nlohmann/json.hpp>
 
-#include "bla_drone/bla/policy.h"
 #include "bla_drone/common/paths.h"
 #include "bla_drone/eeg/synthetic.h"
 #include "bla_drone/lm/config.h"
+#include "bla_drone/policy/policy.h"
 #include "bla_drone/train/brain_cache.h"
 #include "cli_runner.h"
 

@@ -23,8 +23,8 @@
 #include <string>
 #include <vector>
 
-#include "bla_drone/bla/live_score.h"
 #include "bla_drone/common/error.h"
+#include "bla_drone/eval/live_score.h"
 
 namespace bla::dashboard {
 
@@ -91,7 +91,7 @@ class Dashboard {
   void set_mapping(const MappingView& mapping);
   void set_action(const ActionView& action);
   // The live exact accuracy and fidelity of the decisions so far (bla/live_policy.h).
-  const live::LiveScore& score() const { return score_; }
+  const eval::LiveScore& score() const { return score_; }
   // A line shown in the status bar (e.g. "waiting for eeg/raw").
   void set_status(const std::string& status);
 
@@ -126,7 +126,7 @@ class Dashboard {
   std::optional<TokensView> tokens_;
   std::optional<MappingView> mapping_;
   std::optional<ActionView> action_;
-  live::LiveScore score_;
+  eval::LiveScore score_;
   std::string status_;
 };
 

@@ -6,19 +6,19 @@
 
 #include <string>
 
+#include "bla_drone/actions/actions.h"
 #include "bla_drone/BrainTokens.h"
 #include "bla_drone/DroneAction.h"
 #include "bla_drone/Mapping.h"
-#include "bla_drone/bla/actions.h"
-#include "bla_drone/bla/live_policy.h"
-#include "bla_drone/bla/policy.h"
+#include "bla_drone/policy/live_policy.h"
+#include "bla_drone/policy/policy.h"
 
 namespace bla::conversions {
 
 // instruction = the canonical text, classes = left_hand right_hand feet tongue, actions =
 // their action names in class order, index = mapping_index.
 bla_drone::Mapping to_msg(const actions::Mapping& mapping);
-bla_drone::Mapping to_msg(const live::MappingState& state);
+bla_drone::Mapping to_msg(const policy::MappingState& state);
 
 // Back to a mapping. Throws std::invalid_argument naming the field at fault: classes not
 // the four in order, an unknown action name, two classes on one action, or an index that
@@ -35,6 +35,6 @@ void to_msg(const policy::PolicyDecision& decision, const ros::Time& stamp, std:
             bla_drone::DroneAction& msg);
 
 // The brain tokens of a message as the live policy's input (a view of msg.embeddings).
-live::BrainInput brain_input_from_msg(const bla_drone::BrainTokens& msg);
+policy::BrainInput brain_input_from_msg(const bla_drone::BrainTokens& msg);
 
 }  // namespace bla::conversions

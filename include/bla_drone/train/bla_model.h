@@ -15,7 +15,7 @@
 #include <memory>
 #include <vector>
 
-#include "bla_drone/bla/policy.h"
+#include "bla_drone/policy/policy.h"
 #include "bla_drone/train/encoders.h"
 #include "bla_drone/train/qwen3.h"
 

@@ -14,9 +14,9 @@
 #include <string>
 #include <vector>
 
-#include "bla_drone/bla/evaluation.h"
-#include "bla_drone/bla/policy.h"
+#include "bla_drone/eval/evaluation.h"
 #include "bla_drone/lm/tokenizer.h"
+#include "bla_drone/policy/policy.h"
 #include "bla_drone/train/bla_model.h"
 #include "bla_drone/train/distributed.h"
 #include "bla_drone/train/encoder_trainer.h"

@@ -12,7 +12,7 @@
 #include <map>
 #include <vector>
 
-#include "bla_drone/bla/evaluation.h"
+#include "bla_drone/eval/evaluation.h"
 #include "bla_drone/train/bla_trainer.h"
 
 namespace bla::train {

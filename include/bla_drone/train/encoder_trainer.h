@@ -11,8 +11,8 @@
 #include <string>
 #include <vector>
 
-#include "bla_drone/bla/evaluation.h"
 #include "bla_drone/eeg/filters.h"
+#include "bla_drone/eval/evaluation.h"
 #include "bla_drone/train/distributed.h"
 #include "bla_drone/train/encoders.h"
 

@@ -14,7 +14,7 @@
 #include <vector>
 
 #include "bench.h"
-#include "bla_drone/bla/actions.h"
+#include "bla_drone/actions/actions.h"
 #include "bla_drone/common/clock.h"
 #include "bla_drone/common/paths.h"
 #include "bla_drone/eeg/replay.h"

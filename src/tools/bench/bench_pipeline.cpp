@@ -13,9 +13,9 @@
 #include <vector>
 
 #include "bench/bench.h"
-#include "bla_drone/bla/policy.h"
 #include "bla_drone/eeg/synthetic.h"
 #include "bla_drone/eeg/window_stream.h"
+#include "bla_drone/policy/policy.h"
 #include "support/cli.h"
 
 using nlohmann::json;

@@ -15,12 +15,12 @@
 
 #include <fstream>
 
-#include "bla_drone/bla/evaluation.h"
-#include "bla_drone/bla/instruction.h"
-#include "bla_drone/bla/policy.h"
-#include "bla_drone/bla/policy_eval.h"
+#include "bla_drone/actions/instruction.h"
 #include "bla_drone/eeg/dataset.h"
 #include "bla_drone/eeg/synthetic.h"
+#include "bla_drone/eval/evaluation.h"
+#include "bla_drone/policy/policy.h"
+#include "bla_drone/policy/policy_eval.h"
 #include "support/cli.h"
 #include "support/eval_report.h"
 

@@ -13,7 +13,7 @@
 #include <string>
 #include <vector>
 
-#include "bla_drone/bla/actions.h"
+#include "bla_drone/actions/actions.h"
 #include "bla_drone/common/paths.h"
 #include "bla_drone/sim/quadrotor.h"
 #include "bla_drone/sim/validation.h"

@@ -4,7 +4,7 @@
 
 #include <nlohmann/json.hpp>
 
-#include "bla_drone/bla/evaluation.h"
+#include "bla_drone/eval/evaluation.h"
 
 namespace bla::tools {
 

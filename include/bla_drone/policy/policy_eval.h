@@ -8,9 +8,9 @@
 #include <string>
 #include <vector>
 
-#include "bla_drone/bla/evaluation.h"
-#include "bla_drone/bla/policy.h"
 #include "bla_drone/encoder/eeg_inception.h"
+#include "bla_drone/eval/evaluation.h"
+#include "bla_drone/policy/policy.h"
 
 namespace bla::policy {
 

@@ -1,4 +1,4 @@
-#include "bla_drone/bla/policy.h"
+#include "bla_drone/policy/policy.h"
 
 #include <map>
 #include <Eigen/Core>

@@ -29,8 +29,8 @@
 #include <string>
 #include <vector>
 
-#include "bla_drone/bla/actions.h"
-#include "bla_drone/bla/prompt.h"
+#include "bla_drone/actions/actions.h"
+#include "bla_drone/actions/prompt.h"
 #include "bla_drone/common/error.h"
 #include "bla_drone/encoder/eeg_inception.h"
 #include "bla_drone/lm/qwen3.h"

@@ -1,4 +1,4 @@
-#include "bla_drone/bla/evaluation.h"
+#include "bla_drone/eval/evaluation.h"
 
 #include "bla_drone/common/random.h"
 

@@ -1,4 +1,4 @@
-#include "bla_drone/bla/instruction.h"
+#include "bla_drone/actions/instruction.h"
 
 #include <algorithm>
 #include <array>

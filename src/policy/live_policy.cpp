@@ -1,12 +1,12 @@
-#include "bla_drone/bla/live_policy.h"
+#include "bla_drone/policy/live_policy.h"
 
 #include <cmath>
 #include <cstdio>
 #include <utility>
 
-#include "bla_drone/bla/instruction.h"
+#include "bla_drone/actions/instruction.h"
 
-namespace bla::live {
+namespace bla::policy {
 
 namespace acts = bla::actions;
 
@@ -196,4 +196,4 @@ std::optional<LiveResult> LivePolicy::on_timer(double now) {
   return r;
 }
 
-}  // namespace bla::live
+}  // namespace bla::policy

@@ -7,9 +7,9 @@
 #include <optional>
 #include <string>
 
-#include "bla_drone/bla/actions.h"
+#include "bla_drone/actions/actions.h"
 
-namespace bla::live {
+namespace bla::eval {
 
 // Live accuracy of the decisions on cue windows whose true class is known (an evaluation
 // session with its true labels attached, or a training session): exact = the action is the
@@ -39,4 +39,4 @@ class LiveScore {
   int scored_ = 0, exact_ = 0, faithful_ = 0;
 };
 
-}  // namespace bla::live
+}  // namespace bla::eval

@@ -10,11 +10,11 @@
 #include <stdexcept>
 #include <string>
 
-#include "bla_drone/bla/actions.h"
-#include "bla_drone/bla/policy.h"
+#include "bla_drone/actions/actions.h"
 #include "bla_drone/common/error.h"
+#include "bla_drone/policy/policy.h"
 
-namespace bla::live {
+namespace bla::policy {
 
 // Raised for a configuration that cannot work (a default instruction that does not parse,
 // stale_after <= 0, ...); the message names the parameter or text at fault.
@@ -168,4 +168,4 @@ class LivePolicy {
   std::uint64_t decisions_ = 0;
 };
 
-}  // namespace bla::live
+}  // namespace bla::policy

@@ -1,8 +1,8 @@
-#include "bla_drone/bla/live_score.h"
+#include "bla_drone/eval/live_score.h"
 
 #include <cstdio>
 
-namespace bla::live {
+namespace bla::eval {
 
 namespace acts = bla::actions;
 
@@ -33,4 +33,4 @@ std::string LiveScore::summary() const {
   return buf;
 }
 
-}  // namespace bla::live
+}  // namespace bla::eval

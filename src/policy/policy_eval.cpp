@@ -1,4 +1,4 @@
-#include "bla_drone/bla/policy_eval.h"
+#include "bla_drone/policy/policy_eval.h"
 
 #include <algorithm>
 #include <nlohmann/json.hpp>

@@ -1,4 +1,4 @@
-#include "bla_drone/bla/actions.h"
+#include "bla_drone/actions/actions.h"
 
 #include <stdexcept>
 

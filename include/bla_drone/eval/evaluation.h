@@ -9,8 +9,8 @@
 #include <string>
 #include <vector>
 
-#include "bla_drone/bla/actions.h"
-#include "bla_drone/bla/prompt.h"
+#include "bla_drone/actions/actions.h"
+#include "bla_drone/actions/prompt.h"
 
 namespace bla::eval {
 

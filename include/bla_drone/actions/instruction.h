@@ -12,7 +12,7 @@
 #include <string>
 #include <vector>
 
-#include "bla_drone/bla/actions.h"
+#include "bla_drone/actions/actions.h"
 
 namespace bla::actions {
 

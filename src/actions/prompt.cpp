@@ -1,11 +1,11 @@
-#include "bla_drone/bla/prompt.h"
+#include "bla_drone/actions/prompt.h"
 
 #include <algorithm>
 #include <array>
 #include <cctype>
 #include <stdexcept>
 
-#include "bla_drone/bla/instruction.h"
+#include "bla_drone/actions/instruction.h"
 #include "bla_drone/common/random.h"
 
 namespace bla::actions {
