@@ -103,7 +103,7 @@ class PolicyNode {
   }
 
   void on_tokens(const bla_drone::BrainTokens::ConstPtr& msg) {
-    const bla::policy::LiveResult r = live_.on_input(conv::brain_input_from_msg(*msg), ros::Time::now().toSec());
+    const bla::policy::LiveResult r = live_.on_input(conv::brain_window_from_msg(*msg), ros::Time::now().toSec());
     switch (r.outcome) {
       case bla::policy::Outcome::Dropped:
         ROS_WARN_THROTTLE(2.0, "bla_policy: dropping brain tokens of window %llu: %s",

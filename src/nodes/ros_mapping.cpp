@@ -63,8 +63,8 @@ void to_msg(const policy::PolicyDecision& d, const ros::Time& stamp, std::uint64
   msg.policy_ms = static_cast<float>(d.policy_ms);
 }
 
-policy::BrainInput brain_input_from_msg(const bla_drone::BrainTokens& msg) {
-  policy::BrainInput in;
+policy::BrainWindow brain_window_from_msg(const bla_drone::BrainTokens& msg) {
+  policy::BrainWindow in;
   in.tokens = msg.embeddings.data();
   in.n_values = msg.embeddings.size();
   in.n_tokens = msg.n_tokens;

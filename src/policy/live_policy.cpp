@@ -109,7 +109,7 @@ policy::PolicyDecision LivePolicy::hover_decision() const {
   return d;
 }
 
-LiveResult LivePolicy::on_input(const BrainInput& input, double now) {
+LiveResult LivePolicy::on_input(const BrainWindow& input, double now) {
   LiveResult r;
   r.window_end_sample = input.window_end_sample;
   r.stamp = input.stamp;

@@ -35,8 +35,8 @@ std::string scratch(const std::string& name) {
 }
 
 
-policy::BrainInput input_of(const std::vector<float>& t, double stamp, std::uint64_t end_sample = 875) {
-  policy::BrainInput in;
+policy::BrainWindow input_of(const std::vector<float>& t, double stamp, std::uint64_t end_sample = 875) {
+  policy::BrainWindow in;
   in.tokens = t.data();
   in.n_values = t.size();
   in.n_tokens = 5;

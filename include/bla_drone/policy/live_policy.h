@@ -99,7 +99,7 @@ struct LiveConfig {
 };
 
 // One input: the encoder's brain tokens of one EEG window.
-struct BrainInput {
+struct BrainWindow {
   const float* tokens = nullptr;  // (n_tokens, dim) row-major
   std::size_t n_values = 0;       // size of the buffer behind `tokens`
   int n_tokens = 0;
@@ -145,7 +145,7 @@ class LivePolicy {
   // the decider reads them (not finite, outside [0, 1], not summing to 1) give Dropped with
   // the reason; a failure of the decider gives
   // Dropped with its message, so the caller keeps running.
-  LiveResult on_input(const BrainInput& input, double now);
+  LiveResult on_input(const BrainWindow& input, double now);
 
   // The watchdog, called periodically: hover when no input arrived for hover_after seconds
   // (counted from `start` until the first input). Nothing while the input is fresh.

@@ -35,6 +35,6 @@ void to_msg(const policy::PolicyDecision& decision, const ros::Time& stamp, std:
             bla_drone::DroneAction& msg);
 
 // The brain tokens of a message as the live policy's input (a view of msg.embeddings).
-policy::BrainInput brain_input_from_msg(const bla_drone::BrainTokens& msg);
+policy::BrainWindow brain_window_from_msg(const bla_drone::BrainTokens& msg);
 
 }  // namespace bla::conversions
