@@ -22,7 +22,8 @@ endif()
 
 if(BLA_WITH_ROS)
   find_package(catkin QUIET COMPONENTS roscpp std_msgs message_generation rosbag rostest
-    geometry_msgs nav_msgs sensor_msgs visualization_msgs std_srvs rosgraph_msgs tf2 tf2_ros)
+    geometry_msgs nav_msgs sensor_msgs visualization_msgs std_srvs rosgraph_msgs tf2 tf2_ros
+    diagnostic_updater diagnostic_msgs)
   if(NOT catkin_FOUND)
     message(STATUS "catkin not found: building the core libraries only")
     set(BLA_WITH_ROS OFF)
@@ -51,7 +52,7 @@ if(BLA_WITH_ROS)
     INCLUDE_DIRS include
     LIBRARIES bla_common bla_eeg bla_actions bla_eval bla_sim bla_io bla_lm bla_encoder bla_policy
     CATKIN_DEPENDS roscpp std_msgs message_runtime geometry_msgs nav_msgs sensor_msgs
-      visualization_msgs std_srvs rosgraph_msgs tf2_ros)
+      visualization_msgs std_srvs rosgraph_msgs tf2_ros diagnostic_updater diagnostic_msgs)
   set(BLA_RUNTIME_DIR ${CATKIN_DEVEL_PREFIX}/${CATKIN_PACKAGE_BIN_DESTINATION})
 else()
   set(BLA_RUNTIME_DIR ${CMAKE_BINARY_DIR}/bin)

@@ -29,6 +29,7 @@
 #include "bla_drone/Mapping.h"
 #include "bla_drone/policy/live_policy.h"
 #include "bla_drone/policy/policy.h"
+#include "bla_drone/ros/diagnostics.h"
 #include "bla_drone/ros/mapping_msgs.h"
 #include "bla_drone/ros/params.h"
 
@@ -85,6 +86,13 @@ class PolicyNode {
     tokens_sub_ = nh.subscribe("bla/brain_tokens", 10, &PolicyNode::on_tokens, this);
     live_.start(ros::Time::now().toSec());
     timer_ = nh.createTimer(ros::Duration(1.0 / params_.hover_rate), &PolicyNode::on_timer, this);
+    // /diagnostics: decisions should keep coming while brain tokens do; stale or dropped
+    // inputs, hovers for want of a mapping and the watchdog's hovers are faults.
+    updater_.setHardwareID("bla_policy");
+    updater_.add("decisions", [this](diagnostic_updater::DiagnosticStatusWrapper& status) {
+      conv::to_status(health_.report(ros::WallTime::now().toSec()), status);
+    });
+    diagnostics_timer_ = nh.createWallTimer(ros::WallDuration(0.5), [this](const ros::WallTimerEvent&) { updater_.update(); });
     ROS_INFO("bla_policy: %s (%s weights, %d thread%s, %s decoding), stale_after %.2f s, hover_after %.2f s",
              params_.model.c_str(), bla::lm::to_string(params_.options.format), params_.options.threads,
              params_.options.threads == 1 ? "" : "s",
@@ -104,6 +112,13 @@ class PolicyNode {
 
   void on_tokens(const bla_drone::BrainTokens::ConstPtr& msg) {
     const bla::policy::LiveResult r = live_.on_input(conv::brain_window_from_msg(*msg), ros::Time::now().toSec());
+    switch (r.outcome) {
+      case bla::policy::Outcome::Decided: health_.increment(kDecided); break;
+      case bla::policy::Outcome::Dropped: health_.increment(kDropped); break;
+      case bla::policy::Outcome::HoverStale: health_.increment(kStale); break;
+      case bla::policy::Outcome::HoverNoMapping: health_.increment(kNoMapping); break;
+      default: break;
+    }
     switch (r.outcome) {
       case bla::policy::Outcome::Dropped:
         ROS_WARN_THROTTLE(2.0, "bla_policy: dropping brain tokens of window %llu: %s",
@@ -133,6 +148,7 @@ class PolicyNode {
     const ros::Time now = ros::Time::now();
     if (const auto r = live_.on_timer(now.toSec())) {
       ROS_WARN_THROTTLE(10.0, "bla_policy: hover: %s", r->reason.c_str());
+      health_.increment(kWatchdog);
       publish(*r, now);
     }
   }
@@ -149,6 +165,15 @@ class PolicyNode {
   ros::Timer timer_;
   bla_drone::DroneAction action_;
   double policy_ms_sum_ = 0;
+  using Kind = bla::common::HealthCounters::Kind;
+  bla::common::HealthCounters health_;
+  const std::size_t kDecided = health_.add("decisions", Kind::Expected);
+  const std::size_t kStale = health_.add("stale inputs", Kind::Fault);
+  const std::size_t kDropped = health_.add("inputs dropped", Kind::Fault);
+  const std::size_t kNoMapping = health_.add("hovers without a mapping", Kind::Fault);
+  const std::size_t kWatchdog = health_.add("watchdog hovers", Kind::Fault);
+  diagnostic_updater::Updater updater_;
+  ros::WallTimer diagnostics_timer_;
 };
 
 }  // namespace

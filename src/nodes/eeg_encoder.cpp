@@ -34,6 +34,7 @@
 #include "bla_drone/policy/policy.h"
 #include "bla_drone/ros/brain_tokens.h"
 #include "bla_drone/ros/conversions.h"
+#include "bla_drone/ros/diagnostics.h"
 #include "bla_drone/ros/params.h"
 
 namespace {
@@ -118,6 +119,15 @@ class EegEncoderNode {
         nh.subscribe("eeg/raw", 5000, &EegEncoderNode::on_chunk, this, ros::TransportHints().tcpNoDelay());
     event_sub_ =
         nh.subscribe("eeg/events", 1000, &EegEncoderNode::on_event, this, ros::TransportHints().tcpNoDelay());
+    // /diagnostics: windows encoded should keep coming while EEG does; drops, skips, missing
+    // samples and failed encodings are faults.
+    updater_.setHardwareID("eeg_encoder");
+    updater_.add("windows", [this](diagnostic_updater::DiagnosticStatusWrapper& status) {
+      health_.set(kSkipped, stream_.stats().skipped);
+      health_.set(kMissing, stream_.stats().missing_samples);
+      bla::conversions::to_status(health_.report(ros::WallTime::now().toSec()), status);
+    });
+    diagnostics_timer_ = nh.createWallTimer(ros::WallDuration(0.5), [this](const ros::WallTimerEvent&) { updater_.update(); });
   }
 
  private:
@@ -128,6 +138,7 @@ class EegEncoderNode {
                         msg->sample_rate, bla::conversions::to_ns(msg->header.stamp));
     } catch (const std::exception& e) {
       ++dropped_;
+      health_.increment(kDropped);
       ROS_ERROR_THROTTLE(2.0, "eeg_encoder: dropped an EEG chunk (%lld so far): %s",
                          static_cast<long long>(dropped_), e.what());
       return;
@@ -164,6 +175,7 @@ class EegEncoderNode {
       if (aligner_ && aligner_->observe(w.window)) encoder_.set_session_reference(aligner_->reference());
       result = encoder_.encode(w.window);
     } catch (const std::exception& e) {
+      health_.increment(kFailed);
       ROS_ERROR_THROTTLE(2.0, "eeg_encoder: encoding the window ending at sample %lld failed: %s",
                          static_cast<long long>(w.window_end_sample), e.what());
       return;
@@ -180,6 +192,7 @@ class EegEncoderNode {
     bla::conversions::to_msg(result, info, msg_);
     pub_.publish(msg_);
     ++published_;
+    health_.increment(kEncoded);
     ROS_DEBUG("eeg_encoder: %s window ending at %lld: class %d (true %d) in %.2f ms",
               info.window_kind.c_str(), static_cast<long long>(w.window_end_sample), result.predicted_class,
               w.true_class, ms);
@@ -193,6 +206,15 @@ class EegEncoderNode {
   ros::Subscriber raw_sub_, event_sub_;
   bla_drone::BrainTokens msg_;
   std::int64_t published_ = 0, dropped_ = 0;
+  using Kind = bla::common::HealthCounters::Kind;
+  bla::common::HealthCounters health_;
+  const std::size_t kEncoded = health_.add("windows encoded", Kind::Expected);
+  const std::size_t kSkipped = health_.add("windows skipped", Kind::Fault);
+  const std::size_t kDropped = health_.add("chunks dropped", Kind::Fault);
+  const std::size_t kMissing = health_.add("samples missing", Kind::Fault);
+  const std::size_t kFailed = health_.add("encodings failed", Kind::Fault);
+  diagnostic_updater::Updater updater_;
+  ros::WallTimer diagnostics_timer_;
 };
 
 int run(ros::NodeHandle& nh, ros::NodeHandle& pnh) {

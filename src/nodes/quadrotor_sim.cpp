@@ -38,6 +38,7 @@
 #include "bla_drone/common/paths.h"
 #include "bla_drone/DroneAction.h"
 #include "bla_drone/ros/conversions.h"
+#include "bla_drone/ros/diagnostics.h"
 #include "bla_drone/ros/params.h"
 #include "bla_drone/sim/quadrotor.h"
 
@@ -139,6 +140,13 @@ class QuadrotorSimNode {
     action_sub_ = nh.subscribe("bla/action", 10, &QuadrotorSimNode::on_action, this);
     cmd_vel_sub_ = nh.subscribe("cmd_vel", 10, &QuadrotorSimNode::on_cmd_vel, this);
     reset_srv_ = nh.advertiseService("sim/reset", &QuadrotorSimNode::on_reset, this);
+    // /diagnostics: odometry should keep coming; physics that fell behind (backlog dropped),
+    // ticks with a saturated rotor and ignored commands are faults.
+    updater_.setHardwareID("quadrotor_sim");
+    updater_.add("flight", [this](diagnostic_updater::DiagnosticStatusWrapper& status) {
+      conv::to_status(health_.report(ros::WallTime::now().toSec()), status);
+      status.add("flight status", bla::sim::to_string(sim_.status()));
+    });
     ROS_INFO("quadrotor_sim: %s, %.3f kg, %.0f Hz physics, %.0f Hz publish, speed %s%s, start (%.2f, %.2f, %.2f)",
              params_.urdf.c_str(), sim_.model().mass, params_.world.physics_rate, params_.publish_rate,
              params_.speed > 0 ? std::to_string(params_.speed).c_str() : "max",
@@ -172,6 +180,7 @@ class QuadrotorSimNode {
         reset_to_start();
       }
       elapsed_ += dt;
+      if (sim_.rotor_saturated()) health_.increment(kSaturated);
       if (params_.drive_clock) {
         rosgraph_msgs::Clock c;
         c.clock = ros_stamp();
@@ -184,9 +193,12 @@ class QuadrotorSimNode {
       if (!pacer.paced()) continue;
       ++ticks;
       // Far behind (a stalled machine): restart the schedule instead of sprinting.
-      if (const std::int64_t dropped = pacer.drop_backlog(ticks, 250000000))
+      if (const std::int64_t dropped = pacer.drop_backlog(ticks, 250000000)) {
+        health_.increment(kBehind);
         ROS_WARN_THROTTLE(5.0, "quadrotor_sim: %.0f ms behind real time x %.2f; dropping the backlog",
                           dropped * 1e-6, params_.speed);
+      }
+      updater_.update();  // publishes once per diagnostic period
       pacer.wait_for(ticks);
     }
   }
@@ -208,6 +220,7 @@ class QuadrotorSimNode {
                   (ros_stamp() - msg->header.stamp).toSec() * 1e3);
     } catch (const std::exception& e) {
       // A bad message must never take the drone down: it keeps its current command.
+      health_.increment(kIgnored);
       ROS_WARN("quadrotor_sim: ignoring bla/action (action \"%s\"): %s", msg->action.c_str(), e.what());
     }
   }
@@ -217,6 +230,7 @@ class QuadrotorSimNode {
       sim_.set_velocity_command(conv::velocity_command_from_msg(*msg));
       last_source_ = "cmd_vel";
     } catch (const std::exception& e) {
+      health_.increment(kIgnored);
       ROS_WARN("quadrotor_sim: ignoring cmd_vel: %s", e.what());
     }
   }
@@ -245,6 +259,7 @@ class QuadrotorSimNode {
   }
 
   void publish(const ros::Time& stamp, bool slow) {
+    health_.increment(kOdometry);
     const bla::sim::State& s = sim_.state();
     const std::string& base = sim_.model().base_link;
     conv::to_msg(s, stamp, params_.world_frame, base, odom_);
@@ -291,6 +306,13 @@ class QuadrotorSimNode {
   std::string last_source_;
   double elapsed_ = 0;  // simulated seconds since start, never reset (the /clock must not go back)
   ros::Time clock_origin_;
+  using Kind = bla::common::HealthCounters::Kind;
+  bla::common::HealthCounters health_;
+  const std::size_t kOdometry = health_.add("odometry published", Kind::Expected);
+  const std::size_t kSaturated = health_.add("ticks with a saturated rotor", Kind::Fault);
+  const std::size_t kBehind = health_.add("physics backlogs dropped", Kind::Fault);
+  const std::size_t kIgnored = health_.add("commands ignored", Kind::Fault);
+  diagnostic_updater::Updater updater_;
 };
 
 }  // namespace

@@ -300,5 +300,6 @@ const Eigen::Vector3d& QuadrotorSim::position_setpoint() const { return impl_->c
 double QuadrotorSim::yaw_setpoint() const { return impl_->controller.yaw_setpoint(); }
 Eigen::Vector3d QuadrotorSim::wind_velocity() const { return impl_->wind_velocity(); }
 bool QuadrotorSim::in_ground_contact() const { return impl_->contact; }
+bool QuadrotorSim::rotor_saturated() const { return impl_->controller.rotor_saturated(); }
 
 }  // namespace bla::sim

@@ -9,6 +9,7 @@
 //   4. invalid instructions through the topic and the service are rejected with the reason
 //      and the decisions keep the mapping;
 //   5. bla_policy killed with SIGKILL is respawned and resumes publishing actions.
+#include <diagnostic_msgs/DiagnosticArray.h>
 #include <gtest/gtest.h>
 #include <nav_msgs/Odometry.h>
 #include <ros/network.h>
@@ -403,6 +404,46 @@ TEST(Pipeline, FlyWithTheInstructedMapping) {
   }
   std::printf("pipeline: bla_policy (pid %d) killed, respawned as pid %d, deciding again\n", pid,
               node_pid("/bla_policy"));
+}
+
+// Each node of the pipeline reports its health on /diagnostics: its counters, the one that
+// should keep growing among them, while the pipeline runs.
+TEST(Pipeline, EveryNodeReportsItsHealthOnDiagnostics) {
+  ros::NodeHandle nh;
+  std::mutex mutex;
+  std::map<std::string, std::map<std::string, std::string>> latest;  // status name -> key -> value
+  std::map<std::string, unsigned char> levels;
+  ros::Subscriber sub = nh.subscribe<diagnostic_msgs::DiagnosticArray>(
+      "/diagnostics", 100, [&](const diagnostic_msgs::DiagnosticArray::ConstPtr& msg) {
+        std::lock_guard<std::mutex> lock(mutex);
+        for (const auto& status : msg->status) {
+          levels[status.name] = status.level;
+          for (const auto& kv : status.values) latest[status.name][kv.key] = kv.value;
+        }
+      });
+  // status name (node: task) -> the counter that must have grown
+  const std::map<std::string, std::string> expected = {{"eeg_encoder: windows", "windows encoded"},
+                                                       {"bla_policy: decisions", "decisions"},
+                                                       {"quadrotor_sim: flight", "odometry published"}};
+  const auto counted = [&] {
+    std::lock_guard<std::mutex> lock(mutex);
+    for (const auto& [name, key] : expected) {
+      const auto it = latest.find(name);
+      if (it == latest.end() || it->second.count(key) == 0 || std::atoll(it->second.at(key).c_str()) <= 0)
+        return false;
+    }
+    return true;
+  };
+  EXPECT_TRUE(wait_for(counted, 30)) << "not every node reported a growing counter on /diagnostics";
+  std::lock_guard<std::mutex> lock(mutex);
+  for (const auto& [name, key] : expected) {
+    ASSERT_TRUE(latest.count(name)) << name << " never reported";
+    std::printf("pipeline: %s: %s = %s (level %d)\n", name.c_str(), key.c_str(), latest[name][key].c_str(),
+                levels[name]);
+  }
+  // The encoder drops no chunk on a well-formed replay, and the simulator flies the whole time.
+  EXPECT_EQ(latest["eeg_encoder: windows"]["chunks dropped"], "0");
+  EXPECT_EQ(latest["quadrotor_sim: flight"]["flight status"], "flying");
 }
 
 }  // namespace

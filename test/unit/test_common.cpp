@@ -21,6 +21,7 @@
 #include "bla_drone/common/clock.h"
 #include "bla_drone/common/error.h"
 #include "bla_drone/common/files.h"
+#include "bla_drone/common/health.h"
 #include "bla_drone/common/paths.h"
 #include "bla_drone/common/random.h"
 #include "bla_drone/common/strings.h"
@@ -433,3 +434,52 @@ TEST(PackageShare, WithoutTheFallbackTheErrorNamesEveryPlaceLookedAt) {
 }
 
 }  // namespace
+
+// ------------------------------------------------------------------ health counters
+
+TEST(HealthCounters, AFaultThatGrewWarnsWithItsCountAndClearsWhenItStops) {
+  HealthCounters h;
+  const auto encoded = h.add("windows encoded", HealthCounters::Kind::Expected);
+  const auto dropped = h.add("chunks dropped", HealthCounters::Kind::Fault);
+  h.increment(encoded, 4);
+  EXPECT_EQ(h.report(10.0).level, HealthLevel::Ok);  // first report: no period yet, no fault
+  h.increment(encoded, 8);
+  h.increment(dropped, 3);
+  HealthReport r = h.report(12.0);
+  EXPECT_EQ(r.level, HealthLevel::Warn);
+  EXPECT_EQ(r.summary, "3 chunks dropped in 2.0 s");
+  ASSERT_EQ(r.counters.size(), 2u);
+  EXPECT_EQ(r.counters[0].name, "windows encoded");
+  EXPECT_EQ(r.counters[0].total, 12);
+  EXPECT_EQ(r.counters[0].since_last, 8);
+  EXPECT_DOUBLE_EQ(r.counters[0].per_second, 4.0);
+  EXPECT_EQ(r.counters[1].total, 3);
+  h.increment(encoded);
+  r = h.report(13.0);
+  EXPECT_EQ(r.level, HealthLevel::Ok);
+  EXPECT_EQ(r.summary, "ok");
+  EXPECT_EQ(r.counters[1].since_last, 0);
+  EXPECT_EQ(r.counters[1].total, 3);
+}
+
+TEST(HealthCounters, AnExpectedCounterThatStallsWarnsButNotBeforeItStarted) {
+  HealthCounters h;
+  const auto decisions = h.add("decisions", HealthCounters::Kind::Expected);
+  h.add("stale inputs", HealthCounters::Kind::Fault);
+  EXPECT_EQ(h.report(0.0).level, HealthLevel::Ok);
+  EXPECT_EQ(h.report(1.0).level, HealthLevel::Ok);  // waiting for its first input: not stalled
+  h.set(decisions, 5);
+  EXPECT_EQ(h.report(2.0).level, HealthLevel::Ok);
+  const HealthReport r = h.report(3.5);
+  EXPECT_EQ(r.level, HealthLevel::Warn);
+  EXPECT_EQ(r.summary, "no decisions in 1.5 s");
+  EXPECT_EQ(r.counters[0].per_second, 0.0);
+}
+
+TEST(HealthCounters, NamesAreUniqueAndNotEmpty) {
+  HealthCounters h;
+  h.add("decisions", HealthCounters::Kind::Expected);
+  EXPECT_THROW(h.add("decisions", HealthCounters::Kind::Fault), CommonError);
+  EXPECT_THROW(h.add("", HealthCounters::Kind::Info), CommonError);
+  EXPECT_EQ(std::string(to_string(HealthLevel::Warn)), "warn");
+}

@@ -54,6 +54,8 @@ class QuadrotorSim {
   double yaw_setpoint() const;                       // rad
   Eigen::Vector3d wind_velocity() const;             // world, m/s
   bool in_ground_contact() const;
+  // Whether the controller asked a rotor for more than it can give (or less than 0) this tick.
+  bool rotor_saturated() const;
 
  private:
   struct Impl;
