@@ -26,6 +26,7 @@
 #include "bla_drone/common/clock.h"
 #include "bla_drone/eeg/replay.h"
 #include "bla_drone/ros/conversions.h"
+#include "bla_drone/ros/diagnostics.h"
 #include "bla_drone/ros/params.h"
 
 namespace {
@@ -151,6 +152,20 @@ int run(ros::NodeHandle& nh, ros::NodeHandle& pnh) {
   bla_drone::EegChunk chunk_msg;
   bla::eeg::ReplayStep step;
   std::int64_t published = 0;
+  // /diagnostics: samples should keep coming until the end; quality warnings (NaN bursts,
+  // flat channels, gaps in the file) are faults of the data. The lag is how far the last
+  // chunk went out after its last sample was due.
+  using Kind = bla::common::HealthCounters::Kind;
+  bla::common::HealthCounters health;
+  const std::size_t samples_counter = health.add("samples published", Kind::Expected);
+  const std::size_t warnings_counter = health.add("quality warnings", Kind::Fault);
+  double lag_seconds = 0;
+  diagnostic_updater::Updater updater;
+  updater.setHardwareID("eeg_replay");
+  updater.add("stream", [&](diagnostic_updater::DiagnosticStatusWrapper& status) {
+    bla::conversions::to_status(health.report(ros::WallTime::now().toSec()), status);
+    status.add("lag behind schedule (s)", lag_seconds);
+  });
   while (ros::ok() && replay->next(step)) {
     const bla::eeg::ChunkView& chunk = step.chunk;
     bool interrupted = false;
@@ -159,6 +174,8 @@ int run(ros::NodeHandle& nh, ros::NodeHandle& pnh) {
     bla::conversions::to_msg(chunk, replay->channel_labels(), rate, stamp_of(chunk.stream_sample),
                              params.frame_id, chunk_msg);
     raw_pub.publish(chunk_msg);
+    if (pacer.paced())
+      lag_seconds = static_cast<double>(clock.now_ns() - pacer.due_ns(chunk.stream_sample + chunk.n_samples)) * 1e-9;
     for (std::size_t i = 0; i < chunk.n_events; ++i) {
       const bla::eeg::Event& e = chunk.events[i];
       const std::int64_t stream_pos = chunk.stream_sample + (e.sample - chunk.first_sample);
@@ -170,6 +187,9 @@ int run(ros::NodeHandle& nh, ros::NodeHandle& pnh) {
       event_pub.publish(bla::conversions::to_msg(w, rate, stamp_of(w.stream_sample), params.frame_id));
     }
     published += chunk.n_samples;
+    health.increment(samples_counter, chunk.n_samples);
+    health.increment(warnings_counter, static_cast<std::int64_t>(step.warnings.size()));
+    updater.update();  // publishes once per diagnostic period
   }
   if (ros::ok()) {
     ROS_INFO("eeg_replay: end of %s after %lld samples", replay->recording().source.c_str(),

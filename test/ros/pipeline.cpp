@@ -422,7 +422,8 @@ TEST(Pipeline, EveryNodeReportsItsHealthOnDiagnostics) {
         }
       });
   // status name (node: task) -> the counter that must have grown
-  const std::map<std::string, std::string> expected = {{"eeg_encoder: windows", "windows encoded"},
+  const std::map<std::string, std::string> expected = {{"eeg_replay: stream", "samples published"},
+                                                       {"eeg_encoder: windows", "windows encoded"},
                                                        {"bla_policy: decisions", "decisions"},
                                                        {"quadrotor_sim: flight", "odometry published"}};
   const auto counted = [&] {
