@@ -88,11 +88,9 @@ class PolicyNode {
     timer_ = nh.createTimer(ros::Duration(1.0 / params_.hover_rate), &PolicyNode::on_timer, this);
     // /diagnostics: decisions should keep coming while brain tokens do; stale or dropped
     // inputs, hovers for want of a mapping and the watchdog's hovers are faults.
-    updater_.setHardwareID("bla_policy");
-    updater_.add("decisions", [this](diagnostic_updater::DiagnosticStatusWrapper& status) {
-      conv::to_status(health_.report(ros::WallTime::now().toSec()), status);
-    });
-    diagnostics_timer_ = nh.createWallTimer(ros::WallDuration(0.5), [this](const ros::WallTimerEvent&) { updater_.update(); });
+    conv::add_health_status(updater_, "decisions", health_);
+    diagnostics_timer_ =
+        nh.createWallTimer(ros::WallDuration(0.5), [this](const ros::WallTimerEvent&) { updater_.update(); });
     ROS_INFO("bla_policy: %s (%s weights, %d thread%s, %s decoding), stale_after %.2f s, hover_after %.2f s",
              params_.model.c_str(), bla::lm::to_string(params_.options.format), params_.options.threads,
              params_.options.threads == 1 ? "" : "s",

@@ -121,13 +121,13 @@ class EegEncoderNode {
         nh.subscribe("eeg/events", 1000, &EegEncoderNode::on_event, this, ros::TransportHints().tcpNoDelay());
     // /diagnostics: windows encoded should keep coming while EEG does; drops, skips, missing
     // samples and failed encodings are faults.
-    updater_.setHardwareID("eeg_encoder");
-    updater_.add("windows", [this](diagnostic_updater::DiagnosticStatusWrapper& status) {
+    bla::conversions::add_health_status(updater_, "windows", health_,
+                                        [this](diagnostic_updater::DiagnosticStatusWrapper&) {
       health_.set(kSkipped, stream_.stats().skipped);
       health_.set(kMissing, stream_.stats().missing_samples);
-      bla::conversions::to_status(health_.report(ros::WallTime::now().toSec()), status);
     });
-    diagnostics_timer_ = nh.createWallTimer(ros::WallDuration(0.5), [this](const ros::WallTimerEvent&) { updater_.update(); });
+    diagnostics_timer_ =
+        nh.createWallTimer(ros::WallDuration(0.5), [this](const ros::WallTimerEvent&) { updater_.update(); });
   }
 
  private:
@@ -137,10 +137,9 @@ class EegEncoderNode {
       stream_.add_chunk(static_cast<std::int64_t>(msg->first_sample), samples, msg->channels,
                         msg->sample_rate, bla::conversions::to_ns(msg->header.stamp));
     } catch (const std::exception& e) {
-      ++dropped_;
       health_.increment(kDropped);
       ROS_ERROR_THROTTLE(2.0, "eeg_encoder: dropped an EEG chunk (%lld so far): %s",
-                         static_cast<long long>(dropped_), e.what());
+                         static_cast<long long>(health_.total(kDropped)), e.what());
       return;
     }
     process();
@@ -163,8 +162,8 @@ class EegEncoderNode {
     ROS_INFO_THROTTLE(30.0,
                       "eeg_encoder: %lld windows encoded, %lld skipped, %lld rejected trials left out, "
                       "%lld chunks dropped, %lld samples missing",
-                      static_cast<long long>(published_), static_cast<long long>(stream_.stats().skipped),
-                      static_cast<long long>(stream_.stats().rejected), static_cast<long long>(dropped_),
+                      static_cast<long long>(health_.total(kEncoded)), static_cast<long long>(stream_.stats().skipped),
+                      static_cast<long long>(stream_.stats().rejected), static_cast<long long>(health_.total(kDropped)),
                       static_cast<long long>(stream_.stats().missing_samples));
   }
 
@@ -191,7 +190,6 @@ class EegEncoderNode {
     info.encode_ms = ms;
     bla::conversions::to_msg(result, info, msg_);
     pub_.publish(msg_);
-    ++published_;
     health_.increment(kEncoded);
     ROS_DEBUG("eeg_encoder: %s window ending at %lld: class %d (true %d) in %.2f ms",
               info.window_kind.c_str(), static_cast<long long>(w.window_end_sample), result.predicted_class,
@@ -205,7 +203,6 @@ class EegEncoderNode {
   ros::Publisher pub_;
   ros::Subscriber raw_sub_, event_sub_;
   bla_drone::BrainTokens msg_;
-  std::int64_t published_ = 0, dropped_ = 0;
   using Kind = bla::common::HealthCounters::Kind;
   bla::common::HealthCounters health_;
   const std::size_t kEncoded = health_.add("windows encoded", Kind::Expected);

@@ -161,9 +161,8 @@ int run(ros::NodeHandle& nh, ros::NodeHandle& pnh) {
   const std::size_t warnings_counter = health.add("quality warnings", Kind::Fault);
   double lag_seconds = 0;
   diagnostic_updater::Updater updater;
-  updater.setHardwareID("eeg_replay");
-  updater.add("stream", [&](diagnostic_updater::DiagnosticStatusWrapper& status) {
-    bla::conversions::to_status(health.report(ros::WallTime::now().toSec()), status);
+  bla::conversions::add_health_status(updater, "stream", health,
+                                      [&](diagnostic_updater::DiagnosticStatusWrapper& status) {
     status.add("lag behind schedule (s)", lag_seconds);
   });
   while (ros::ok() && replay->next(step)) {

@@ -142,9 +142,7 @@ class QuadrotorSimNode {
     reset_srv_ = nh.advertiseService("sim/reset", &QuadrotorSimNode::on_reset, this);
     // /diagnostics: odometry should keep coming; physics that fell behind (backlog dropped),
     // ticks with a saturated rotor and ignored commands are faults.
-    updater_.setHardwareID("quadrotor_sim");
-    updater_.add("flight", [this](diagnostic_updater::DiagnosticStatusWrapper& status) {
-      conv::to_status(health_.report(ros::WallTime::now().toSec()), status);
+    conv::add_health_status(updater_, "flight", health_, [this](diagnostic_updater::DiagnosticStatusWrapper& status) {
       status.add("flight status", bla::sim::to_string(sim_.status()));
     });
     ROS_INFO("quadrotor_sim: %s, %.3f kg, %.0f Hz physics, %.0f Hz publish, speed %s%s, start (%.2f, %.2f, %.2f)",

@@ -1,8 +1,11 @@
 #include "bla_drone/ros/diagnostics.h"
 
 #include <diagnostic_msgs/DiagnosticStatus.h>
+#include <ros/this_node.h>
+#include <ros/time.h>
 
 #include <string>
+#include <utility>
 
 namespace bla::conversions {
 
@@ -16,6 +19,17 @@ void to_status(const bla::common::HealthReport& report, diagnostic_updater::Diag
     status.add(c.name, c.total);
     status.add(c.name + " per second", c.per_second);
   }
+}
+
+void add_health_status(diagnostic_updater::Updater& updater, const std::string& task,
+                       bla::common::HealthCounters& health,
+                       std::function<void(diagnostic_updater::DiagnosticStatusWrapper&)> extra) {
+  const std::string node = ros::this_node::getName();
+  updater.setHardwareID(node.empty() || node[0] != '/' ? node : node.substr(1));
+  updater.add(task, [&health, extra = std::move(extra)](diagnostic_updater::DiagnosticStatusWrapper& status) {
+    to_status(health.report(ros::WallTime::now().toSec()), status);
+    if (extra) extra(status);
+  });
 }
 
 }  // namespace bla::conversions
