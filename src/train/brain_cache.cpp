@@ -1,15 +1,24 @@
 #include "bla_drone/train/brain_cache.h"
-#include "bla_drone/train/threads.h"
+
+#include <ATen/Parallel.h>
 
 #include <algorithm>
+#include <array>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
+#include <exception>
+#include <functional>
 #include <map>
+#include <memory>
 #include <optional>
 #include <stdexcept>
+#include <tuple>
 
 #include "bla_drone/common/random.h"
+#include "bla_drone/common/thread_pool.h"
+#include "bla_drone/train/replicas.h"
+#include "bla_drone/train/threads.h"
 #include "train_util.h"
 
 namespace bla::train {
@@ -163,6 +172,63 @@ torch::Tensor cached_brain_rows(BlaModel& model, const BrainCache& cache, const 
                            cache.labels.index_select(0, rows));
 }
 
+// Twins of a BLA model's projector and LM for the cached loop (the encoder is shared: it is
+// frozen and not run), their parameters bound to the model's, and a pool with a thread each.
+class CachedReplicas {
+ public:
+  CachedReplicas(BlaModel& model, int count) : model_(model) {
+    if (count < 1) throw std::invalid_argument("replicas must be >= 1, got " + std::to_string(count));
+    for (int r = 1; r < count; ++r) {
+      BlaModel twin(model->encoder, Qwen3ForCausalLM(model->lm->config(), model->lm->dtype(), /*initialize=*/false));
+      twin->brain_input = model->brain_input;
+      auto pairs = bind_twin_parameters(*model->projector, *twin->projector);
+      const auto lm_pairs = bind_twin_parameters(*model->lm, *twin->lm);
+      pairs.insert(pairs.end(), lm_pairs.begin(), lm_pairs.end());
+      twins_.push_back({twin, std::move(pairs)});
+    }
+    if (count > 1) pool_ = std::make_unique<bla::common::ThreadPool>(count);
+  }
+
+  int count() const { return static_cast<int>(twins_.size()) + 1; }
+
+  // Runs fn(model_r, r) for r in [0, active) (active <= count()), replica r on its own thread
+  // with one LibTorch thread, then adds the twins' gradients to the model's. The first
+  // replica's exception is rethrown.
+  void run(int active, const std::function<void(BlaModel&, int)>& fn) {
+    if (active <= 1) {
+      fn(model_, 0);
+      return;
+    }
+    for (int r = 1; r < active; ++r) {
+      auto& twin = twins_[static_cast<std::size_t>(r - 1)].module;
+      twin->zero_grad();
+      twin->train(model_->is_training());
+    }
+    std::vector<std::exception_ptr> errors(static_cast<std::size_t>(count()));
+    pool_->run_per_thread([&](int r) {
+      if (r >= active) return;
+      at::set_num_threads(1);  // this pool thread's OpenMP team: the replica runs alone on it
+      try {
+        fn(r == 0 ? model_ : twins_[static_cast<std::size_t>(r - 1)].module, r);
+      } catch (...) {
+        errors[static_cast<std::size_t>(r)] = std::current_exception();
+      }
+    });
+    for (const auto& e : errors)
+      if (e) std::rethrow_exception(e);
+    for (int r = 1; r < active; ++r) add_twin_gradients(twins_[static_cast<std::size_t>(r - 1)].parameters);
+  }
+
+ private:
+  struct Twin {
+    BlaModel module;
+    TwinParameters parameters;
+  };
+  BlaModel& model_;
+  std::vector<Twin> twins_;
+  std::unique_ptr<bla::common::ThreadPool> pool_;
+};
+
 }  // namespace
 
 torch::Tensor cached_loss(BlaModel& model, const BrainCache& cache, const torch::Tensor& rows,
@@ -181,24 +247,22 @@ torch::Tensor cached_loss(BlaModel& model, const BrainCache& cache, const torch:
   return torch::nn::functional::cross_entropy(out.reshape({batch * 3, 3}), torch::tensor(targets, torch::kInt64));
 }
 
-torch::Tensor shared_prefix_loss(BlaModel& model, const BrainCache& cache, const std::vector<std::int64_t>& group_of,
-                                 const torch::Tensor& rows, const std::vector<BlaExample>& examples,
-                                 const ActIds& act_ids, const torch::Tensor& temperature) {
+namespace {
+
+// shared_prefix_loss over examples each standing for weight[i] identical ones (undefined:
+// 1 each): sum_i weight_i CE_i / (3 sum_i weight_i) over their three action tokens.
+torch::Tensor weighted_shared_prefix_loss(BlaModel& model, const BrainCache& cache,
+                                          const std::vector<std::int64_t>& group_of, const torch::Tensor& rows,
+                                          const std::vector<BlaExample>& examples, const ActIds& act_ids,
+                                          const torch::Tensor& temperature, const torch::Tensor& weight) {
   const auto n = static_cast<std::int64_t>(examples.size());
-  if (group_of.size() != examples.size())
-    throw std::invalid_argument("shared_prefix_loss: a group index per example is needed");
   const std::size_t prefix_len = examples.front().before_brain.size();
   std::vector<std::int64_t> prefix_ids;  // (G, P) row-major, one row per group
   std::int64_t groups = 0;
   for (std::size_t i = 0; i < examples.size(); ++i) {
-    if (examples[i].before_brain.size() != prefix_len)
-      throw std::invalid_argument("shared_prefix_loss: the prefixes of a batch must have one length");
-    if (group_of[i] == groups) {
-      prefix_ids.insert(prefix_ids.end(), examples[i].before_brain.begin(), examples[i].before_brain.end());
-      ++groups;
-    } else if (group_of[i] > groups || group_of[i] < 0) {
-      throw std::invalid_argument("shared_prefix_loss: groups must be numbered 0, 1, ... in order of appearance");
-    }
+    if (group_of[i] != groups) continue;
+    prefix_ids.insert(prefix_ids.end(), examples[i].before_brain.begin(), examples[i].before_brain.end());
+    ++groups;
   }
   const auto brain = cached_brain_rows(model, cache, rows, temperature);  // (N, patches, hidden)
   Qwen3KvCache kv;
@@ -228,7 +292,71 @@ torch::Tensor shared_prefix_loss(BlaModel& model, const BrainCache& cache, const
   const auto picked = hidden.gather(1, packed.predict_at.unsqueeze(-1).expand({n, 3, hidden_size}));  // (N, 3, hidden)
   const auto head = model->lm->head_weight().index_select(0, act_index(act_ids));                   // (3, hidden)
   const auto logits = torch::matmul(picked, head.t()).to(torch::kFloat32);                          // (N, 3, 3)
-  return torch::nn::functional::cross_entropy(logits.reshape({n * 3, 3}), torch::tensor(targets, torch::kInt64));
+  const auto target = torch::tensor(targets, torch::kInt64);                                        // (3N)
+  if (!weight.defined()) return torch::nn::functional::cross_entropy(logits.reshape({n * 3, 3}), target);
+  const auto per_token = torch::nn::functional::cross_entropy(
+      logits.reshape({n * 3, 3}), target, torch::nn::functional::CrossEntropyFuncOptions().reduction(torch::kNone));
+  return (per_token.view({n, 3}).sum(1) * weight).sum() / (3.0 * weight.sum());
+}
+
+}  // namespace
+
+torch::Tensor shared_prefix_loss(BlaModel& model, const BrainCache& cache, const std::vector<std::int64_t>& group_of,
+                                 const torch::Tensor& rows, const std::vector<BlaExample>& examples,
+                                 const ActIds& act_ids, const torch::Tensor& temperature) {
+  if (group_of.size() != examples.size())
+    throw std::invalid_argument("shared_prefix_loss: a group index per example is needed");
+  if (examples.empty()) throw std::invalid_argument("shared_prefix_loss: no examples");
+  const std::size_t prefix_len = examples.front().before_brain.size();
+  std::int64_t groups = 0;
+  for (std::size_t i = 0; i < examples.size(); ++i) {
+    if (examples[i].before_brain.size() != prefix_len)
+      throw std::invalid_argument("shared_prefix_loss: the prefixes of a batch must have one length");
+    if (group_of[i] == groups) {
+      ++groups;
+    } else if (group_of[i] > groups || group_of[i] < 0) {
+      throw std::invalid_argument("shared_prefix_loss: groups must be numbered 0, 1, ... in order of appearance");
+    }
+  }
+  if (bla::policy::reads_tokens(model->brain_input))
+    return weighted_shared_prefix_loss(model, cache, group_of, rows, examples, act_ids, temperature, {});
+  // The LM reads one class row per example (the decoded class, which no temperature changes,
+  // or the true class): examples of one group with the same class, after_brain and targets
+  // are the same sequence, so each distinct one runs once, weighted by its count. Same loss
+  // and gradient as running every copy.
+  const auto classes = (model->brain_input == bla::policy::BrainInput::OracleClass
+                            ? cache.labels.index_select(0, rows)
+                            : cache.logits.index_select(0, rows).argmax(1))
+                           .contiguous();  // (N)
+  const auto* cls = classes.data_ptr<std::int64_t>();
+  std::map<std::tuple<std::int64_t, std::int64_t, std::vector<std::int64_t>, std::array<std::int64_t, 3>>, std::size_t>
+      first_of;
+  std::vector<std::size_t> kept;
+  std::vector<float> counts;
+  for (std::size_t i = 0; i < examples.size(); ++i) {
+    const auto key = std::make_tuple(group_of[i], cls[i], examples[i].after_brain, examples[i].targets);
+    const auto [it, fresh] = first_of.emplace(key, kept.size());
+    if (fresh) {
+      kept.push_back(i);
+      counts.push_back(1.0f);
+    } else {
+      counts[it->second] += 1.0f;
+    }
+  }
+  if (kept.size() == examples.size())
+    return weighted_shared_prefix_loss(model, cache, group_of, rows, examples, act_ids, temperature, {});
+  std::vector<BlaExample> unique;
+  std::vector<std::int64_t> unique_group;
+  std::vector<std::int64_t> picked;
+  for (std::size_t i : kept) {
+    unique.push_back(examples[i]);
+    unique_group.push_back(group_of[i]);  // first copies keep the groups' order of appearance
+    picked.push_back(static_cast<std::int64_t>(i));
+  }
+  const auto index = torch::tensor(picked, torch::kInt64);
+  return weighted_shared_prefix_loss(model, cache, unique_group, rows.index_select(0, index), unique, act_ids,
+                                     temperature.defined() ? temperature.index_select(0, index) : torch::Tensor(),
+                                     torch::tensor(counts));
 }
 
 std::vector<eval::Decision> decide_bla_cached(BlaModel& model, const BrainCache& cache,
@@ -305,7 +433,10 @@ BlaTrainResult train_bla_cached(BlaModel& model, const BrainCache& cache, const 
       options.instruction_group < 1)
     throw std::invalid_argument("epochs, batch, samples per trial and the instruction group must be >= 1");
   if (!(options.max_temperature >= 1)) throw std::invalid_argument("the maximum temperature must be >= 1");
-  set_training_threads(options.threads);
+  if (options.replicas < 0) throw std::invalid_argument("replicas must be >= 0");
+  // Built before the seed: a twin's projector draws its (overwritten) initial weights.
+  CachedReplicas replicas(model, options.replicas > 0 ? options.replicas : std::max(1, options.threads));
+  set_training_threads(std::max(1, options.threads / replicas.count()));
   torch::manual_seed(options.seed);
   // The encoder is frozen: only the projector (with the class embedding) and the LM learn.
   std::vector<torch::Tensor> params;
@@ -407,28 +538,34 @@ BlaTrainResult train_bla_cached(BlaModel& model, const BrainCache& cache, const 
             t = static_cast<float>(1.0 + (options.max_temperature - 1.0) * rng.uniform());
       }
       double batch_loss = 0;
-      std::size_t mine_examples = 0;
       if (!mine.empty()) {
-        std::vector<BlaExample> examples;
-        std::vector<eval::TrialId> trials;
-        std::vector<std::int64_t> group_of;
-        std::vector<float> temps;
-        for (std::size_t j = 0; j < mine.size(); ++j) {
-          const std::size_t g = batch[mine[j]];
-          for (std::size_t e = 0; e < groups[g].size(); ++e) {
-            examples.push_back(group_examples[g][e]);
-            trials.push_back(groups[g][e].trial);
-            group_of.push_back(static_cast<std::int64_t>(j));
-            temps.push_back(temperatures[mine[j]][e]);
+        // Replica r takes groups [n r / active, n (r + 1) / active) of this process's n:
+        // contiguous, fixed for given inputs, about equal shares (groups hold up to
+        // instruction_group examples each).
+        const int active = static_cast<int>(std::min<std::size_t>(replicas.count(), mine.size()));
+        const auto first_group = [&](int r) { return mine.size() * static_cast<std::size_t>(r) / active; };
+        std::vector<double> losses(static_cast<std::size_t>(active), 0.0);
+        replicas.run(active, [&](BlaModel& m, int r) {
+          std::vector<BlaExample> examples;
+          std::vector<eval::TrialId> trials;
+          std::vector<std::int64_t> group_of;
+          std::vector<float> temps;
+          for (std::size_t j = first_group(r); j < first_group(r + 1); ++j) {
+            const std::size_t g = batch[mine[j]];
+            for (std::size_t e = 0; e < groups[g].size(); ++e) {
+              examples.push_back(group_examples[g][e]);
+              trials.push_back(groups[g][e].trial);
+              group_of.push_back(static_cast<std::int64_t>(j - first_group(r)));
+              temps.push_back(temperatures[mine[j]][e]);
+            }
           }
-        }
-        mine_examples = examples.size();
-        const auto temperature = options.max_temperature > 1 ? torch::tensor(temps) : torch::Tensor();
-        const auto loss =
-            shared_prefix_loss(model, cache, group_of, cache.rows(trials), examples, act_ids, temperature);
-        const double share = static_cast<double>(mine_examples) / static_cast<double>(global);
-        (loss * share).backward();
-        batch_loss = loss.item<double>() * static_cast<double>(mine_examples);
+          const auto temperature = options.max_temperature > 1 ? torch::tensor(temps) : torch::Tensor();
+          const auto loss = shared_prefix_loss(m, cache, group_of, cache.rows(trials), examples, act_ids, temperature);
+          const double share = static_cast<double>(examples.size()) / static_cast<double>(global);
+          (loss * share).backward();
+          losses[static_cast<std::size_t>(r)] = loss.item<double>() * static_cast<double>(examples.size());
+        });
+        for (double l : losses) batch_loss += l;
       }
       if (options.parallel) {
         options.parallel->allreduce_gradients(params);

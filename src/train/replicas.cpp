@@ -12,20 +12,38 @@
 
 namespace bla::train {
 
+TwinParameters bind_twin_parameters(const torch::nn::Module& model, torch::nn::Module& twin) {
+  const auto params = model.named_parameters(true);
+  TwinParameters pairs;
+  torch::NoGradGuard no_grad;
+  for (auto& p : twin.named_parameters(true)) {
+    const torch::Tensor* mine = params.find(p.key());
+    if (!mine || mine->sizes() != p.value().sizes())
+      throw std::invalid_argument("replica: parameter " + p.key() + " differs from the model's");
+    p.value().set_data(*mine);  // same storage, own gradient
+    pairs.emplace_back(*mine, p.value());
+  }
+  if (pairs.size() != params.size())
+    throw std::invalid_argument("replica: " + std::to_string(pairs.size()) + " parameters where the model has " +
+                                std::to_string(params.size()));
+  return pairs;
+}
+
+void add_twin_gradients(const TwinParameters& pairs) {
+  torch::NoGradGuard no_grad;
+  for (const auto& [mine, theirs] : pairs) {
+    if (!theirs.grad().defined()) continue;
+    if (mine.grad().defined()) mine.mutable_grad().add_(theirs.grad());
+    else mine.mutable_grad() = theirs.grad().clone();
+  }
+}
+
 EncoderReplicas::EncoderReplicas(BrainEncoder& model, int count) : model_(model) {
   if (count < 1) throw std::invalid_argument("replicas must be >= 1, got " + std::to_string(count));
-  const auto params = model.named_parameters(true);
   const auto buffers = model.named_buffers(true);
   for (int r = 1; r < count; ++r) {
     Twin twin{make_encoder(model.arch(), model.options()), {}, {}};
-    torch::NoGradGuard no_grad;
-    for (auto& p : twin.module->named_parameters(true)) {
-      const torch::Tensor* mine = params.find(p.key());
-      if (!mine || mine->sizes() != p.value().sizes())
-        throw std::invalid_argument("replica: parameter " + p.key() + " differs from the model's");
-      p.value().set_data(*mine);  // same storage, own gradient
-      twin.parameters.emplace_back(*mine, p.value());
-    }
+    twin.parameters = bind_twin_parameters(model, *twin.module);
     for (auto& b : twin.module->named_buffers(true))
       if (!detail::is_batch_counter(b.key())) twin.statistics.emplace_back(*buffers.find(b.key()), b.value());
     twins_.push_back(std::move(twin));
@@ -99,11 +117,7 @@ EncoderReplicas::Accumulated EncoderReplicas::accumulate(const torch::Tensor& x,
   for (int r = 1; r < active; ++r) {
     total.loss_sum += parts[static_cast<std::size_t>(r)].loss_sum;
     total.correct += parts[static_cast<std::size_t>(r)].correct;
-    for (auto& [mine, theirs] : twins_[static_cast<std::size_t>(r - 1)].parameters) {
-      if (!theirs.grad().defined()) continue;
-      if (mine.grad().defined()) mine.mutable_grad().add_(theirs.grad());
-      else mine.mutable_grad() = theirs.grad().clone();
-    }
+    add_twin_gradients(twins_[static_cast<std::size_t>(r - 1)].parameters);
   }
   // The model's BatchNorm statistics: the mean of the replicas' (the same values where the
   // layers share their batch statistics, as EEG-Inception's do; see sync_batch_norm.h).

@@ -161,6 +161,81 @@ TEST(BrainCache, SharedPrefixLossEqualsTheWholePromptLoss) {
   EXPECT_THROW(shared_prefix_loss(model, cache, group_of, rows, mixed, act_ids()), std::invalid_argument);
 }
 
+TEST(BrainCache, ExamplesThatReadOneClassRowRunOnceWeightedAndLoseNothing) {
+  // With the decoded class as the brain input, two trials of one group decoded alike with one
+  // target are the same sequence: it runs once with weight 2. Loss and gradients must equal
+  // those of every copy run.
+  const auto data = random_subject(8);
+  auto model = small_model(bla::policy::BrainInput::DecodedClass, 6);
+  const auto cache = cache_brain_tokens(*model->encoder, data, data.trials);
+  ExampleBuilder builder(tokenizer(), act_ids(), bla::actions::PromptLayout::InstructionFirst);
+  // Trial 0 twice in group 0 and trial 1 twice in group 1 are duplicates for sure; trials 4
+  // and 5 share those labels and are duplicates too where the encoder decodes them alike.
+  const std::vector<bla::eval::TrialId> trials{data.trials[0], data.trials[4], data.trials[0], data.trials[1],
+                                               data.trials[5], data.trials[1], data.trials[2], data.trials[3]};
+  const auto samples = samples_of(trials, 211, bla::actions::Phrasing::Terse, 0);
+  std::vector<BlaExample> examples;
+  for (const auto& s : samples) examples.push_back(builder.make(s));
+  const std::vector<std::int64_t> group_of{0, 0, 0, 0, 1, 1, 1, 1};
+  const auto rows = cache.rows(trials);
+
+  model->train();
+  model->zero_grad();
+  const auto whole = cached_loss(model, cache, rows, examples, act_ids());
+  whole.backward();
+  std::vector<torch::Tensor> whole_grads;
+  for (const auto& p : model->parameters())
+    whole_grads.push_back(p.grad().defined() ? p.grad().clone() : torch::zeros_like(p));
+  model->zero_grad();
+  const auto shared = shared_prefix_loss(model, cache, group_of, rows, examples, act_ids());
+  shared.backward();
+  EXPECT_NEAR(shared.item<double>(), whole.item<double>(), 1e-5);
+  const auto params = model->parameters();
+  double largest = 0;
+  for (std::size_t i = 0; i < params.size(); ++i) {
+    const auto grad = params[i].grad().defined() ? params[i].grad() : torch::zeros_like(params[i]);
+    const auto scale = std::max(1e-6f, whole_grads[i].abs().max().item<float>());
+    EXPECT_LT((grad - whole_grads[i]).abs().max().item<float>() / scale, 1e-3f) << "parameter " << i;
+    largest = std::max(largest, whole_grads[i].abs().max().item<double>());
+  }
+  EXPECT_GT(largest, 0.0);
+}
+
+TEST(BrainCache, TwoReplicasTrainAsOneModelOnTheWholeBatch) {
+  const auto data = random_subject(48);
+  bla::eval::TrialSplit split;
+  split.train.assign(data.trials.begin(), data.trials.begin() + 40);
+  split.validation.assign(data.trials.begin() + 40, data.trials.end());
+  const auto mappings = bla::eval::split_mappings(0.1, {bla::actions::Phrasing::Verbose}, 4);
+  std::vector<std::vector<float>> losses;
+  std::vector<std::vector<torch::Tensor>> weights;
+  for (int replicas : {1, 2}) {
+    auto model = small_model(bla::policy::BrainInput::TokensAndProbabilities, 7);
+    const auto cache = cache_brain_tokens(*model->encoder, data, data.trials);
+    BlaTrainOptions opt;
+    opt.epochs = 2;
+    opt.per_trial = 4;
+    opt.batch = 16;
+    opt.lr = 1e-3;
+    opt.threads = 2;
+    opt.replicas = replicas;
+    opt.max_temperature = 2;
+    opt.progress = false;
+    const auto r = train_bla_cached(model, cache, split, mappings, tokenizer(), act_ids(),
+                                    bla::actions::PromptLayout::InstructionFirst, opt);
+    losses.emplace_back();
+    for (const auto& e : r.epochs) losses.back().push_back(static_cast<float>(e.train_loss));
+    weights.emplace_back();
+    for (const auto& p : model->lm->parameters()) weights.back().push_back(p.detach().clone());
+    for (const auto& p : model->projector->parameters()) weights.back().push_back(p.detach().clone());
+  }
+  ASSERT_EQ(losses[0].size(), 2u);
+  for (std::size_t e = 0; e < 2; ++e) EXPECT_NEAR(losses[1][e], losses[0][e], 1e-4 * losses[0][e]) << "epoch " << e;
+  ASSERT_EQ(weights[0].size(), weights[1].size());
+  for (std::size_t i = 0; i < weights[0].size(); ++i)
+    EXPECT_LT((weights[1][i] - weights[0][i]).abs().max().item<float>(), 1e-4f) << "parameter " << i;
+}
+
 TEST(BrainCache, CachedDecodingEqualsDecodingThroughTheEncoder) {
   const auto data = random_subject(8);
   auto model = small_model(bla::policy::BrainInput::TokensAndProbabilities, 3);

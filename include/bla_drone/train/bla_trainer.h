@@ -86,6 +86,12 @@ struct BlaTrainOptions {
   // Cached training only: training examples come in groups of up to this many trials that
   // share one instruction, whose prompt prefix the LM computes once for the group.
   int instruction_group = 8;
+  // Cached training only: in-process replicas of the projector and the LM, each on its own
+  // thread with one LibTorch thread, each taking a share of every batch's instruction groups
+  // (the LM's small matrices gain nothing from two threads in one product; two replicas
+  // nearly halve a step). Their gradients are summed: the same update as one model on the
+  // whole batch, up to the order of the floating-point sums. 0: one per thread.
+  int replicas = 0;
   // Cached training only, a curriculum: during the first curriculum_epochs epochs the
   // training instructions name only some classes (1, then 2, then 3 clauses, in equal
   // shares of those epochs; the group's trials are of those classes), so the LM learns to

@@ -15,6 +15,19 @@
 
 namespace bla::train {
 
+// (model's tensor, twin's tensor) pairs of one replica's parameters.
+using TwinParameters = std::vector<std::pair<torch::Tensor, torch::Tensor>>;
+
+// Rebinds every parameter of `twin` (a module built as `model` was) to `model`'s storage, so
+// that one optimizer step on the model moves the twin too while each keeps its own
+// gradients. Returns the pairs. Throws std::invalid_argument naming a parameter the model
+// lacks or holds in another shape.
+TwinParameters bind_twin_parameters(const torch::nn::Module& model, torch::nn::Module& twin);
+
+// Adds each twin's gradient to its model tensor's (a model gradient not yet defined becomes
+// a copy); twins without a gradient are skipped.
+void add_twin_gradients(const TwinParameters& pairs);
+
 class EncoderReplicas {
  public:
   // `count` replicas of `model`: the model itself and count - 1 twins built as it was
@@ -46,7 +59,7 @@ class EncoderReplicas {
   // A copy with its tensors paired to the model's (same names), found once.
   struct Twin {
     std::shared_ptr<BrainEncoder> module;
-    std::vector<std::pair<torch::Tensor, torch::Tensor>> parameters;  // (model's, twin's)
+    TwinParameters parameters;
     std::vector<std::pair<torch::Tensor, torch::Tensor>> statistics;  // BatchNorm buffers, no counters
   };
   BrainEncoder& model_;

@@ -13,6 +13,7 @@
 #include <iostream>
 #include <sstream>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "bench/bench.h"
@@ -22,6 +23,7 @@
 #include "bla_drone/train/threads.h"
 #include "bla_drone/lm/config.h"
 #include "bla_drone/train/bla_trainer.h"
+#include "bla_drone/policy/policy.h"
 #include "support/cli.h"
 
 using nlohmann::json;
@@ -217,24 +219,33 @@ BLA_BENCH_TARGET(bench_train, "train", "LibTorch training: windows/s per encoder
               << bla_trials << " trials x " << bla_per_trial << " = " << r.samples_per_epoch << " examples, "
               << std::setprecision(2) << r.seconds_per_epoch << " s/epoch (" << std::setprecision(1)
               << r.windows_per_second << " examples/s)\n";
-    // Stage 2a: the same workload on cached tokens of the frozen encoder (train-bla's
-    // default), with the tiny preset (2 layers) and train-bla's default LM (4 layers).
+    // Stage 2a: the same workload on cached tokens of the frozen encoder, with the tiny
+    // preset (2 layers) and train-bla's default LM (4 layers) reading the projected tokens
+    // with the class probabilities, and train-bla's default (4 layers reading the decoded
+    // class: examples of an instruction group with the same class run once, weighted).
     const auto cache = bla::train::cache_brain_tokens(*encoder, data, data.trials);
     json cached_rows = json::array();
-    for (int layers : {2, 4}) {
+    const std::pair<int, bla::policy::BrainInput> cached_configs[] = {
+        {2, bla::policy::BrainInput::TokensAndProbabilities},
+        {4, bla::policy::BrainInput::TokensAndProbabilities},
+        {4, bla::policy::BrainInput::DecodedClass}};
+    for (const auto& [layers, brain_input] : cached_configs) {
       bla::train::BlaModel cached_model(encoder, bla::train::make_bla_lm("tiny", tokenizer, act_ids, 2025, layers));
-      cached_model->brain_input = bla::policy::BrainInput::TokensAndProbabilities;
+      cached_model->brain_input = brain_input;
       bla::train::BlaTrainOptions copt = opt;
       copt.batch = std::max(batch, 32);
       copt.max_temperature = 3;
+      // train-bla's default targets: the action of the encoder's decoded class.
+      copt.follow_decoded = brain_input == bla::policy::BrainInput::DecodedClass;
       const auto c = bla::train::train_bla_cached(cached_model, cache, split, mappings, tokenizer, act_ids,
                                                   bla::actions::PromptLayout::InstructionFirst, copt);
-      std::cout << "  BLA stage 2a (cached tokens, qwen3_tiny " << layers << " layers, batch " << copt.batch
-                << "): " << std::setprecision(2) << c.seconds_per_epoch << " s/epoch (" << std::setprecision(1)
-                << c.windows_per_second << " examples/s, " << std::setprecision(1)
+      std::cout << "  BLA stage 2a (cached, qwen3_tiny " << layers << " layers, " << bla::policy::to_string(brain_input)
+                << ", batch " << copt.batch << "): " << std::setprecision(2) << c.seconds_per_epoch << " s/epoch ("
+                << std::setprecision(1) << c.windows_per_second << " examples/s, " << std::setprecision(1)
                 << (r.windows_per_second > 0 ? c.windows_per_second / r.windows_per_second : 0)
                 << "x the joint loop)\n";
       cached_rows.push_back({{"lm_layers", layers},
+                             {"brain_input", bla::policy::to_string(brain_input)},
                              {"batch", copt.batch},
                              {"seconds_per_epoch", c.seconds_per_epoch},
                              {"examples_per_second", c.windows_per_second}});
