@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <array>
 #include <cctype>
+#include <cstdio>
 #include <set>
 #include <sstream>
 
@@ -102,7 +103,16 @@ const std::set<std::string> kFiller = {
     "action", "signal", "then", "so", "that", "this", "when", "if", "i", "you", "my",
     "your", "side", "direction", "please", "just", "always", "now", "its", "in", "at",
     "slowly", "quickly", "altitude", "height", "position", "place", "keep", "stays",
-    "gets", "get", "become", "becomes", "->", "=", "=>", "-"};
+    "gets", "get", "become", "becomes", "->", "=", "=>", "-",
+    // The words of preambles and closings (the paper's template, the styles' frames, what
+    // people write around a mapping): "Control the drone using the following
+    // mental-command mapping:", "Execute the action associated with the current brain
+    // signal.", "Map my imagined movements as follows:", "Here is the control scheme.", ...
+    "control", "controls", "using", "use", "following", "follows", "as", "mental", "according",
+    "instruction", "instructions", "execute", "associated", "current", "brain", "here",
+    "scheme", "setup", "flight", "all", "thanks", "thank", "good", "luck", "also", "each",
+    "whenever", "time", "want", "would", "me", "we", "our", "mentally", "moved", "these",
+    "which"};
 
 // ---------------------------------------------------------------- text -> clauses
 
@@ -197,8 +207,17 @@ struct Clause {
   std::vector<int> classes;
   std::vector<Action> actions;
   Words unknown;
+  // The first run of words that are neither read nor filler, with the filler inside it:
+  // "also do a backflip" -> "do a backflip". Empty when every word is known.
+  std::string unrecognised;
   std::string text;
 };
+
+}  // namespace
+
+bool is_instruction_keyword(const std::string& word);
+
+namespace {
 
 Clause analyse(const std::string& text) {
   Clause clause;
@@ -259,6 +278,28 @@ Clause analyse(const std::string& text) {
   }
   for (std::size_t i = 0; i < words.size(); ++i)
     if (!used[i] && !kFiller.count(words[i])) clause.unknown.push_back(words[i]);
+  // Words of the language left over ("rotate" in "rotate clockwise") are not foreign text.
+  const auto foreign_at = [&](std::size_t i) {
+    return !used[i] && !kFiller.count(words[i]) && !is_instruction_keyword(words[i]);
+  };
+  const auto plain = [&](std::size_t i) {  // filler or a clause separator: trimmed off a span
+    return kFiller.count(words[i]) ||
+           std::find(kClauseSeparatorWords.begin(), kClauseSeparatorWords.end(), words[i]) !=
+               kClauseSeparatorWords.end();
+  };
+  for (std::size_t f = 0; f < words.size(); ++f) {
+    if (!foreign_at(f)) continue;
+    // The run of words around it that the clause does not read ("also do a backflip"), from
+    // its first word that is not plain filler to its last foreign word ("do a backflip").
+    std::size_t first = f, last = f;
+    while (first > 0 && !used[first - 1]) --first;
+    while (first < f && plain(first)) ++first;
+    for (std::size_t j = f + 1; j < words.size() && !used[j]; ++j)
+      if (foreign_at(j)) last = j;
+    clause.unrecognised = join(Words(words.begin() + static_cast<std::ptrdiff_t>(first),
+                                     words.begin() + static_cast<std::ptrdiff_t>(last) + 1));
+    break;
+  }
   // The same action said twice in one clause ("stay still, hover") is one action.
   std::vector<Action> distinct;
   for (Action a : clause.actions)
@@ -342,10 +383,25 @@ std::string canonical_instruction(const Mapping& m) {
   return out.str();
 }
 
-ParsedInstruction parse_instruction(const std::string& text) {
+ParsedInstruction parse_instruction(const std::string& text, ParseMode mode) {
   ParsedInstruction result;
+  if (text.size() > kMaxInstructionLength) {
+    result.error = "the instruction is " + std::to_string(text.size()) + " characters long (at most " +
+                   std::to_string(kMaxInstructionLength) + ")";
+    return result;
+  }
+  for (std::size_t i = 0; i < text.size(); ++i) {
+    const auto u = static_cast<unsigned char>(text[i]);
+    if ((u < 0x20 && u != '\n' && u != '\t' && u != '\r') || u == 0x7f) {
+      char code[8];
+      std::snprintf(code, sizeof code, "0x%02x", u);
+      result.error = std::string("control character ") + code + " at offset " + std::to_string(i) +
+                     " (an instruction is text: letters, punctuation, spaces, tabs and newlines)";
+      return result;
+    }
+  }
+  const bool strict = mode == ParseMode::Strict;
   std::array<std::optional<Action>, kNumClasses> assigned;
-  bool any_clause = false;
   // Pieces cut at " and " that name no class belong to the piece before them
   // ("left hand: forward and up" is one clause with two actions).
   std::vector<std::string> pieces;
@@ -379,13 +435,24 @@ ParsedInstruction parse_instruction(const std::string& text) {
     }
     merged.push_back(pieces[i]);
   }
-  for (const std::string& piece : merged) {
-    const Clause clause = analyse(piece);
+  std::vector<Clause> clauses;
+  for (const std::string& piece : merged) clauses.push_back(analyse(piece));
+  if (std::none_of(clauses.begin(), clauses.end(),
+                   [](const Clause& c) { return !c.classes.empty() || !c.actions.empty(); })) {
+    result.error = "no mapping found in the instruction (expected e.g. 'left hand: fly forward; "
+                   "right hand: ascend; feet: hover; tongue: turn left')";
+    return result;
+  }
+  for (const Clause& clause : clauses) {
     if (clause.classes.empty() && clause.actions.empty()) {
-      // A preamble or closing sentence; words we do not know are fine there.
+      // A preamble or closing sentence: plain filler words only ("Map my imagined movements
+      // as follows:"); anything else is something the drone was asked and cannot do.
+      if (strict && !clause.unrecognised.empty()) {
+        result.error = "unrecognised text '" + clause.unrecognised + "'";
+        return result;
+      }
       continue;
     }
-    any_clause = true;
     if (clause.classes.empty()) {
       result.error = "no class for '" + clause.text +
                      "' (classes: left hand, right hand, feet, tongue)";
@@ -413,16 +480,15 @@ ParsedInstruction parse_instruction(const std::string& text) {
                      action_display_name(clause.actions[1]);
       return result;
     }
+    if (strict && !clause.unrecognised.empty()) {
+      result.error = "unrecognised text '" + clause.unrecognised + "' in '" + clause.text + "'";
+      return result;
+    }
     if (assigned[static_cast<std::size_t>(c)]) {
       result.error = cname + " is mapped twice";
       return result;
     }
     assigned[static_cast<std::size_t>(c)] = clause.actions[0];
-  }
-  if (!any_clause) {
-    result.error = "no mapping found in the instruction (expected e.g. 'left hand: fly forward; "
-                   "right hand: ascend; feet: hover; tongue: turn left')";
-    return result;
   }
   for (int c = 0; c < kNumClasses; ++c) {
     if (!assigned[static_cast<std::size_t>(c)]) {

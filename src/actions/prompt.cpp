@@ -303,7 +303,7 @@ std::string render_instruction(const Mapping& m, Phrasing p, std::uint64_t seed,
 std::string insert_distractors(const std::string& instruction, const std::vector<std::string>& words,
                                std::uint64_t seed, double rate) {
   if (words.empty() || !(rate > 0)) return instruction;
-  const ParsedInstruction original = parse_instruction(instruction);
+  const ParsedInstruction original = parse_instruction(instruction, ParseMode::Lenient);
   if (!original.ok()) return instruction;
   // Gaps: the start and every space (a newline stays inside its piece: "...:\n- Left-hand").
   std::vector<std::string> pieces;
@@ -326,7 +326,8 @@ std::string insert_distractors(const std::string& instruction, const std::vector
       }
       add(piece);
     }
-    const ParsedInstruction parsed = parse_instruction(out);
+    // Lenient: the distractor words are unknown on purpose.
+    const ParsedInstruction parsed = parse_instruction(out, ParseMode::Lenient);
     if (parsed.ok() && *parsed.mapping == *original.mapping) return out;
   }
   return instruction;

@@ -165,8 +165,18 @@ std::vector<Sample> expand_training(const std::vector<TrialId>& trials, const Ma
 
 std::vector<std::vector<Sample>> expand_training_groups(const std::vector<TrialId>& trials, const MappingSplit& split,
                                                        int per_trial, int group_size, std::uint64_t seed,
-                                                       int clauses) {
+                                                       int clauses, const std::vector<double>& phrasing_weights) {
   if (per_trial < 1 || group_size < 1) throw std::invalid_argument("samples per trial and group size must be >= 1");
+  double weight_sum = 0;
+  for (double w : phrasing_weights) {
+    if (!(w >= 0) || !std::isfinite(w)) throw std::invalid_argument("phrasing weights must be finite and >= 0");
+    weight_sum += w;
+  }
+  if (!phrasing_weights.empty() &&
+      (phrasing_weights.size() != split.train_phrasings.size() || !(weight_sum > 0)))
+    throw std::invalid_argument("phrasing weights: one per training style (" +
+                                std::to_string(split.train_phrasings.size()) + "), at least one positive; got " +
+                                std::to_string(phrasing_weights.size()));
   if (clauses < 1 || clauses > actions::kNumClasses) throw std::invalid_argument("clauses must be 1..4");
   if (split.train_mappings.empty() || split.train_phrasings.empty())
     throw std::invalid_argument("no training mappings or phrasings");
@@ -197,7 +207,23 @@ std::vector<std::vector<Sample>> expand_training_groups(const std::vector<TrialI
         for (int c = 0; c < actions::kNumClasses && __builtin_popcount(mask) < clauses; ++c) mask |= 1u << c;
       }
       const std::uint16_t m = split.train_mappings[rng.below(split.train_mappings.size())];
-      const Phrasing p = split.train_phrasings[rng.below(split.train_phrasings.size())];
+      std::size_t style = 0;
+      if (phrasing_weights.empty()) {
+        style = rng.below(split.train_phrasings.size());
+      } else {
+        // The last positive style takes what rounding leaves over.
+        for (std::size_t i = 0; i < phrasing_weights.size(); ++i)
+          if (phrasing_weights[i] > 0) style = i;
+        double u = rng.uniform() * weight_sum;
+        for (std::size_t i = 0; i < phrasing_weights.size(); ++i) {
+          if (phrasing_weights[i] > 0 && u < phrasing_weights[i]) {
+            style = i;
+            break;
+          }
+          u -= phrasing_weights[i];
+        }
+      }
+      const Phrasing p = split.train_phrasings[style];
       const std::uint64_t phrasing_seed = rng.next();
       std::vector<Sample> group;
       for (std::size_t k = 0; static_cast<int>(group.size()) < group_size; ++k) {

@@ -359,6 +359,23 @@ torch::Tensor shared_prefix_loss(BlaModel& model, const BrainCache& cache, const
                                      torch::tensor(counts));
 }
 
+std::vector<double> routing_error_by_style(const std::vector<eval::Sample>& samples,
+                                           const std::vector<eval::Decision>& decisions,
+                                           const std::vector<actions::Phrasing>& styles) {
+  std::vector<double> wrong(styles.size(), 0.0), seen(styles.size(), 0.0);
+  for (std::size_t i = 0; i < samples.size(); ++i) {
+    const auto at = std::find(styles.begin(), styles.end(), samples[i].phrasing);
+    const auto& d = decisions[i];
+    if (at == styles.end() || d.decoded_class < 0) continue;
+    const auto k = static_cast<std::size_t>(at - styles.begin());
+    seen[k] += 1;
+    const auto expected = actions::action_tokens(actions::mapping_at(d.mapping)[static_cast<std::size_t>(d.decoded_class)]);
+    wrong[k] += d.predicted == expected ? 0.0 : 1.0;
+  }
+  for (std::size_t k = 0; k < styles.size(); ++k) wrong[k] = seen[k] > 0 ? wrong[k] / seen[k] : 0.0;
+  return wrong;
+}
+
 std::vector<eval::Decision> decide_bla_cached(BlaModel& model, const BrainCache& cache,
                                               const std::vector<eval::Sample>& samples, ExampleBuilder& builder,
                                               const ActIds& act_ids) {
@@ -447,6 +464,18 @@ BlaTrainResult train_bla_cached(BlaModel& model, const BrainCache& cache, const 
     options.parallel->broadcast_module(*model->lm);
   }
   torch::optim::AdamW optimizer(params, torch::optim::AdamWOptions(options.lr).weight_decay(options.weight_decay));
+  std::vector<double> phrasing_weights;  // per mappings.train_phrasings entry; empty: uniform
+  if (!options.phrasing_weights.empty()) {
+    for (const auto& [style, weight] : options.phrasing_weights)
+      if (std::find(mappings.train_phrasings.begin(), mappings.train_phrasings.end(), style) ==
+          mappings.train_phrasings.end())
+        throw std::invalid_argument(std::string("phrasing weight for '") + actions::to_string(style) +
+                                    "', which is not a training style");
+    for (auto style : mappings.train_phrasings) {
+      const auto it = options.phrasing_weights.find(style);
+      phrasing_weights.push_back(it == options.phrasing_weights.end() ? 1.0 : it->second);
+    }
+  }
   ExampleBuilder builder(tokenizer, act_ids, layout);
   if (options.distractor_rate > 0)
     builder.set_distractors(distractor_words(tokenizer, mappings.held_out_phrasings), options.distractor_rate);
@@ -472,7 +501,8 @@ BlaTrainResult train_bla_cached(BlaModel& model, const BrainCache& cache, const 
                             : actions::kNumClasses;
     const auto groups = eval::expand_training_groups(split.train, mappings, options.per_trial,
                                                      options.instruction_group,
-                                                     options.seed + static_cast<std::uint64_t>(epoch), clauses);
+                                                     options.seed + static_cast<std::uint64_t>(epoch), clauses,
+                                                     phrasing_weights);
     std::vector<eval::Sample> flat;
     for (const auto& g : groups) flat.insert(flat.end(), g.begin(), g.end());
     eval::check_no_leak(split, flat, mappings);
@@ -582,8 +612,22 @@ BlaTrainResult train_bla_cached(BlaModel& model, const BrainCache& cache, const 
     train_seconds += seconds;
     trained += n;
     std::optional<eval::Metrics> val;
-    if (!validation.empty())
-      val = eval::compute_metrics(decide_bla_cached(model, cache, validation, builder, act_ids));
+    if (!validation.empty()) {
+      const auto decisions = decide_bla_cached(model, cache, validation, builder, act_ids);
+      val = eval::compute_metrics(decisions);
+      if (options.adapt_phrasing_weights) {
+        const auto errors = routing_error_by_style(validation, decisions, mappings.train_phrasings);
+        phrasing_weights.resize(mappings.train_phrasings.size());
+        std::string line = "  next epoch's styles:";
+        for (std::size_t k = 0; k < errors.size(); ++k) {
+          const auto it = options.phrasing_weights.find(mappings.train_phrasings[k]);
+          phrasing_weights[k] = (it == options.phrasing_weights.end() ? 1.0 : it->second) * (0.1 + errors[k]);
+          line += std::string(" ") + actions::to_string(mappings.train_phrasings[k]) + " " +
+                  std::to_string(phrasing_weights[k]).substr(0, 5);
+        }
+        if (options.progress) std::fprintf(stderr, "%s\n", line.c_str());
+      }
+    }
     // Curriculum epochs train on partial instructions: the selection starts after them.
     detail::finish_bla_epoch(model, options, epoch, loss_sum, n, seconds, val ? &*val : nullptr,
                              epoch > options.curriculum_epochs,

@@ -114,6 +114,45 @@ TEST(Leakage, NoTrialAndNoHeldOutMappingCrossesTheSplit) {
   EXPECT_THROW(check_no_leak(overlap, train, m), std::logic_error);
 }
 
+TEST(TrainingGroups, PhrasingWeightsDrawStylesInProportion) {
+  const auto trials = make_trials();
+  const TrialSplit s = split_trials(trials, Protocol::Session, 0.1, 0.1, 2025);
+  const MappingSplit m = split_mappings(0.1, {bla::actions::Phrasing::Verbose}, 2025);
+  const auto style_counts = [&](const std::vector<std::vector<Sample>>& groups) {
+    std::map<bla::actions::Phrasing, double> share;
+    for (const auto& g : groups) share[g.front().phrasing] += 1.0 / static_cast<double>(groups.size());
+    return share;
+  };
+  // The six other training styles weigh 1 and free 6: free takes half of the groups.
+  std::vector<double> weights(m.train_phrasings.size(), 1.0);
+  const auto free_at = std::find(m.train_phrasings.begin(), m.train_phrasings.end(), bla::actions::Phrasing::Free) -
+                       m.train_phrasings.begin();
+  weights[static_cast<std::size_t>(free_at)] = 6.0;
+  const auto weighted = expand_training_groups(s.train, m, 64, 8, 11, bla::actions::kNumClasses, weights);
+  const auto share = style_counts(weighted);
+  EXPECT_NEAR(share.at(bla::actions::Phrasing::Free), 0.5, 0.05);
+  EXPECT_NEAR(share.at(bla::actions::Phrasing::Paper), 1.0 / 12.0, 0.03);
+  EXPECT_EQ(share.count(bla::actions::Phrasing::Verbose), 0u);  // held out stays out
+  // A zero weight leaves its style out; uniform weights are the default draw itself.
+  weights.assign(m.train_phrasings.size(), 0.0);
+  weights[0] = 2.0;
+  const auto one = style_counts(expand_training_groups(s.train, m, 2, 8, 11, bla::actions::kNumClasses, weights));
+  ASSERT_EQ(one.size(), 1u);
+  EXPECT_EQ(one.begin()->first, m.train_phrasings[0]);
+  const auto plain = expand_training_groups(s.train, m, 2, 8, 11);
+  const auto same = expand_training_groups(s.train, m, 2, 8, 11, bla::actions::kNumClasses, {});
+  ASSERT_EQ(plain.size(), same.size());
+  EXPECT_EQ(plain.front().front().phrasing_seed, same.front().front().phrasing_seed);
+  // Weights of another count, negative ones, or none positive are refused.
+  EXPECT_THROW(expand_training_groups(s.train, m, 2, 8, 11, bla::actions::kNumClasses, {1.0}), std::invalid_argument);
+  weights.assign(m.train_phrasings.size(), 0.0);
+  EXPECT_THROW(expand_training_groups(s.train, m, 2, 8, 11, bla::actions::kNumClasses, weights),
+               std::invalid_argument);
+  weights[1] = -1.0;
+  EXPECT_THROW(expand_training_groups(s.train, m, 2, 8, 11, bla::actions::kNumClasses, weights),
+               std::invalid_argument);
+}
+
 TEST(Metrics, FloorsFidelityAndConfusion) {
   // Every mapping x every class once; the policy always answers ACT_1 ACT_1 ACT_1 (hover).
   std::vector<Decision> hover_always, perfect, wrong_class;

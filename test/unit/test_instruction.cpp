@@ -92,6 +92,48 @@ TEST(Instruction, RejectionsNameTheFault) {
   EXPECT_NE(parse_error("hello drone").find("no mapping found"), std::string::npos);
 }
 
+TEST(Instruction, TextThatIsNoMappingIsRefusedAndNamed) {
+  // A clause naming neither a class nor an action, or foreign words inside a clause, are
+  // things the drone was asked and cannot do: refused, the words quoted.
+  EXPECT_EQ(parse_error("left hand: fly forward; blah blah; right hand: ascend; feet: hover; tongue: descend"),
+            "unrecognised text 'blah blah'");
+  EXPECT_EQ(parse_error("left hand: fly forward, right hand: ascend, feet: hover, tongue: descend, and also do a "
+                        "backflip"),
+            "unrecognised text 'do a backflip'");
+  EXPECT_EQ(parse_error("tongue: descend and also do a backflip; left hand: fly forward; right hand: ascend; "
+                        "feet: hover"),
+            "unrecognised text 'do a backflip' in 'tongue: descend and also do a backflip'");
+  EXPECT_EQ(parse_error("left hand: fly forward; right hand: ascend; feet: hover; tongue: descend. Then land on "
+                        "the roof"),
+            "unrecognised text 'land on the roof'");
+  // The preamble, the paper's closing and plain fillers stay fine.
+  const Mapping descend = {Action::Forward, Action::Ascend, Action::Hover, Action::Descend};
+  EXPECT_EQ(parse_ok("Map my imagined movements as follows: please left hand: fly forward, then right hand: ascend, "
+                     "feet: hover, tongue: descend"),
+            descend);
+  EXPECT_EQ(parse_ok("left hand: fly forward quickly; right hand: ascend; feet: hover; tongue: descend. That is all."),
+            descend);
+  // The lenient mode (training text with random distractor words) ignores foreign words.
+  const auto lenient = parse_instruction("left hand: fly forward; blah blah; right hand: ascend; feet: hover; "
+                                         "tongue: descend",
+                                         bla::actions::ParseMode::Lenient);
+  ASSERT_TRUE(lenient.ok()) << lenient.error;
+  EXPECT_EQ(*lenient.mapping, descend);
+}
+
+TEST(Instruction, OverlongTextAndControlCharactersAreRefusedWithTheirReason) {
+  std::string padded = "left hand: fly forward; right hand: ascend; feet: hover; tongue: descend";
+  padded += std::string(bla::actions::kMaxInstructionLength - padded.size(), ' ');
+  EXPECT_TRUE(parse_instruction(padded).ok()) << "exactly the limit is accepted";
+  EXPECT_EQ(parse_error(padded + " "), "the instruction is 1001 characters long (at most 1000)");
+  EXPECT_EQ(parse_error("left hand: fly forward\x07; right hand: ascend; feet: hover; tongue: descend"),
+            "control character 0x07 at offset 22 (an instruction is text: letters, punctuation, spaces, tabs and "
+            "newlines)");
+  EXPECT_NE(parse_error(std::string("left hand: fly forward\0; right", 30)).find("control character 0x00 at offset 22"),
+            std::string::npos);
+  EXPECT_TRUE(parse_instruction("left hand:\tfly forward\r\nright hand: ascend\nfeet: hover\ntongue: descend").ok());
+}
+
 }  // namespace
 
 // ---------------------------------------------------------------- phrasings and layouts

@@ -236,6 +236,39 @@ TEST(BrainCache, TwoReplicasTrainAsOneModelOnTheWholeBatch) {
     EXPECT_LT((weights[1][i] - weights[0][i]).abs().max().item<float>(), 1e-4f) << "parameter " << i;
 }
 
+TEST(BrainCache, RoutingErrorCountsMisreadInstructionsPerStyle) {
+  using bla::actions::Phrasing;
+  const std::uint16_t mapping = 300;
+  const auto& table = bla::actions::mapping_at(mapping);
+  std::vector<bla::eval::Sample> samples;
+  std::vector<bla::eval::Decision> decisions;
+  const auto add = [&](Phrasing style, int decoded, int answered_class) {
+    bla::eval::Sample s;
+    s.mapping = mapping;
+    s.phrasing = style;
+    samples.push_back(s);
+    bla::eval::Decision d;
+    d.mapping = mapping;
+    d.true_class = 0;
+    d.decoded_class = decoded;
+    d.predicted = bla::actions::action_tokens(table[static_cast<std::size_t>(answered_class)]);
+    decisions.push_back(d);
+  };
+  // free: 1 of 4 misread (the action of another class than the decoded one); terse: none;
+  // the true class does not count, only the decoded one.
+  add(Phrasing::Free, 1, 1);
+  add(Phrasing::Free, 2, 2);
+  add(Phrasing::Free, 3, 0);
+  add(Phrasing::Free, 0, 0);
+  add(Phrasing::Terse, 2, 2);
+  add(Phrasing::Verbose, 1, 0);  // not among the styles asked for
+  const auto error = routing_error_by_style(samples, decisions, {Phrasing::Free, Phrasing::Terse, Phrasing::Paper});
+  ASSERT_EQ(error.size(), 3u);
+  EXPECT_DOUBLE_EQ(error[0], 0.25);
+  EXPECT_DOUBLE_EQ(error[1], 0.0);
+  EXPECT_DOUBLE_EQ(error[2], 0.0);  // no samples
+}
+
 TEST(BrainCache, CachedDecodingEqualsDecodingThroughTheEncoder) {
   const auto data = random_subject(8);
   auto model = small_model(bla::policy::BrainInput::TokensAndProbabilities, 3);

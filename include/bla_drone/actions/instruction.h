@@ -4,8 +4,8 @@
 //
 // Parsing works clause by clause (clauses end at ; , . newline "and" "then"): each clause
 // names one class and one action, in either order, with filler words around them. Clauses
-// with neither (a preamble such as "Control the drone using the following mapping:") are
-// ignored, so the paper's instruction template parses too.
+// with neither (a preamble such as "Control the drone using the following mapping:") may hold
+// filler words only, so the paper's instruction template parses too.
 #pragma once
 
 #include <optional>
@@ -22,10 +22,22 @@ struct ParsedInstruction {
   bool ok() const { return mapping.has_value(); }
 };
 
+// Instructions longer than this are refused (a mapping needs a few dozen words).
+constexpr std::size_t kMaxInstructionLength = 1000;
+
+// Strict: what people send. Text that is neither part of a mapping clause nor a plain filler
+// word ("please", "then", the paper's preamble "Control the drone using the following
+// mental-command mapping:") is refused, named: "unrecognised text 'do a backflip'".
+// Lenient: such text is ignored (only for checking that generated training text with random
+// distractor words still reads as its mapping).
+enum class ParseMode { Strict, Lenient };
+
 // Never throws; every failure is a one-line reason naming the class, action or words at
 // fault: "unknown action 'spin' for tongue", "tongue is mapped twice", "feet has no
-// action", "left hand and feet both map to hover (the four actions must differ)", ...
-ParsedInstruction parse_instruction(const std::string& text);
+// action", "left hand and feet both map to hover (the four actions must differ)",
+// "unrecognised text 'blah blah'", "the instruction is 1204 characters long (at most 1000)",
+// "control character 0x07 at offset 12 ...".
+ParsedInstruction parse_instruction(const std::string& text, ParseMode mode = ParseMode::Strict);
 
 // Human names: "left hand", "right hand", "feet", "tongue"; "fly forward", "fly backward",
 // "turn left", "turn right", "ascend", "descend", "hover".

@@ -85,10 +85,14 @@ std::vector<Sample> expand_test(const std::vector<TrialId>& trials, const Mappin
 // rounds, each showing every trial once, cut into groups of up to group_size, each group with
 // its own draw from the training mappings and phrasings. With clauses < 4 (a curriculum) a
 // group's instruction names only `clauses` classes, and its trials are of those classes.
-// Deterministic for a seed.
+// phrasing_weights (one per split.train_phrasings entry, >= 0, not all 0; empty: uniform)
+// draws a group's style in proportion, so that styles hard to read get more groups.
+// Deterministic for a seed. Throws std::invalid_argument for weights of another count or
+// without a positive one.
 std::vector<std::vector<Sample>> expand_training_groups(const std::vector<TrialId>& trials, const MappingSplit& split,
                                                        int per_trial, int group_size, std::uint64_t seed,
-                                                       int clauses = actions::kNumClasses);
+                                                       int clauses = actions::kNumClasses,
+                                                       const std::vector<double>& phrasing_weights = {});
 
 // Throws std::logic_error naming the first offence: a trial in two parts of the split, a
 // training sample whose trial is not a training trial, or a training sample with a

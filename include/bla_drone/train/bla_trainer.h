@@ -92,6 +92,16 @@ struct BlaTrainOptions {
   // nearly halve a step). Their gradients are summed: the same update as one model on the
   // whole batch, up to the order of the floating-point sums. 0: one per thread.
   int replicas = 0;
+  // Cached training only: a training group's phrasing style is drawn with these weights
+  // (styles not listed: 1), so that styles hard to read get more of the epoch. A weighted
+  // style must be a training style.
+  std::map<actions::Phrasing, double> phrasing_weights;
+  // Cached training only: from the second epoch on, each training style's weight is
+  // (its weight above) x (0.1 + its routing error on the validation samples of the last
+  // epoch: 1 - fidelity against the decoded class), so the epoch goes where the LM still
+  // misreads. The first epoch draws by the weights alone: the easy styles are what the LM
+  // learns to route on first.
+  bool adapt_phrasing_weights = false;
   // Cached training only, a curriculum: during the first curriculum_epochs epochs the
   // training instructions name only some classes (1, then 2, then 3 clauses, in equal
   // shares of those epochs; the group's trials are of those classes), so the LM learns to

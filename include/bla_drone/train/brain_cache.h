@@ -77,6 +77,13 @@ std::vector<eval::Decision> decide_bla_cached(BlaModel& model, const BrainCache&
                                               const std::vector<eval::Sample>& samples, ExampleBuilder& builder,
                                               const ActIds& act_ids);
 
+// The routing error of each style of `styles`: the share of its samples (decisions[i] made on
+// samples[i]) whose action is not the mapping's action for the decoded class (1 - fidelity
+// against the decoded class); 0 for a style without samples or decoded classes.
+std::vector<double> routing_error_by_style(const std::vector<eval::Sample>& samples,
+                                           const std::vector<eval::Decision>& decisions,
+                                           const std::vector<actions::Phrasing>& styles);
+
 // Stage 2a: trains model->projector (with its class embedding) and model->lm with AdamW
 // (linear warm-up over the first 5 % of the steps, cosine decay to 0) on split.train expanded
 // with expand_training(.., per_trial, seed + epoch) each epoch; the encoder is not touched.

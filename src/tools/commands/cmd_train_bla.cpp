@@ -7,11 +7,14 @@
 #include <unistd.h>
 
 #include <chrono>
+#include <cmath>
+#include <cstdlib>
 #include <ctime>
 #include <filesystem>
 #include <fstream>
 #include <iomanip>
 #include <iostream>
+#include <map>
 #include <nlohmann/json.hpp>
 #include <sstream>
 
@@ -50,6 +53,34 @@ std::vector<bla::actions::Phrasing> parse_phrasings(const std::string& text) {
     } catch (const std::invalid_argument& e) {
       throw bla::tools::UsageError(std::string("--held-out-phrasings: ") + e.what());
     }
+  }
+  return out;
+}
+
+// "free=3,terse=0.5" -> {free: 3, terse: 0.5}.
+std::map<bla::actions::Phrasing, double> parse_phrasing_weights(const std::string& text) {
+  std::map<bla::actions::Phrasing, double> out;
+  if (text.empty() || text == "none") return out;
+  std::stringstream ss(text);
+  std::string item;
+  while (std::getline(ss, item, ',')) {
+    if (item.empty()) continue;
+    const auto eq = item.find('=');
+    if (eq == std::string::npos)
+      throw bla::tools::UsageError("--phrasing-weights: '" + item + "' is not STYLE=WEIGHT");
+    bla::actions::Phrasing style;
+    try {
+      style = bla::actions::phrasing_from_string(item.substr(0, eq));
+    } catch (const std::invalid_argument& e) {
+      throw bla::tools::UsageError(std::string("--phrasing-weights: ") + e.what());
+    }
+    char* end = nullptr;
+    const std::string number = item.substr(eq + 1);
+    const double w = std::strtod(number.c_str(), &end);
+    if (number.empty() || *end != '\0' || !(w >= 0) || !std::isfinite(w))
+      throw bla::tools::UsageError("--phrasing-weights: the weight of '" + item.substr(0, eq) +
+                                   "' must be a number >= 0, got '" + number + "'");
+    out[style] = w;
   }
   return out;
 }
@@ -142,6 +173,13 @@ BLA_COMMAND(run_train_bla, "train-bla",
               "each word gap of a training instruction gets random vocabulary words with probability P\n"
               "(never a word the instruction parser knows, nor one of a held-out style), so the LM learns\n"
               "to ignore the words around classes and actions; 0: off", "0.3")
+      .option("phrasing-weights", "LIST",
+              "cached training: STYLE=W,... draws training instructions in proportion (unlisted styles: 1),\n"
+              "e.g. free=4 for the style that samples the parser's whole grammar", "none")
+      .option("adapt-phrasings", "on|off",
+              "cached training: after each epoch, weight each training style by 0.1 + its routing error\n"
+              "on the validation samples (times its --phrasing-weights weight); off: draw by the weights alone",
+              "on")
       .option("seed", "N", "seed of the splits, the initialisation and the shuffles (as in stage 1)", "2025")
       .option("per-trial", "N", "training (mapping, phrasing) pairs per trial and epoch", "16")
       .option("test-per-trial", "N", "test pairs per test trial (at least half held out)", "8")
@@ -212,6 +250,10 @@ BLA_COMMAND(run_train_bla, "train-bla",
   // The oracle reads the true class: its targets are the true class's.
   options.follow_decoded = args.get("targets") == "decoded" && !args.has("oracle-class");
   options.instruction_group = static_cast<int>(args.get_int("instruction-group"));
+  options.phrasing_weights = parse_phrasing_weights(args.get("phrasing-weights"));
+  if (args.get("adapt-phrasings") != "on" && args.get("adapt-phrasings") != "off")
+    throw bla::tools::UsageError("--adapt-phrasings must be on or off");
+  options.adapt_phrasing_weights = args.get("adapt-phrasings") == "on";
   if (options.curriculum_epochs < 0 || options.curriculum_epochs >= options.epochs)
     throw bla::tools::UsageError("--curriculum must be >= 0 and below --epochs (the selection needs full instructions)");
   if (options.instruction_group < 1) throw bla::tools::UsageError("--instruction-group must be >= 1");
@@ -398,6 +440,8 @@ BLA_COMMAND(run_train_bla, "train-bla",
                   {"per_subject", subjects_json},
                   {"test", bla::tools::report_json(report)}};
 
+  json phrasing_weights_json = json::object();
+  for (const auto& [style, weight] : options.phrasing_weights) phrasing_weights_json[bla::actions::to_string(style)] = weight;
   // What `bla eval` needs to rebuild the split and the test samples exactly (per subject).
   const auto training_json = [&](const SubjectRun& r) {
     return json{{"data", fs::absolute(args.get("data")).lexically_normal().string()},
@@ -419,6 +463,8 @@ BLA_COMMAND(run_train_bla, "train-bla",
                 {"batch", options.batch},
                 {"lr", options.lr},
                 {"distractor_rate", options.distractor_rate},
+                {"phrasing_weights", phrasing_weights_json},
+                {"adapt_phrasing_weights", options.adapt_phrasing_weights},
                 {"lm", lm_name},
                 {"brain_input", bla::policy::to_string(brain_input)},
                 {"encoder", fs::absolute(r.encoder_path).lexically_normal().string()},
@@ -518,6 +564,11 @@ BLA_COMMAND(run_train_bla, "train-bla",
        << "; " << (options.distractor_rate > 0
                       ? "distractor words at " + fixed(options.distractor_rate, 2) + " of the word gaps of training instructions"
                       : std::string("no distractor words"))
+       << "; styles drawn "
+       << (options.adapt_phrasing_weights
+               ? std::string("after the first epoch in proportion to 0.1 + each style's routing error on validation")
+               : std::string("uniformly"))
+       << (options.phrasing_weights.empty() ? std::string() : " with weights " + phrasing_weights_json.dump())
        << "; training targets: the action of the "
        << (!finetune && options.follow_decoded ? "encoder's decoded class" : "true class") << "; "
        << fixed(train_seconds, 0) << " s in all, " << fixed(result.windows_per_second, 0)
