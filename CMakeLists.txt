@@ -236,8 +236,9 @@ set_target_properties(bla PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${BLA_RUNTIME_DIR}
 
 # ---------------------------------------------------------------- ROS nodes
 if(BLA_WITH_ROS)
-  # Message <-> core conversions and parameter helpers (src/nodes/ros_*.cpp).
-  file(GLOB BLA_ROS_SOURCES CONFIGURE_DEPENDS src/nodes/ros_*.cpp)
+  # The ROS boundary (src/ros/, headers in include/bla_drone/ros/): message <-> core
+  # conversions and parameter helpers.
+  file(GLOB BLA_ROS_SOURCES CONFIGURE_DEPENDS src/ros/*.cpp)
   add_library(bla_ros ${BLA_ROS_SOURCES})
   target_include_directories(bla_ros PUBLIC include ${catkin_INCLUDE_DIRS})
   target_link_libraries(bla_ros PUBLIC bla_eeg bla_actions bla_sim bla_policy ${catkin_LIBRARIES})
