@@ -2,7 +2,8 @@
 // from `bla/action` (bla_drone/DroneAction) or `cmd_vel` (geometry_msgs/Twist) and publishes
 // what rviz and the rest of the pipeline need. The physics, the controller, the command
 // timeout and the geofence are in the core; this file reads parameters, converts messages
-// (bla_drone/ros/conversions.h), paces the steps and publishes.
+// (bla_drone/ros/conversions.h, the rviz markers of rviz_view.h), paces the steps and
+// publishes.
 //
 // Topics (relative): subscribes bla/action, cmd_vel; publishes odom (world -> base_link,
 // twist in base_link), joint_states (rotor spin, for robot_state_publisher), path (the flown
@@ -40,6 +41,7 @@
 #include "bla_drone/ros/conversions.h"
 #include "bla_drone/ros/diagnostics.h"
 #include "bla_drone/ros/params.h"
+#include "bla_drone/ros/rviz_view.h"
 #include "bla_drone/sim/quadrotor.h"
 
 namespace {
@@ -50,6 +52,7 @@ using bla::ros_params::vector_param;
 
 using bla::sim::SimError;
 namespace conv = bla::conversions;
+namespace rviz_view = bla::rviz_view;
 
 struct NodeParams {
   std::string urdf;  // default: the package's urdf/quadrotor.urdf
@@ -270,7 +273,7 @@ class QuadrotorSimNode {
     pose.header.stamp = stamp;
     pose.header.frame_id = params_.world_frame;
     pose.pose = odom_.pose.pose;
-    const bool path_changed = conv::append_to_path(path_, pose, params_.path_min_step,
+    const bool path_changed = rviz_view::append_to_path(path_, pose, params_.path_min_step,
                                                    static_cast<std::size_t>(params_.path_max_length));
     if (!slow) return;
     if (path_changed || path_.poses.empty()) {
@@ -280,14 +283,14 @@ class QuadrotorSimNode {
     }
     visualization_msgs::MarkerArray markers;
     markers.markers.push_back(
-        conv::fence_marker(params_.control.fence_min, params_.control.fence_max, stamp, params_.world_frame));
+        rviz_view::fence_marker(params_.control.fence_min, params_.control.fence_max, stamp, params_.world_frame));
     const bla::sim::FlightStatus status = sim_.status();
-    markers.markers.push_back(conv::text_marker(
+    markers.markers.push_back(rviz_view::text_marker(
         s, status,
-        conv::describe_command(last_source_, sim_.active_command(), sim_.command_timed_out(),
+        rviz_view::describe_command(last_source_, sim_.active_command(), sim_.command_timed_out(),
                                params_.control.command_timeout),
         0.35, 0, "command", stamp, params_.world_frame));
-    markers.markers.push_back(conv::text_marker(s, status, bla::sim::to_string(status), 0.5, 0, "status", stamp,
+    markers.markers.push_back(rviz_view::text_marker(s, status, bla::sim::to_string(status), 0.5, 0, "status", stamp,
                                                 params_.world_frame));
     marker_pub_.publish(markers);
   }

@@ -4,8 +4,11 @@
 // ignored; the tf tree to the rotors resolves; sim/reset returns it to the start. Every
 // motion test starts from sim/reset, so the tests do not depend on each other's order.
 #include <gtest/gtest.h>
+#include <nav_msgs/Odometry.h>
+#include <nav_msgs/Path.h>
 #include <ros/ros.h>
 #include <rosgraph_msgs/Log.h>
+#include <sensor_msgs/JointState.h>
 #include <std_srvs/Trigger.h>
 #include <tf2_ros/buffer.h>
 #include <tf2_ros/transform_listener.h>
@@ -19,7 +22,6 @@
 #include <vector>
 
 #include "bla_drone/DroneAction.h"
-#include "bla_drone/ros/conversions.h"
 #include "bla_drone/sim/quadrotor.h"
 
 namespace {

@@ -1,16 +1,14 @@
 // The one boundary between the core types (EEG, quadrotor) and the ROS messages (as
 // grid_map's GridMapRosConverter is for grid maps): nodes and rostests convert here and
-// nowhere else.
+// nowhere else. What quadrotor_sim shows in rviz (trail, markers) is in rviz_view.h.
 #pragma once
 
 #include <geometry_msgs/Pose.h>
 #include <geometry_msgs/TransformStamped.h>
 #include <geometry_msgs/Twist.h>
 #include <nav_msgs/Odometry.h>
-#include <nav_msgs/Path.h>
 #include <ros/time.h>
 #include <sensor_msgs/JointState.h>
-#include <visualization_msgs/Marker.h>
 
 #include <array>
 #include <cstdint>
@@ -78,27 +76,5 @@ geometry_msgs::TransformStamped to_transform(const sim::State& state, const ros:
 // [-pi, pi)) and signed speeds, for robot_state_publisher. Reuses the message's buffers.
 void to_msg(const sim::State& state, const sim::QuadrotorModel& model, const ros::Time& stamp,
             sensor_msgs::JointState& msg);
-
-// Appends `pose` to the trail when it lies at least `min_step` metres from the last point
-// (a hovering drone adds nothing) and drops the oldest points beyond `max_length`.
-// Returns whether the path changed.
-bool append_to_path(nav_msgs::Path& path, const geometry_msgs::PoseStamped& pose, double min_step,
-                    std::size_t max_length);
-
-// The geofence as the twelve edges of its box (a LINE_LIST).
-visualization_msgs::Marker fence_marker(const Eigen::Vector3d& min, const Eigen::Vector3d& max,
-                                        const ros::Time& stamp, const std::string& frame_id);
-
-// Text shown above the drone: `text` at `height` metres above it, coloured by status
-// (white flying, yellow landed, red crashed).
-visualization_msgs::Marker text_marker(const sim::State& state, sim::FlightStatus status, const std::string& text,
-                                       double height, int id, const std::string& ns, const ros::Time& stamp,
-                                       const std::string& frame_id);
-
-// One line describing what the drone is doing: the last command it was given (an action's
-// name and tokens, or "cmd_vel") and what it follows after the timeout and fence rules,
-// e.g. "forward [2,1,1]: fwd 1.00 m/s" or "hover (no command for 0.5 s)".
-std::string describe_command(const std::string& last_source, const sim::VelocityCommand& active,
-                             bool timed_out, double timeout);
 
 }  // namespace bla::conversions
