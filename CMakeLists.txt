@@ -22,7 +22,7 @@ endif()
 
 if(BLA_WITH_ROS)
   find_package(catkin QUIET COMPONENTS roscpp std_msgs message_generation rosbag rostest
-    geometry_msgs nav_msgs sensor_msgs visualization_msgs std_srvs rosgraph_msgs tf2 tf2_ros
+    geometry_msgs nav_msgs sensor_msgs visualization_msgs std_srvs rosgraph_msgs tf2 tf2_ros tf2_eigen
     diagnostic_updater diagnostic_msgs)
   if(NOT catkin_FOUND)
     message(STATUS "catkin not found: building the core libraries only")

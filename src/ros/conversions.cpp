@@ -1,5 +1,7 @@
 #include "bla_drone/ros/conversions.h"
 
+#include <tf2_eigen/tf2_eigen.h>
+
 #include <cmath>
 #include <utility>
 
@@ -107,14 +109,8 @@ sim::VelocityCommand velocity_command_from_msg(const geometry_msgs::Twist& msg) 
 
 geometry_msgs::Pose to_pose(const sim::State& state) {
   geometry_msgs::Pose p;
-  p.position.x = state.position.x();
-  p.position.y = state.position.y();
-  p.position.z = state.position.z();
-  const Eigen::Quaterniond q = state.orientation.normalized();
-  p.orientation.x = q.x();
-  p.orientation.y = q.y();
-  p.orientation.z = q.z();
-  p.orientation.w = q.w();
+  p.position = tf2::toMsg(state.position);
+  p.orientation = tf2::toMsg(state.orientation.normalized());
   return p;
 }
 
@@ -125,12 +121,8 @@ void to_msg(const sim::State& state, const ros::Time& stamp, const std::string& 
   msg.child_frame_id = child_frame_id;
   msg.pose.pose = to_pose(state);
   const Eigen::Vector3d v_body = state.orientation.normalized().conjugate() * state.velocity;
-  msg.twist.twist.linear.x = v_body.x();
-  msg.twist.twist.linear.y = v_body.y();
-  msg.twist.twist.linear.z = v_body.z();
-  msg.twist.twist.angular.x = state.angular_velocity.x();
-  msg.twist.twist.angular.y = state.angular_velocity.y();
-  msg.twist.twist.angular.z = state.angular_velocity.z();
+  tf2::toMsg(v_body, msg.twist.twist.linear);
+  tf2::toMsg(state.angular_velocity, msg.twist.twist.angular);
   // Ground truth: a small diagonal says "exact" to consumers that read the covariance
   // (robot_localization rejects all-zero covariances as unset).
   msg.pose.covariance.fill(0.0);
@@ -147,11 +139,8 @@ geometry_msgs::TransformStamped to_transform(const sim::State& state, const ros:
   t.header.stamp = stamp;
   t.header.frame_id = frame_id;
   t.child_frame_id = child_frame_id;
-  const geometry_msgs::Pose p = to_pose(state);
-  t.transform.translation.x = p.position.x;
-  t.transform.translation.y = p.position.y;
-  t.transform.translation.z = p.position.z;
-  t.transform.rotation = p.orientation;
+  tf2::toMsg(state.position, t.transform.translation);
+  t.transform.rotation = tf2::toMsg(state.orientation.normalized());
   return t;
 }
 

@@ -1,5 +1,7 @@
 #include "bla_drone/ros/rviz_view.h"
 
+#include <tf2_eigen/tf2_eigen.h>
+
 #include <array>
 #include <cmath>
 #include <cstdio>
@@ -39,11 +41,8 @@ visualization_msgs::Marker fence_marker(const Eigen::Vector3d& min, const Eigen:
   m.color.b = 0.0f;
   m.color.a = 0.8f;
   const auto corner = [&](int i) {
-    geometry_msgs::Point p;
-    p.x = (i & 1) ? max.x() : min.x();
-    p.y = (i & 2) ? max.y() : min.y();
-    p.z = (i & 4) ? max.z() : min.z();
-    return p;
+    return tf2::toMsg(Eigen::Vector3d((i & 1) ? max.x() : min.x(), (i & 2) ? max.y() : min.y(),
+                                      (i & 4) ? max.z() : min.z()));
   };
   // An edge joins two corners that differ in exactly one coordinate bit.
   for (int i = 0; i < 8; ++i)
@@ -65,9 +64,7 @@ visualization_msgs::Marker text_marker(const sim::State& state, sim::FlightStatu
   m.id = id;
   m.type = visualization_msgs::Marker::TEXT_VIEW_FACING;
   m.action = visualization_msgs::Marker::ADD;
-  m.pose.position.x = state.position.x();
-  m.pose.position.y = state.position.y();
-  m.pose.position.z = state.position.z() + height;
+  m.pose.position = tf2::toMsg(Eigen::Vector3d(state.position + height * Eigen::Vector3d::UnitZ()));
   m.pose.orientation.w = 1.0;
   m.scale.z = 0.1;  // text height, m
   m.color.a = 1.0f;
