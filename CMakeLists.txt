@@ -23,7 +23,7 @@ endif()
 if(BLA_WITH_ROS)
   find_package(catkin QUIET COMPONENTS roscpp std_msgs message_generation rosbag rostest
     geometry_msgs nav_msgs sensor_msgs visualization_msgs std_srvs rosgraph_msgs tf2 tf2_ros tf2_eigen
-    diagnostic_updater diagnostic_msgs)
+    cv_bridge diagnostic_updater diagnostic_msgs)
   if(NOT catkin_FOUND)
     message(STATUS "catkin not found: building the core libraries only")
     set(BLA_WITH_ROS OFF)
@@ -237,11 +237,12 @@ set_target_properties(bla PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${BLA_RUNTIME_DIR}
 # ---------------------------------------------------------------- ROS nodes
 if(BLA_WITH_ROS)
   # The ROS boundary (src/ros/, headers in include/bla_drone/ros/): message <-> core
-  # conversions and parameter helpers.
+  # conversions (the dashboard's image through cv_bridge, poses through tf2_eigen), the rviz
+  # presentation of the simulator and parameter helpers.
   file(GLOB BLA_ROS_SOURCES CONFIGURE_DEPENDS src/ros/*.cpp)
   add_library(bla_ros ${BLA_ROS_SOURCES})
   target_include_directories(bla_ros PUBLIC include ${catkin_INCLUDE_DIRS})
-  target_link_libraries(bla_ros PUBLIC bla_eeg bla_actions bla_sim bla_policy ${catkin_LIBRARIES})
+  target_link_libraries(bla_ros PUBLIC bla_eeg bla_actions bla_sim bla_policy bla_dashboard ${catkin_LIBRARIES})
   add_dependencies(bla_ros ${PROJECT_NAME}_generate_messages_cpp)
   target_compile_options(bla_ros PRIVATE ${BLA_WARNINGS})
 

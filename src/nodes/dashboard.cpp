@@ -2,7 +2,8 @@
 // bgr8): scrolling EEG and band powers from `eeg/raw`, the class probabilities of
 // `bla/brain_tokens`, the active mapping (`bla/mapping`, latched) and the last decision on
 // `bla/action` with its latencies. The drawing is bla::dashboard::Dashboard
-// (dashboard/dashboard.h); this file converts messages and publishes frames.
+// (dashboard/dashboard.h), the messages become its views in bla_drone/ros/dashboard_msgs.h;
+// this file publishes frames.
 //
 // Private parameters: rate (5 Hz), width (960), height (540), channels (["C3", "Cz", "C4"]
 // or "C3,Cz,C4"), seconds (5: span of the traces), frame_id ("").
@@ -14,7 +15,6 @@
 #include <ros/ros.h>
 #include <sensor_msgs/Image.h>
 
-#include <sstream>
 #include <string>
 #include <vector>
 
@@ -23,13 +23,14 @@
 #include "bla_drone/EegChunk.h"
 #include "bla_drone/Mapping.h"
 #include "bla_drone/common/strings.h"
+#include "bla_drone/ros/dashboard_msgs.h"
 #include "bla_drone/ros/params.h"
 
 namespace {
 
 using bla::ros_params::number_param;
 using bla::ros_params::ParamError;
-
+namespace conv = bla::conversions;
 
 struct NodeParams {
   double rate = 5.0;
@@ -86,37 +87,14 @@ class DashboardNode {
   }
 
   void on_tokens(const bla_drone::BrainTokens::ConstPtr& msg) {
-    bla::dashboard::TokensView t;
-    t.probabilities.assign(msg->class_probabilities.begin(), msg->class_probabilities.end());
-    t.predicted_class = msg->predicted_class;
-    t.true_class = msg->true_class;
-    t.window_kind = msg->window_kind;
-    t.window_end_sample = msg->window_end_sample;
-    t.encode_ms = msg->encode_ms;
-    view_.set_tokens(t);
+    view_.set_tokens(conv::tokens_view_from_msg(*msg));
     ++windows_;
   }
 
-  void on_mapping(const bla_drone::Mapping::ConstPtr& msg) {
-    bla::dashboard::MappingView m;
-    m.classes = msg->classes;
-    m.actions = msg->actions;
-    m.instruction = msg->instruction;
-    m.index = msg->index;
-    view_.set_mapping(m);
-  }
+  void on_mapping(const bla_drone::Mapping::ConstPtr& msg) { view_.set_mapping(conv::mapping_view_from_msg(*msg)); }
 
   void on_action(const bla_drone::DroneAction::ConstPtr& msg) {
-    bla::dashboard::ActionView a;
-    a.action = msg->action;
-    a.tokens.assign(msg->tokens.begin(), msg->tokens.end());
-    a.mi_class = msg->mi_class;
-    a.mapping_index = msg->mapping_index;
-    a.policy_ms = msg->policy_ms;
-    a.window_end_sample = msg->window_end_sample;
-    // A hand-made action has no EEG window, hence no acquisition stamp to measure from.
-    if (!msg->header.stamp.isZero()) a.end_to_end_ms = (ros::Time::now() - msg->header.stamp).toSec() * 1e3;
-    view_.set_action(a);
+    view_.set_action(conv::action_view_from_msg(*msg, ros::Time::now()));
   }
 
   void on_timer(const ros::TimerEvent&) {
@@ -129,20 +107,7 @@ class DashboardNode {
       return;
     }
     if (image_pub_.getNumSubscribers() == 0) return;
-    sensor_msgs::ImagePtr img(new sensor_msgs::Image);
-    img->header.stamp = ros::Time::now();
-    img->header.frame_id = params_.frame_id;
-    img->height = static_cast<std::uint32_t>(frame_.rows);
-    img->width = static_cast<std::uint32_t>(frame_.cols);
-    img->encoding = "bgr8";
-    img->is_bigendian = 0;
-    img->step = static_cast<std::uint32_t>(frame_.cols * 3);
-    img->data.resize(static_cast<std::size_t>(img->step) * img->height);
-    // cv::Mat rows may be padded; copy row by row into the packed image.
-    for (int r = 0; r < frame_.rows; ++r)
-      std::copy(frame_.ptr<std::uint8_t>(r), frame_.ptr<std::uint8_t>(r) + img->step,
-                img->data.begin() + static_cast<std::ptrdiff_t>(r) * img->step);
-    image_pub_.publish(img);
+    image_pub_.publish(conv::to_image_msg(frame_, ros::Time::now(), params_.frame_id));
   }
 
   NodeParams params_;
