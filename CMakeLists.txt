@@ -238,12 +238,13 @@ set_target_properties(bla PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${BLA_RUNTIME_DIR}
 if(BLA_WITH_ROS)
   # The ROS boundary (src/ros/, headers in include/bla_drone/ros/): message <-> core
   # conversions (the dashboard's image through cv_bridge, poses through tf2_eigen), the rviz
-  # presentation of the simulator and parameter helpers.
+  # presentation of the simulator, parameter helpers, and the six nodes as classes
+  # (bla::nodes::<Name>Node, <name>_node.h), which the node executables and the rostests use.
   file(GLOB BLA_ROS_SOURCES CONFIGURE_DEPENDS src/ros/*.cpp)
-  list(FILTER BLA_ROS_SOURCES EXCLUDE REGEX "_node\\.cpp$")  # each a node with its main, for now
   add_library(bla_ros ${BLA_ROS_SOURCES})
   target_include_directories(bla_ros PUBLIC include ${catkin_INCLUDE_DIRS})
-  target_link_libraries(bla_ros PUBLIC bla_eeg bla_actions bla_sim bla_policy bla_dashboard ${catkin_LIBRARIES})
+  target_link_libraries(bla_ros PUBLIC bla_eeg bla_actions bla_sim bla_policy bla_dashboard ${catkin_LIBRARIES}
+    PRIVATE nlohmann_json::nlohmann_json)
   add_dependencies(bla_ros ${PROJECT_NAME}_generate_messages_cpp)
   target_compile_options(bla_ros PRIVATE ${BLA_WARNINGS})
 
@@ -251,7 +252,7 @@ if(BLA_WITH_ROS)
   # the executables keep the interface names.
   set(BLA_NODES eeg_replay quadrotor_sim eeg_encoder mapping_server bla_policy dashboard)
   foreach(node ${BLA_NODES})
-    add_executable(node_${node} src/ros/${node}_node.cpp)
+    add_executable(node_${node} src/nodes/${node}.cpp)
     set_target_properties(node_${node} PROPERTIES OUTPUT_NAME ${node})
     target_link_libraries(node_${node} bla_ros bla_policy)
     target_compile_options(node_${node} PRIVATE ${BLA_WARNINGS})

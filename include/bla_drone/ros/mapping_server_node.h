@@ -1,0 +1,49 @@
+// mapping_server: holds the active class -> action mapping of the BLA policy and changes it
+// on a free-text instruction. The instruction language and the register are in the core
+// (bla/instruction.h, bla::policy::MappingRegister); this class reads the parameter, converts
+// messages and publishes. src/nodes/mapping_server.cpp runs it.
+//
+// Topics (relative): subscribes bla/instruction (std_msgs/String, free text); publishes
+// bla/mapping (bla_drone/Mapping, latched: the active mapping, once at start and after each
+// accepted instruction) and bla/instruction_error (std_msgs/String, latched: one line per
+// rejected instruction, `"<instruction>": <reason>`, so that a topic user who cannot see
+// the log learns why nothing changed). Services: bla/set_mapping (bla_drone/SetMapping:
+// ok, error = the parser's reason, mapping = the active one afterwards, unchanged when
+// rejected) and bla/get_mapping (bla_drone/GetMapping).
+//
+// Private parameter: default_instruction ("left hand: fly forward; right hand: ascend;
+// feet: hover; tongue: turn left"). One that does not parse is fatal (exit 1) with the reason.
+#pragma once
+
+#include <ros/node_handle.h>
+#include <std_msgs/String.h>
+
+#include <string>
+
+#include "bla_drone/GetMapping.h"
+#include "bla_drone/SetMapping.h"
+#include "bla_drone/policy/live_policy.h"
+
+namespace bla::nodes {
+
+class MappingServerNode {
+ public:
+  // Topics and services on `nh`, the parameter from `pnh`. Publishes the default mapping.
+  // Throws bla::policy::LiveError with the parser's reason when the default does not parse.
+  MappingServerNode(ros::NodeHandle nh, ros::NodeHandle pnh);
+
+ private:
+  policy::MappingUpdate apply(const std::string& text, const char* via);
+  void publish();
+  void on_instruction(const std_msgs::String::ConstPtr& msg);
+  bool on_set(bla_drone::SetMapping::Request& req, bla_drone::SetMapping::Response& res);
+  bool on_get(bla_drone::GetMapping::Request& req, bla_drone::GetMapping::Response& res);
+
+  ros::NodeHandle nh_, pnh_;
+  policy::MappingRegister register_;
+  ros::Publisher mapping_pub_, error_pub_;
+  ros::Subscriber instruction_sub_;
+  ros::ServiceServer set_srv_, get_srv_;
+};
+
+}  // namespace bla::nodes
