@@ -248,17 +248,23 @@ if(BLA_WITH_ROS)
   add_dependencies(bla_ros ${PROJECT_NAME}_generate_messages_cpp)
   target_compile_options(bla_ros PRIVATE ${BLA_WARNINGS})
 
-  # Targets are node_<name> (the library bla_policy and the node bla_policy share a name);
-  # the executables keep the interface names.
-  set(BLA_NODES eeg_replay quadrotor_sim eeg_encoder mapping_server bla_policy dashboard)
-  foreach(node ${BLA_NODES})
-    add_executable(node_${node} src/nodes/${node}.cpp)
-    set_target_properties(node_${node} PROPERTIES OUTPUT_NAME ${node})
-    target_link_libraries(node_${node} bla_ros bla_policy)
-    target_compile_options(node_${node} PRIVATE ${BLA_WARNINGS})
-    add_dependencies(node_${node} ${PROJECT_NAME}_generate_messages_cpp)
+  # The node executables: bla_add_node(TARGET NAME) builds src/nodes/NAME.cpp, the main that
+  # runs the node's class, into the file NAME (the interface name the launch files use).
+  # Targets are named after their nodes, with one exception: the bla_policy node's target is
+  # bla_policy_node, because CMake target names are unique and bla_policy is the core policy
+  # library's (src/policy, bla::policy: folder = target = namespace).
+  macro(bla_add_node target name)
+    add_executable(${target} src/nodes/${name}.cpp)
+    set_target_properties(${target} PROPERTIES OUTPUT_NAME ${name})
+    target_link_libraries(${target} bla_ros)
+    target_compile_options(${target} PRIVATE ${BLA_WARNINGS})
+    list(APPEND BLA_NODE_TARGETS ${target})
+  endmacro()
+  set(BLA_NODE_TARGETS)
+  foreach(node eeg_replay eeg_encoder mapping_server quadrotor_sim dashboard)
+    bla_add_node(${node} ${node})
   endforeach()
-  target_link_libraries(node_dashboard bla_dashboard)
+  bla_add_node(bla_policy_node bla_policy)
 endif()
 
 # ---------------------------------------------------------------- tests
@@ -383,17 +389,16 @@ if(BLA_WITH_ROS AND CATKIN_ENABLE_TESTING)
       roslaunch_add_file_check(${launch_file})
     endif()
   endforeach()
+  # Each test/ros/<name>.test runs the gtest client <name>_rostest (test/ros/<name>.cpp,
+  # the type its <test> element names) against the nodes it starts.
   file(GLOB BLA_ROS_TESTS CONFIGURE_DEPENDS test/ros/*.test)
   foreach(t ${BLA_ROS_TESTS})
     get_filename_component(name ${t} NAME_WE)
-    add_rostest_gtest(${name}_node ${t} test/ros/${name}.cpp)
-    target_link_libraries(${name}_node bla_ros)
-    add_dependencies(${name}_node ${PROJECT_NAME}_generate_messages_cpp bla)
-    foreach(node ${BLA_NODES})
-      add_dependencies(${name}_node node_${node})
-    endforeach()
-    target_compile_definitions(${name}_node PRIVATE BLA_TOOL="$<TARGET_FILE:bla>"
-      BLA_EEG_REPLAY="$<TARGET_FILE:node_eeg_replay>" BLA_SOURCE_DIR="${CMAKE_CURRENT_SOURCE_DIR}")
+    add_rostest_gtest(${name}_rostest ${t} test/ros/${name}.cpp)
+    target_link_libraries(${name}_rostest bla_ros)
+    add_dependencies(${name}_rostest ${PROJECT_NAME}_generate_messages_cpp bla ${BLA_NODE_TARGETS})
+    target_compile_definitions(${name}_rostest PRIVATE BLA_TOOL="$<TARGET_FILE:bla>"
+      BLA_EEG_REPLAY="$<TARGET_FILE:eeg_replay>" BLA_SOURCE_DIR="${CMAKE_CURRENT_SOURCE_DIR}")
   endforeach()
 endif()
 
@@ -407,9 +412,7 @@ if(BLA_WITH_ROS)
   if(TARGET bla_train)
     list(APPEND BLA_INSTALL_TARGETS bla_train)
   endif()
-  foreach(node ${BLA_NODES})
-    list(APPEND BLA_INSTALL_TARGETS node_${node})
-  endforeach()
+  list(APPEND BLA_INSTALL_TARGETS ${BLA_NODE_TARGETS})
   install(TARGETS ${BLA_INSTALL_TARGETS} ARCHIVE DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
     LIBRARY DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION} RUNTIME DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
   install(DIRECTORY include/ DESTINATION ${CATKIN_GLOBAL_INCLUDE_DESTINATION})
