@@ -5,3 +5,7 @@
 # naming an action for each of the four motor-imagery classes. One that does not parse stops
 # the node with the reason.
 default_instruction: "left hand: fly forward; right hand: ascend; feet: hover; tongue: turn left"
+
+# Instructions accepted per second (a burst beyond it is refused with its reason, the mapping
+# stays); 0: no limit.
+max_changes_per_second: 5

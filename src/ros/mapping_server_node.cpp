@@ -20,10 +20,20 @@ std::string default_instruction(const ros::NodeHandle& pnh) {
   return text;
 }
 
+int max_changes_per_second(const ros::NodeHandle& pnh) {
+  int n = 5;
+  pnh.param("max_changes_per_second", n, n);
+  if (n < 0) throw policy::LiveError("max_changes_per_second must be >= 0 (0: no limit), got " + std::to_string(n));
+  return n;
+}
+
 }  // namespace
 
 MappingServerNode::MappingServerNode(ros::NodeHandle nh, ros::NodeHandle pnh)
-    : nh_(std::move(nh)), pnh_(std::move(pnh)), register_(default_instruction(pnh_)) {
+    : nh_(std::move(nh)),
+      pnh_(std::move(pnh)),
+      register_(default_instruction(pnh_)),
+      limiter_(max_changes_per_second(pnh_), 1'000'000'000) {
   mapping_pub_ = nh_.advertise<bla_drone::Mapping>("bla/mapping", 1, true);
   error_pub_ = nh_.advertise<std_msgs::String>("bla/instruction_error", 10, true);
   instruction_sub_ = nh_.subscribe("bla/instruction", 10, &MappingServerNode::on_instruction, this);
@@ -33,17 +43,24 @@ MappingServerNode::MappingServerNode(ros::NodeHandle nh, ros::NodeHandle pnh)
   ROS_INFO("mapping_server: %s (mapping %u)", register_.state().instruction.c_str(), register_.state().index);
 }
 
-policy::MappingUpdate MappingServerNode::apply(const std::string& text, const char* via) {
-  const policy::MappingUpdate u = register_.apply(text);
+policy::MappingUpdate MappingServerNode::apply(const std::string& text, const char* via, const std::string& who) {
+  policy::MappingUpdate u;
+  if (limiter_.allow(ros::WallTime::now().toNSec())) {
+    u = register_.apply(text);
+  } else {
+    u.state = register_.state();
+    u.error = "too many instructions: at most " + std::to_string(limiter_.max_events()) +
+              " per second (max_changes_per_second)";
+  }
   if (!u.ok) {
-    ROS_WARN("mapping_server: rejected instruction from %s \"%s\": %s; the mapping stays %s", via, text.c_str(),
-             u.error.c_str(), u.state.instruction.c_str());
+    ROS_WARN("mapping_server: rejected instruction from %s via %s \"%s\": %s; the mapping stays %s", who.c_str(), via,
+             text.c_str(), u.error.c_str(), u.state.instruction.c_str());
     std_msgs::String e;
     e.data = "\"" + text + "\": " + u.error;
     error_pub_.publish(e);
   } else {
-    ROS_INFO("mapping_server: %s \"%s\" -> %s (mapping %u)%s", via, text.c_str(), u.state.instruction.c_str(),
-             u.state.index, u.changed ? "" : ", unchanged");
+    ROS_INFO("mapping_server: %s via %s \"%s\" -> %s (mapping %u)%s", who.c_str(), via, text.c_str(),
+             u.state.instruction.c_str(), u.state.index, u.changed ? "" : ", unchanged");
     // Republished even when unchanged: a subscriber sees its instruction acknowledged.
     publish();
   }
@@ -52,10 +69,15 @@ policy::MappingUpdate MappingServerNode::apply(const std::string& text, const ch
 
 void MappingServerNode::publish() { mapping_pub_.publish(conversions::to_msg(register_.state())); }
 
-void MappingServerNode::on_instruction(const std_msgs::String::ConstPtr& msg) { apply(msg->data, "bla/instruction"); }
+void MappingServerNode::on_instruction(const ros::MessageEvent<std_msgs::String const>& event) {
+  apply(event.getMessage()->data, "bla/instruction", event.getPublisherName());
+}
 
-bool MappingServerNode::on_set(bla_drone::SetMapping::Request& req, bla_drone::SetMapping::Response& res) {
-  const policy::MappingUpdate u = apply(req.instruction, "bla/set_mapping");
+bool MappingServerNode::on_set(
+    ros::ServiceEvent<bla_drone::SetMapping::Request, bla_drone::SetMapping::Response>& event) {
+  const auto& req = event.getRequest();
+  auto& res = event.getResponse();
+  const policy::MappingUpdate u = apply(req.instruction, "bla/set_mapping", event.getCallerName());
   res.ok = u.ok;
   res.error = u.error;
   res.mapping = conversions::to_msg(u.state);

@@ -3,9 +3,11 @@
 // hover"): a free-text instruction through the topic and through the service becomes the
 // canonical mapping and its index; invalid ones are rejected with the parser's reason on
 // the service and on bla/instruction_error and leave the mapping as it was; bla/mapping is
-// latched for late subscribers; a bad default stops the node with its reason.
+// latched for late subscribers; a bad default stops the node with its reason; a burst beyond
+// max_changes_per_second is refused with its reason and the sender is named in the log.
 #include <gtest/gtest.h>
 #include <ros/ros.h>
+#include <rosgraph_msgs/Log.h>
 #include <std_msgs/String.h>
 #include <sys/wait.h>
 
@@ -207,6 +209,61 @@ TEST_F(MappingServerTest, ALateSubscriberSeesTheLatestMapping) {
   ASSERT_TRUE(wait_for([&] { return late.n_mappings() > 0; }, 5)) << "no latched bla/mapping";
   EXPECT_EQ(late.n_mappings(), 1u);
   expect_free_text(late.last_mapping());
+}
+
+TEST(MappingServerRateLimit, ABurstBeyondTheLimitIsRefusedAndTheSenderIsLogged) {
+  // limited/limited_server allows 3 instructions per second (mapping_server.test).
+  ros::NodeHandle nh;
+  std::mutex mutex;
+  std::vector<std::string> log_lines;
+  ros::Subscriber log_sub = nh.subscribe<rosgraph_msgs::Log>(
+      "/rosout", 100, [&](const rosgraph_msgs::Log::ConstPtr& m) {
+        std::lock_guard<std::mutex> lock(mutex);
+        if (m->name == "/drone/limited/limited_server") log_lines.push_back(m->msg);
+      });
+  ASSERT_TRUE(ros::service::waitForService("limited/bla/set_mapping", ros::Duration(20)));
+  ros::ServiceClient set = nh.serviceClient<bla_drone::SetMapping>("limited/bla/set_mapping");
+  ros::WallDuration(1.1).sleep();  // a fresh window
+  const std::vector<std::string> burst = {
+      kFreeText, kDefaultCanonical, "left hand: up; right hand: down; feet: hover; tongue: back",
+      kFreeText, kFreeText, kFreeText};
+  std::vector<bla_drone::SetMapping::Response> answers;
+  const ros::WallTime start = ros::WallTime::now();
+  for (const auto& text : burst) {
+    bla_drone::SetMapping srv;
+    srv.request.instruction = text;
+    ASSERT_TRUE(set.call(srv));
+    answers.push_back(srv.response);
+  }
+  ASSERT_LT((ros::WallTime::now() - start).toSec(), 1.0) << "the burst took a second: the window moved on";
+  for (int i = 0; i < 3; ++i) EXPECT_TRUE(answers[i].ok) << i << ": " << answers[i].error;
+  for (int i = 3; i < 6; ++i) {
+    EXPECT_FALSE(answers[i].ok) << i;
+    EXPECT_EQ(answers[i].error, "too many instructions: at most 3 per second (max_changes_per_second)");
+    // The mapping is the last accepted one (the third instruction's).
+    EXPECT_EQ(answers[i].mapping.actions, (std::vector<std::string>{"ascend", "descend", "hover", "backward"}));
+  }
+  // A second later instructions are accepted again.
+  ros::WallDuration(1.1).sleep();
+  bla_drone::SetMapping again;
+  again.request.instruction = kFreeText;
+  ASSERT_TRUE(set.call(again));
+  EXPECT_TRUE(again.response.ok) << again.response.error;
+  // Each instruction is logged with who sent it and how.
+  const std::string sender = ros::this_node::getName() + " via bla/set_mapping";
+  EXPECT_TRUE(wait_for(
+      [&] {
+        std::lock_guard<std::mutex> lock(mutex);
+        int accepted = 0, refused = 0;
+        for (const auto& line : log_lines) {
+          if (line.find(sender) == std::string::npos) continue;
+          accepted += line.find("rejected") == std::string::npos;
+          refused += line.find("too many instructions") != std::string::npos;
+        }
+        return accepted >= 4 && refused >= 3;
+      },
+      10))
+      << "log lines naming " << sender << " missing";
 }
 
 TEST(MappingServerStart, ABadDefaultStopsTheNodeWithTheReason) {

@@ -24,6 +24,7 @@
 #include "bla_drone/common/health.h"
 #include "bla_drone/common/paths.h"
 #include "bla_drone/common/random.h"
+#include "bla_drone/common/rate_limit.h"
 #include "bla_drone/common/strings.h"
 #include "bla_drone/common/thread_pool.h"
 
@@ -110,6 +111,23 @@ TEST(Pacer, SteadyClockSleepsToTheDeadline) {
 }
 
 // ---------------------------------------------------------------------------- thread pool
+
+TEST(RateLimiter, AllowsNPerSlidingWindowAndDoesNotCountRefusals) {
+  bla::common::RateLimiter limit(3, 1'000'000'000);  // 3 per second
+  EXPECT_TRUE(limit.allow(0));
+  EXPECT_TRUE(limit.allow(100'000'000));
+  EXPECT_TRUE(limit.allow(200'000'000));
+  EXPECT_FALSE(limit.allow(300'000'000));
+  EXPECT_FALSE(limit.allow(999'999'999));  // the first event is still inside the window
+  EXPECT_TRUE(limit.allow(1'000'000'000));  // it has left: one slot free
+  EXPECT_FALSE(limit.allow(1'050'000'000));
+  EXPECT_TRUE(limit.allow(1'100'000'000));  // the second one has left too
+  // 0 allows everything; bad settings are refused.
+  bla::common::RateLimiter none(0, 1);
+  for (int i = 0; i < 100; ++i) EXPECT_TRUE(none.allow(0));
+  EXPECT_THROW(bla::common::RateLimiter(-1, 1), bla::common::CommonError);
+  EXPECT_THROW(bla::common::RateLimiter(3, 0), bla::common::CommonError);
+}
 
 TEST(ThreadPool, CoversEveryIndexExactlyOnce) {
   for (int threads : {1, 2, 3, 5}) {

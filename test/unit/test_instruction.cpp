@@ -23,6 +23,13 @@ Mapping parse_ok(const std::string& text) {
   return r.mapping.value_or(Mapping{});
 }
 
+// The lenient mode: what the training text with random distractor words is checked with.
+Mapping parse_ok_lenient(const std::string& text) {
+  const auto r = parse_instruction(text, bla::actions::ParseMode::Lenient);
+  EXPECT_TRUE(r.ok()) << "'" << text << "': " << r.error;
+  return r.mapping.value_or(Mapping{});
+}
+
 std::string parse_error(const std::string& text) {
   const auto r = parse_instruction(text);
   EXPECT_FALSE(r.ok()) << "'" << text << "' was accepted";
@@ -233,9 +240,10 @@ TEST(Instruction, KeywordsAreTheWordsTheParserReads) {
     EXPECT_TRUE(is_instruction_keyword(w)) << w;
   for (const char* w : {"the", "drone", "when", "imagine", "data", "public", "blue", "please", "Left"})
     EXPECT_FALSE(is_instruction_keyword(w)) << w;
-  // A word that is no keyword changes no parse: the filler of a clause with class and action.
-  EXPECT_EQ(parse_ok("left hand data fly forward; right hand public ascend; feet blue hover; tongue turn left"),
-            kExample);
+  // A word that is no keyword changes no lenient parse (the strict one names it).
+  const std::string noisy = "left hand data fly forward; right hand public ascend; feet blue hover; tongue turn left";
+  EXPECT_EQ(parse_ok_lenient(noisy), kExample);
+  EXPECT_EQ(parse_error(noisy), "unrecognised text 'data' in 'left hand data fly forward'");
 }
 
 TEST(Phrasing, DistractorsKeepTheMappingAndLandInWordGaps) {
@@ -248,7 +256,7 @@ TEST(Phrasing, DistractorsKeepTheMappingAndLandInWordGaps) {
     for (Phrasing p : bla::actions::all_phrasings()) {
       const std::string text = bla::actions::render_instruction(m, p, static_cast<std::uint64_t>(i));
       const std::string noisy = insert_distractors(text, words, static_cast<std::uint64_t>(i), 0.2);
-      EXPECT_EQ(parse_ok(noisy), m) << noisy;
+      EXPECT_EQ(parse_ok_lenient(noisy), m) << noisy;
       EXPECT_EQ(noisy, insert_distractors(text, words, static_cast<std::uint64_t>(i), 0.2));  // deterministic
       // Removing the inserted words gives the text back: nothing else moved.
       std::string rest, word;
@@ -281,7 +289,7 @@ TEST(Phrasing, DistractorsKeepTheMappingAndLandInWordGaps) {
   EXPECT_EQ(insert_distractors(canonical, {}, 1, 0.5), canonical);
   // A draw that breaks a class apart ("left data hand") is drawn again: every text parses.
   for (std::uint64_t seed = 0; seed < 200; ++seed)
-    EXPECT_EQ(parse_ok(insert_distractors(canonical, words, seed, 0.9)), kExample);
+    EXPECT_EQ(parse_ok_lenient(insert_distractors(canonical, words, seed, 0.9)), kExample);
 }
 
 TEST(PromptLayout, InstructionFirstPutsTheInstructionInThePrefix) {

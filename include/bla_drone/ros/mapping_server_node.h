@@ -11,17 +11,23 @@
 // ok, error = the parser's reason, mapping = the active one afterwards, unchanged when
 // rejected) and bla/get_mapping (bla_drone/GetMapping).
 //
-// Private parameter: default_instruction ("left hand: fly forward; right hand: ascend;
-// feet: hover; tongue: turn left"). One that does not parse is fatal (exit 1) with the reason.
+// Private parameters: default_instruction ("left hand: fly forward; right hand: ascend;
+// feet: hover; tongue: turn left"; one that does not parse is fatal, exit 1, with the
+// reason) and max_changes_per_second (5; 0: no limit): instructions beyond it within a
+// second are rejected ("too many instructions: ...") without being parsed. Every instruction
+// is logged with who sent it (the publisher's or the service caller's node name).
 #pragma once
 
+#include <ros/message_event.h>
 #include <ros/node_handle.h>
+#include <ros/service_callback_helper.h>
 #include <std_msgs/String.h>
 
 #include <string>
 
 #include "bla_drone/GetMapping.h"
 #include "bla_drone/SetMapping.h"
+#include "bla_drone/common/rate_limit.h"
 #include "bla_drone/policy/live_policy.h"
 
 namespace bla::nodes {
@@ -33,14 +39,16 @@ class MappingServerNode {
   MappingServerNode(ros::NodeHandle nh, ros::NodeHandle pnh);
 
  private:
-  policy::MappingUpdate apply(const std::string& text, const char* via);
+  // `via` the topic or service, `who` the sender's node name.
+  policy::MappingUpdate apply(const std::string& text, const char* via, const std::string& who);
   void publish();
-  void on_instruction(const std_msgs::String::ConstPtr& msg);
-  bool on_set(bla_drone::SetMapping::Request& req, bla_drone::SetMapping::Response& res);
+  void on_instruction(const ros::MessageEvent<std_msgs::String const>& event);
+  bool on_set(ros::ServiceEvent<bla_drone::SetMapping::Request, bla_drone::SetMapping::Response>& event);
   bool on_get(bla_drone::GetMapping::Request& req, bla_drone::GetMapping::Response& res);
 
   ros::NodeHandle nh_, pnh_;
   policy::MappingRegister register_;
+  common::RateLimiter limiter_;
   ros::Publisher mapping_pub_, error_pub_;
   ros::Subscriber instruction_sub_;
   ros::ServiceServer set_srv_, get_srv_;
