@@ -309,6 +309,15 @@ TEST(Strings, TrimLowerSplitJoin) {
   EXPECT_EQ(join({}, ", "), "");
 }
 
+TEST(Strings, JsonNestingBeyondALimit) {
+  EXPECT_EQ(json_nesting_beyond("{\"a\": [1, {\"b\": []}]}", 4), std::string::npos);
+  EXPECT_EQ(json_nesting_beyond("{\"a\": [1, {\"b\": []}]}", 2), 10u);  // the '{' of level 3
+  // Brackets inside strings, escaped quotes included, do not count.
+  EXPECT_EQ(json_nesting_beyond(R"(["[[[", "\"[[[", {}])", 1), 17u);
+  EXPECT_EQ(json_nesting_beyond(std::string(300, '[') + std::string(300, ']')), 256u);
+  EXPECT_EQ(json_nesting_beyond("17"), std::string::npos);
+}
+
 // ---------------------------------------------------------------------------- random
 
 TEST(SplitMix64, FixedSequenceOnEveryMachine) {

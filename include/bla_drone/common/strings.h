@@ -16,4 +16,13 @@ std::string lower_ascii(std::string_view s);
 std::vector<std::string> split(std::string_view s, char separator);
 std::string join(const std::vector<std::string>& items, std::string_view separator);
 
+// JSON readers refuse documents nested deeper than this before parsing them: nlohmann parses
+// any depth, but its dump() and copies recurse once per level, so 100,000 nested arrays (a
+// 200 kB file) overflow the stack. Real files nest a few levels.
+constexpr std::size_t kMaxJsonNesting = 256;
+// The byte offset of the first '[' or '{' (outside strings) that opens level max_depth + 1,
+// or npos when the text never nests that deep. A linear scan; malformed text is the
+// parser's to report.
+std::size_t json_nesting_beyond(std::string_view text, std::size_t max_depth = kMaxJsonNesting);
+
 }  // namespace bla::common
