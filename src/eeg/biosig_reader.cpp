@@ -1,9 +1,12 @@
 // Reading GDF / EDF(+) / BDF(+) (and whatever else libbiosig knows) into a Recording.
 //
 // libbiosig does the decoding, but it is lenient: on a truncated file it may read short
-// without an error, and on garbage it may guess some obscure format. So for the formats we
-// promise (GDF, EDF, BDF) the file's magic and its size are checked against the header here,
-// before biosig is trusted with it.
+// without an error, and on garbage it may guess some obscure format. It also trusts the
+// sizes a GDF header declares: an event count of 16 million (three bytes of the event
+// table) makes it allocate 200 MB for a file of 250 kB, and a header-3 tag whose length runs
+// past the header makes it read past its buffer (a crash). So for the formats we promise
+// (GDF, EDF, BDF) the file's magic, its size, GDF's header 3 and its event table, EDF's clock
+// fields and the ends of its annotations are checked here, before biosig is trusted with it.
 
 #include <biosig.h>
 
@@ -94,6 +97,11 @@ std::string printable(const std::vector<std::uint8_t>& b, std::size_t n) {
   return s;
 }
 
+bool is_annotation_label(const std::string& label) {
+  const std::string l = bla::common::lower_ascii(trim(label));
+  return l == "edf annotations" || l == "bdf annotations";
+}
+
 // An ASCII integer field of an EDF/BDF header; throws naming the field and its offset.
 std::int64_t edf_int(const std::vector<std::uint8_t>& h, std::size_t at, std::size_t width,
                      const std::string& path, const char* field) {
@@ -129,10 +137,48 @@ struct Layout {
   std::uint64_t header_bytes = 0;
   std::int64_t n_records = 0;
   std::uint64_t record_bytes = 0;
+  bool gdf2 = false;  // GDF 2.x (event table: 3-byte count, then the rate)
+  // EDF+/BDF+ annotation signals: (offset in a data record, bytes per record).
+  std::vector<std::pair<std::uint64_t, std::uint64_t>> annotations;
 };
 
-// Header length, record count and record size as the GDF/EDF/BDF header states them.
-Layout parse_layout(const std::string& path, Magic magic) {
+// An EDF/BDF start date (dd.mm.yy) or time (hh.mm.ss): libbiosig parses these into a time
+// without checking and leaves the parts it cannot read uninitialised.
+void check_edf_clock_field(const std::vector<std::uint8_t>& h, std::size_t at, const std::string& path,
+                           const char* field, const char* form) {
+  bool ok = true;
+  for (std::size_t i = 0; i < 8; ++i)
+    ok = ok && (i == 2 || i == 5 ? h[at + i] == '.' : std::isdigit(h[at + i]) != 0);
+  if (!ok)
+    throw EegError(path + ": malformed header field '" + field + "' at byte " + std::to_string(at) + ": '" +
+                   printable(std::vector<std::uint8_t>(h.begin() + static_cast<std::ptrdiff_t>(at),
+                                                       h.begin() + static_cast<std::ptrdiff_t>(at + 8)),
+                             8) +
+                   "' (" + form + ")");
+}
+
+// GDF 2's header 3: tag (1 byte), length (3 bytes), value, ..., tag 0 or the end of the
+// header. Every value must lie inside the header.
+void check_gdf_header3(const std::string& path, const std::vector<std::uint8_t>& h3, std::uint64_t begin) {
+  std::size_t at = 0;
+  while (at < h3.size() && h3[at] != 0) {
+    const unsigned tag = h3[at];
+    if (h3.size() - at < 4)
+      throw EegError(path + ": malformed header 3: tag " + std::to_string(tag) + " at byte " +
+                     std::to_string(begin + at) + " has no room for its length before the header ends at byte " +
+                     std::to_string(begin + h3.size()));
+    const std::uint64_t len = le_uint(h3, at + 1, 3);
+    if (len > h3.size() - at - 4)
+      throw EegError(path + ": malformed header 3: tag " + std::to_string(tag) + " at byte " +
+                     std::to_string(begin + at) + " declares " + std::to_string(len) +
+                     " bytes, past the end of the header at byte " + std::to_string(begin + h3.size()));
+    at += 4 + static_cast<std::size_t>(len);
+  }
+}
+
+// Header length, record count and record size as the GDF/EDF/BDF header states them; every
+// size is checked against the file's before anything of that size is allocated.
+Layout parse_layout(const std::string& path, Magic magic, std::uint64_t file_size) {
   std::ifstream in(path, std::ios::binary);
   if (!in) throw EegError("cannot open " + path + ": " + std::strerror(errno));
   std::vector<std::uint8_t> h(256);
@@ -156,9 +202,13 @@ Layout parse_layout(const std::string& path, Magic magic) {
     }
     L.n_records = static_cast<std::int64_t>(le_uint(h, 236, 8));
     if (ns == 0) throw EegError(path + ": header declares zero channels (NS at byte 252)");
+    L.gdf2 = v >= 1.9;
     if (ns > 65535 || L.header_bytes < 256 * (ns + 1))
       throw EegError(path + ": malformed header: header length " + std::to_string(L.header_bytes) +
                      " bytes (byte 184) is too small for " + std::to_string(ns) + " channels");
+    if (L.header_bytes > file_size)
+      throw EegError(path + ": truncated header: file ends at byte " + std::to_string(file_size) +
+                     ", the header promises " + std::to_string(L.header_bytes) + " bytes");
     // Samples per record and data type sit at the same place in GDF 1 and 2: after 216
     // bytes of per-channel fields.
     std::vector<std::uint8_t> var(ns * 256);
@@ -179,6 +229,15 @@ Layout parse_layout(const std::string& path, Magic magic) {
       bits += spr * tb;
     }
     L.record_bytes = (bits + 7) / 8;
+    if (L.header_bytes > 256 * (ns + 1)) {
+      const std::uint64_t begin = 256 * (ns + 1);
+      std::vector<std::uint8_t> h3(L.header_bytes - begin);
+      in.read(reinterpret_cast<char*>(h3.data()), static_cast<std::streamsize>(h3.size()));
+      if (static_cast<std::uint64_t>(in.gcount()) < h3.size())
+        throw EegError(path + ": truncated header: file ends at byte " + std::to_string(begin + in.gcount()) +
+                       ", the header promises " + std::to_string(L.header_bytes) + " bytes");
+      if (L.gdf2) check_gdf_header3(path, h3, begin);
+    }
   } else {
     const std::int64_t hb = edf_int(h, 184, 8, path, "number of header bytes");
     L.n_records = edf_int(h, 236, 8, path, "number of data records");
@@ -190,6 +249,9 @@ Layout parse_layout(const std::string& path, Magic magic) {
                      " header bytes (byte 184) but " + std::to_string(ns) + " signals need " +
                      std::to_string(256 * (ns + 1)));
     L.header_bytes = static_cast<std::uint64_t>(hb);
+    if (L.header_bytes > file_size)
+      throw EegError(path + ": truncated header: file ends at byte " + std::to_string(file_size) +
+                     ", the header promises " + std::to_string(L.header_bytes) + " bytes");
     std::vector<std::uint8_t> all(L.header_bytes);
     std::copy(h.begin(), h.end(), all.begin());
     in.read(reinterpret_cast<char*>(all.data() + 256), static_cast<std::streamsize>(all.size() - 256));
@@ -197,15 +259,68 @@ Layout parse_layout(const std::string& path, Magic magic) {
       throw EegError(path + ": truncated header: file ends at byte " +
                      std::to_string(256 + in.gcount()) + ", the header promises " +
                      std::to_string(L.header_bytes) + " bytes");
+    check_edf_clock_field(h, 168, path, "start date", "dd.mm.yy");
+    check_edf_clock_field(h, 176, path, "start time", "hh.mm.ss");
     const std::uint64_t bytes_per_sample = magic == Magic::Bdf ? 3 : 2;
     for (std::uint64_t k = 0; k < ns; ++k) {
       const std::int64_t spr =
           edf_int(all, 256 + 216 * ns + 8 * k, 8, path, "number of samples in a data record");
       if (spr < 0) throw EegError(path + ": negative samples per record for signal " + std::to_string(k + 1));
-      L.record_bytes += static_cast<std::uint64_t>(spr) * bytes_per_sample;
+      const std::uint64_t bytes = static_cast<std::uint64_t>(spr) * bytes_per_sample;
+      const std::string label(all.begin() + static_cast<std::ptrdiff_t>(256 + 16 * k),
+                              all.begin() + static_cast<std::ptrdiff_t>(256 + 16 * k + 16));
+      if (is_annotation_label(label) && bytes > 0) L.annotations.push_back({L.record_bytes, bytes});
+      L.record_bytes += bytes;
     }
   }
   return L;
+}
+
+// The GDF event table after the data: mode (1 byte, bit flags: 1 positions and types, 2 with
+// channels and durations, 4 with time stamps; libbiosig writes 7), then in GDF 2 the event
+// count (3 bytes) and the rate (float32), in GDF 1 the rate (3 bytes) and the count (4 bytes);
+// then per event 6 bytes, 6 more with channels and durations, 8 more with time stamps.
+// biosig allocates the declared count before reading, so the table must fit the file.
+void check_gdf_event_table(const std::string& path, const Layout& L, std::uint64_t table_at,
+                           std::uint64_t file_size) {
+  if (table_at >= file_size) return;  // no event table
+  const std::uint64_t left = file_size - table_at;
+  if (left < 8)
+    throw EegError(path + ": truncated event table at byte " + std::to_string(table_at) + ": " +
+                   std::to_string(left) + " bytes left, its header needs 8");
+  std::ifstream in(path, std::ios::binary);
+  in.seekg(static_cast<std::streamoff>(table_at));
+  std::vector<std::uint8_t> h(8);
+  in.read(reinterpret_cast<char*>(h.data()), 8);
+  if (in.gcount() < 8) throw EegError(path + ": cannot read the event table at byte " + std::to_string(table_at));
+  const unsigned mode = h[0];
+  if (mode != 1 && mode != 3 && mode != 5 && mode != 7)
+    throw EegError(path + ": malformed event table: mode " + std::to_string(mode) + " at byte " +
+                   std::to_string(table_at) + " (GDF knows 1, 3, 5 and 7)");
+  const std::uint64_t n = L.gdf2 ? le_uint(h, 1, 3) : le_uint(h, 4, 4);
+  const std::uint64_t need = 8 + n * (6 + (mode & 2 ? 6 : 0) + (mode & 4 ? 8 : 0));
+  if (need > left)
+    throw EegError(path + ": truncated event table at byte " + std::to_string(table_at) + ": " +
+                   std::to_string(n) + " events need " + std::to_string(need) + " bytes, the file has " +
+                   std::to_string(left) + " left");
+}
+
+// EDF+/BDF+ annotations are text (TALs) that each data record pads with 0 bytes. libbiosig
+// joins every record's annotation bytes and walks them with strlen and strtok, so if the last
+// byte is not 0 it reads past its buffer. Each record's annotation bytes must end with a 0.
+void check_edf_annotations(const std::string& path, const Layout& L) {
+  if (L.annotations.empty() || L.n_records <= 0) return;
+  std::ifstream in(path, std::ios::binary);
+  for (std::int64_t r = 0; r < L.n_records; ++r)
+    for (const auto& [offset, bytes] : L.annotations) {
+      const std::uint64_t at = L.header_bytes + static_cast<std::uint64_t>(r) * L.record_bytes + offset + bytes - 1;
+      in.seekg(static_cast<std::streamoff>(at));
+      char c = 1;
+      if (!in.get(c)) throw EegError(path + ": cannot read the annotations at byte " + std::to_string(at));
+      if (c != 0)
+        throw EegError(path + ": malformed annotations: data record " + std::to_string(r + 1) +
+                       " does not end its annotation text with a 0 byte (byte " + std::to_string(at) + ")");
+    }
 }
 
 // Microvolts per unit of a voltage PhysDimCode, an exact power of ten (PhysDimScale's
@@ -217,11 +332,6 @@ double microvolt_factor(std::uint16_t code) {
 }
 
 bool is_voltage(std::uint16_t code) { return (code & 0xFFE0) == 4256; }
-
-bool is_annotation_label(const std::string& label) {
-  const std::string l = bla::common::lower_ascii(trim(label));
-  return l == "edf annotations" || l == "bdf annotations";
-}
 
 bool all_digits(const std::string& s) {
   return !s.empty() && s.size() <= 5 &&
@@ -288,17 +398,25 @@ Recording read_biosig(const std::string& path) {
   if (file_size == 0) throw EegError(path + ": empty file");
 
   if (magic != Magic::Other) {
-    const Layout L = parse_layout(path, magic);
+    const Layout L = parse_layout(path, magic, file_size);
     if (L.n_records < 0 && magic != Magic::Gdf)
       throw EegError(path + ": header declares " + std::to_string(L.n_records) + " data records");
     if (L.n_records >= 0) {
-      const std::uint64_t want = L.header_bytes + static_cast<std::uint64_t>(L.n_records) * L.record_bytes;
-      if (file_size < want)
+      // Records x record size can pass 2^64 in a corrupt header: that is no file either.
+      std::uint64_t data_bytes = 0, want = 0;
+      const bool overflow =
+          __builtin_mul_overflow(static_cast<std::uint64_t>(L.n_records), L.record_bytes, &data_bytes) ||
+          __builtin_add_overflow(L.header_bytes, data_bytes, &want);
+      if (overflow || file_size < want)
         throw EegError(path + ": truncated: data ends at byte offset " + std::to_string(file_size) +
-                       " but the header promises " + std::to_string(want) + " bytes (" +
-                       std::to_string(L.header_bytes) + "-byte header + " +
+                       " but the header promises " + (overflow ? std::string("more than 2^64") : std::to_string(want)) +
+                       " bytes (" + std::to_string(L.header_bytes) + "-byte header + " +
                        std::to_string(L.n_records) + " records x " + std::to_string(L.record_bytes) +
                        " bytes)");
+      if (magic == Magic::Gdf)
+        check_gdf_event_table(path, L, want, file_size);
+      else
+        check_edf_annotations(path, L);
     }
   }
 

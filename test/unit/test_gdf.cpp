@@ -554,6 +554,87 @@ TEST_F(EegFiles, CorruptFilesNameTheFile) {
   expect_error(path("empty.bdf"), "");
 }
 
+// Sizes libbiosig would trust are checked against the file first: the GDF event count, the
+// header-3 tag lengths, and a record count whose data would pass 2^64 bytes. (Before, an event
+// count of 16 million made biosig allocate 200 MB for a 10 kB file, and an overlong tag made
+// it read past its buffer and crash.)
+TEST_F(EegFiles, GdfDeclaredSizesAreCheckedAgainstTheFile) {
+  write_gdf(make_recording(), path("good.gdf"));
+  const auto good = read_bytes(path("good.gdf"));
+  const std::size_t table = 256 * 5 + 4 * 4 * 250 * 2;  // header + 4 records of 4 x 250 int16
+  ASSERT_EQ(good.at(table), 3);                          // event table mode 3
+  auto expect_error = [&](const std::string& name, const std::vector<std::uint8_t>& bytes,
+                          const std::vector<std::string>& needles) {
+    write_bytes(path(name), bytes);
+    try {
+      read_biosig(path(name));
+      ADD_FAILURE() << "no exception for " << name;
+    } catch (const EegError& e) {
+      const std::string m = e.what();
+      EXPECT_NE(m.find(path(name)), std::string::npos) << m;
+      for (const auto& n : needles) EXPECT_NE(m.find(n), std::string::npos) << "'" << n << "' not in: " << m;
+    }
+  };
+  // 16 million events declared in a table that holds 5.
+  auto b = good;
+  b[table + 1] = b[table + 2] = b[table + 3] = 0xff;
+  expect_error("events.gdf", b, {"truncated event table at byte " + std::to_string(table), "16777215 events"});
+  // A mode GDF does not define.
+  b = good;
+  b[table] = 9;
+  expect_error("mode.gdf", b, {"event table", "mode 9"});
+  // One more 256-byte header block (header 3) whose first tag claims 16 MB.
+  b = good;
+  b[184] = 6;  // header length in blocks, 5 -> 6
+  std::vector<std::uint8_t> h3(256, 0);
+  h3[0] = 1;
+  h3[1] = h3[2] = h3[3] = 0xff;
+  b.insert(b.begin() + 256 * 5, h3.begin(), h3.end());
+  expect_error("tag.gdf", b, {"header 3", "tag 1 at byte 1280", "16777215 bytes"});
+  // The same block holding only the end tag reads as the file without it.
+  std::fill(b.begin() + 256 * 5, b.begin() + 256 * 6, 0);
+  write_bytes(path("h3.gdf"), b);
+  const Recording r = read_biosig(path("h3.gdf"));
+  EXPECT_EQ(r.n_samples(), 1000);
+  EXPECT_EQ(r.events.size(), 5u);
+  // 2^62 records of 2000 bytes.
+  b = good;
+  for (int i = 0; i < 8; ++i) b[236 + i] = i == 7 ? 0x40 : 0;
+  expect_error("records.gdf", b, {"truncated", "more than 2^64"});
+}
+
+// EDF fields libbiosig reads unchecked: a start date or time it cannot parse left part of the
+// start time uninitialised (read as the recording's start), and annotation bytes that do not
+// end in a 0 (here: a signal's samples per record changed, so the annotation signal's bytes
+// moved into the samples) made it read past its buffer with strlen and strtok.
+TEST_F(EegFiles, EdfClockFieldsAndAnnotationEndsAreChecked) {
+  write_edf(make_recording(), path("good.edf"));
+  const auto good = read_bytes(path("good.edf"));
+  auto expect_error = [&](const std::string& name, const std::vector<std::uint8_t>& bytes,
+                          const std::vector<std::string>& needles) {
+    write_bytes(path(name), bytes);
+    try {
+      read_biosig(path(name));
+      ADD_FAILURE() << "no exception for " << name;
+    } catch (const EegError& e) {
+      const std::string m = e.what();
+      EXPECT_NE(m.find(path(name)), std::string::npos) << m;
+      for (const auto& n : needles) EXPECT_NE(m.find(n), std::string::npos) << "'" << n << "' not in: " << m;
+    }
+  };
+  auto b = good;
+  std::copy_n("-1      ", 8, b.begin() + 168);
+  expect_error("date.edf", b, {"malformed header field 'start date' at byte 168: '-1      ' (dd.mm.yy)"});
+  b = good;
+  std::copy_n("12:30:00", 8, b.begin() + 176);
+  expect_error("time.edf", b, {"malformed header field 'start time' at byte 176", "hh.mm.ss"});
+  b = good;
+  const std::size_t ns = std::stoul(std::string(b.begin() + 252, b.begin() + 256));
+  ASSERT_EQ(ns, 5u);  // 4 signals and the annotations
+  std::copy_n("0       ", 8, b.begin() + 256 + 216 * ns);  // signal 1: no samples
+  expect_error("shifted.edf", b, {"malformed annotations: data record 1 does not end its annotation text with a 0 byte"});
+}
+
 TEST_F(EegFiles, VoltageUnitsBecomeMicrovoltsOthersKeepTheirUnit) {
   Recording rec = make_recording(500);
   rec.events.clear();
