@@ -35,6 +35,7 @@ find_package(nlohmann_json 3 REQUIRED)
 find_package(Threads REQUIRED)
 find_package(PkgConfig REQUIRED)
 pkg_check_modules(MATIO REQUIRED IMPORTED_TARGET matio)
+find_package(ZLIB REQUIRED)  # the .mat reader inflates compressed variables to check them
 find_path(BIOSIG_INCLUDE_DIR biosig.h REQUIRED)
 find_library(BIOSIG_LIBRARY biosig REQUIRED)
 find_package(Bullet REQUIRED)
@@ -77,7 +78,7 @@ add_library(bla_eeg ${BLA_EEG_SOURCES})
 target_include_directories(bla_eeg PUBLIC
   $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include> ${BIOSIG_INCLUDE_DIR})
 target_link_libraries(bla_eeg PUBLIC bla_common Eigen3::Eigen PRIVATE ${BIOSIG_LIBRARY} PkgConfig::MATIO
-  nlohmann_json::nlohmann_json)
+  ZLIB::ZLIB nlohmann_json::nlohmann_json)
 # The arch flags are PUBLIC: Eigen's alignment (16 vs 32 bytes with AVX) is part of the ABI,
 # so a test or node compiled without them frees matrices the library allocated differently.
 target_compile_options(bla_eeg PRIVATE ${BLA_WARNINGS} PUBLIC ${BLA_ARCH})

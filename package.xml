@@ -38,6 +38,7 @@
   <depend>tinyxml2</depend>
   <depend>biosig</depend>
   <depend>libmatio-dev</depend>
+  <depend>zlib</depend>
   <depend>nlohmann-json-dev</depend>
   <depend>libpcre2-dev</depend>
   <depend>libutf8proc-dev</depend>

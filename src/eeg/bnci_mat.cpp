@@ -22,9 +22,15 @@
 //   769..772 from y at +2 s, duration 1.25 s; 783 when y is empty or absent (at the trial
 //         start instead when the run ends within 2 s of it)
 // The EOG runs carry only their 32766: the .mat has no 276/277/1072 markers.
+#include <fcntl.h>
 #include <matio.h>
+#include <sys/mman.h>
+#include <sys/stat.h>
+#include <unistd.h>
+#include <zlib.h>
 
 #include <algorithm>
+#include <cerrno>
 #include <cmath>
 #include <cstdint>
 #include <cstdio>
@@ -81,6 +87,228 @@ struct VarFreer {
 };
 using MatPtr = std::unique_ptr<mat_t, MatCloser>;
 using VarPtr = std::unique_ptr<matvar_t, VarFreer>;
+
+// ------------------------------------------------------------------ MAT5 layout check
+//
+// matio trusts a file's numbers where they disagree: a numeric array whose dimensions declare
+// more elements than its data element holds is allocated at the declared size and read that
+// far, past its data (into the next element, or past the end of the file, which leaves the
+// rest of the buffer uninitialised); a cell or struct declaring 2^31 elements is allocated
+// before a single one is read. So before matio reads a MAT 5 file, its element tree is walked
+// here: every element lies inside its parent, a cell or struct has room for the elements it
+// declares, and every numeric array's data element holds the elements its dimensions
+// declare. Compressed elements (MATLAB's -v7 default) are inflated here, up to
+// kMaxInflation times their size, and walked the same way. Other files (MAT 4, the HDF5
+// based -v7.3) go to matio unchecked.
+
+constexpr std::uint32_t kMiInt8 = 1, kMiInt32 = 5, kMiUint32 = 6, kMiMatrix = 14, kMiCompressed = 15;
+constexpr std::uint64_t kMaxInflation = 64;  // EEG doubles compress 2-4x; zeros up to 1000x
+constexpr int kMaxDepth = 32;
+
+// Bytes per element of the MAT 5 types matio reads numeric data from; 0 for the others
+// (matio leaves such an array's buffer unread).
+std::uint64_t mi_size(std::uint32_t type) {
+  switch (type) {
+    case 1: case 2: return 1;           // miINT8, miUINT8
+    case 3: case 4: return 2;           // miINT16, miUINT16
+    case 5: case 6: case 7: return 4;   // miINT32, miUINT32, miSINGLE
+    case 9: case 12: case 13: return 8; // miDOUBLE, miINT64, miUINT64
+    default: return 0;
+  }
+}
+
+class Mat5Check {
+ public:
+  Mat5Check(const std::string& path, bool swap) : path_(path), swap_(swap) {}
+
+  // The top-level elements of the file's bytes after the 128-byte header.
+  void file(const std::uint8_t* b, std::uint64_t size) {
+    std::uint64_t at = 128;
+    while (size - at >= 8) {
+      const Tag t = tag(b, at, size, false, "variable", "");
+      if (t.type == kMiMatrix) {
+        matrix(b, t.data, t.data + t.bytes, 0, "");
+      } else if (t.type == kMiCompressed) {
+        const std::vector<std::uint8_t> z = inflate(b + t.data, t.bytes, at);
+        const std::string in = " of the variable inflated from byte " + std::to_string(at);
+        const Tag m = tag(z.data(), 0, z.size(), false, "variable", in);
+        if (m.type != kMiMatrix) fail(0, in, "the compressed variable is not an array (type " + std::to_string(m.type) + ")");
+        matrix(z.data(), m.data, m.data + m.bytes, 0, in);
+      }
+      at = t.next;
+    }
+  }
+
+ private:
+  struct Tag {
+    std::uint32_t type = 0;
+    std::uint64_t bytes = 0;  // of data
+    std::uint64_t data = 0;   // where the data starts
+    std::uint64_t next = 0;   // where the next element starts
+    bool small = false;       // data packed into the tag
+  };
+
+  [[noreturn]] void fail(std::uint64_t at, const std::string& in, const std::string& what) const {
+    throw EegError(path_ + ": corrupt MAT file at byte " + std::to_string(at) + in + ": " + what);
+  }
+
+  std::uint32_t u32(const std::uint8_t* p) const {
+    std::uint32_t v;
+    std::memcpy(&v, p, 4);
+    return swap_ ? __builtin_bswap32(v) : v;
+  }
+
+  // The element tag at `at`, which must lie in [at, end) with its data; inner elements are
+  // padded to 8 bytes (the padding may be missing at the very end of the parent).
+  Tag tag(const std::uint8_t* b, std::uint64_t at, std::uint64_t end, bool padded, const char* what,
+          const std::string& in) const {
+    if (end < at || end - at < 8)
+      fail(at, in, std::string("the ") + what + " tag runs past the end of its parent (byte " + std::to_string(end) + ")");
+    Tag t;
+    const std::uint32_t w0 = u32(b + at);
+    if (w0 >> 16) {
+      t.small = true;
+      t.type = w0 & 0xffff;
+      t.bytes = w0 >> 16;
+      if (t.bytes > 4) fail(at, in, std::string("the ") + what + " packs " + std::to_string(t.bytes) + " bytes into a 4-byte tag");
+      t.data = at + 4;
+      t.next = at + 8;
+      return t;
+    }
+    t.type = w0;
+    t.bytes = u32(b + at + 4);
+    t.data = at + 8;
+    if (t.bytes > end - t.data)
+      fail(at, in, std::string("the ") + what + " declares " + std::to_string(t.bytes) +
+                       " bytes, past the end of its parent (byte " + std::to_string(end) + ")");
+    t.next = padded ? std::min(end, t.data + (t.bytes + 7) / 8 * 8) : t.data + t.bytes;
+    return t;
+  }
+
+  // The contents [begin, end) of one array element.
+  void matrix(const std::uint8_t* b, std::uint64_t begin, std::uint64_t end, int depth, const std::string& in) {
+    if (begin == end) return;  // an empty array
+    if (depth > kMaxDepth) fail(begin, in, "cells and structs nested deeper than " + std::to_string(kMaxDepth));
+    const Tag flags = tag(b, begin, end, true, "array flags", in);
+    if (flags.small || (flags.type != kMiUint32 && flags.type != kMiInt32) || flags.bytes != 8)
+      fail(begin, in, "the array flags are not 8 bytes of miUINT32");
+    const std::uint32_t word = u32(b + flags.data);
+    const unsigned cls = word & 0xff;
+    const bool complex = (word & 0x0800) != 0;
+    const Tag dims = tag(b, flags.next, end, true, "dimensions", in);
+    if (dims.small || dims.type != kMiInt32 || dims.bytes % 4 != 0 || dims.bytes < 8 || dims.bytes > 13 * 4)
+      fail(flags.next, in, "the dimensions are not 2..13 miINT32 values");
+    std::uint64_t numel = 1;
+    for (std::uint64_t k = 0; k < dims.bytes / 4; ++k)
+      if (__builtin_mul_overflow(numel, static_cast<std::uint64_t>(u32(b + dims.data + 4 * k)), &numel))
+        fail(dims.data, in, "the dimensions overflow");
+    const Tag name = tag(b, dims.next, end, true, "array name", in);
+    if (!name.small && name.type != kMiInt8) fail(dims.next, in, "the array name is not miINT8");
+    std::uint64_t at = name.next;
+    // Each element of a cell or struct takes at least an 8-byte tag.
+    auto children = [&](std::uint64_t n, const char* what) {
+      if (n > (end - at) / 8)
+        fail(at, in, "the array declares " + std::to_string(n) + " " + what + "s, " + std::to_string(end - at) +
+                         " bytes are left for them");
+      for (std::uint64_t i = 0; i < n; ++i) {
+        const Tag c = tag(b, at, end, true, what, in);
+        if (c.type != kMiMatrix) fail(at, in, std::string("a ") + what + " is not an array (type " + std::to_string(c.type) + ")");
+        matrix(b, c.data, c.data + c.bytes, depth + 1, in);
+        at = c.next;
+      }
+    };
+    if (cls >= MAT_C_DOUBLE && cls <= MAT_C_UINT64) {
+      if (numel == 0 && at >= end) return;  // an empty array may omit its data element
+      for (int part = 0; part < (complex ? 2 : 1); ++part) {
+        const Tag d = tag(b, at, end, true, part ? "imaginary part" : "real part", in);
+        std::uint64_t need = 0;
+        if (numel > 0 && (mi_size(d.type) == 0 || __builtin_mul_overflow(numel, mi_size(d.type), &need) || d.bytes < need))
+          fail(at, in, "the array declares " + std::to_string(numel) + " elements, its data holds " +
+                           std::to_string(d.bytes) + " bytes of MAT type " + std::to_string(d.type));
+        at = d.next;
+      }
+    } else if (cls == MAT_C_CHAR || cls == MAT_C_SPARSE) {
+      // matio sizes these from their data tags; they only have to lie inside the array.
+      for (int part = 0, parts = cls == MAT_C_SPARSE ? (complex ? 4 : 3) : 1; part < parts && at < end; ++part)
+        at = tag(b, at, end, true, "array data", in).next;
+    } else if (cls == MAT_C_CELL) {
+      children(numel, "cell");
+    } else if (cls == MAT_C_STRUCT || cls == MAT_C_OBJECT) {
+      if (cls == MAT_C_OBJECT) at = tag(b, at, end, true, "class name", in).next;
+      const Tag len = tag(b, at, end, true, "field name length", in);
+      if (len.type != kMiInt32 || len.bytes != 4)
+        fail(at, in, "the field name length is not one miINT32");
+      const std::uint32_t name_len = u32(b + len.data);
+      if (name_len == 0) fail(at, in, "field names of length 0");
+      const Tag names = tag(b, len.next, end, true, "field names", in);
+      at = names.next;
+      std::uint64_t n = 0;
+      if (__builtin_mul_overflow(numel, static_cast<std::uint64_t>(names.bytes / name_len), &n))
+        fail(at, in, "the struct's fields overflow");
+      children(n, "struct field");
+    }
+    // Function handles and opaque objects: matio reads them or refuses them itself.
+  }
+
+  std::vector<std::uint8_t> inflate(const std::uint8_t* src, std::uint64_t n, std::uint64_t at) const {
+    const std::uint64_t cap = std::max<std::uint64_t>(n, 1) * kMaxInflation;
+    std::vector<std::uint8_t> out(std::min<std::uint64_t>(cap, std::max<std::uint64_t>(4 * n, 4096)));
+    z_stream z{};
+    if (inflateInit(&z) != Z_OK) fail(at, "", "zlib cannot start");
+    z.next_in = const_cast<Bytef*>(src);
+    z.avail_in = static_cast<uInt>(std::min<std::uint64_t>(n, UINT32_MAX));
+    int rc = Z_OK;
+    while (rc == Z_OK) {
+      if (z.total_out == out.size()) {
+        if (out.size() >= cap) {
+          inflateEnd(&z);
+          fail(at, "", "the compressed variable inflates to more than " + std::to_string(kMaxInflation) +
+                           " times its " + std::to_string(n) + " bytes");
+        }
+        out.resize(std::min<std::uint64_t>(cap, 2 * out.size()));
+      }
+      z.next_out = out.data() + z.total_out;
+      z.avail_out = static_cast<uInt>(std::min<std::uint64_t>(out.size() - z.total_out, UINT32_MAX));
+      rc = ::inflate(&z, Z_NO_FLUSH);
+    }
+    const std::uint64_t got = z.total_out;
+    inflateEnd(&z);
+    // A stream cut short still gives what it holds: matio reads as far as that, and so do we.
+    if (rc != Z_STREAM_END && rc != Z_BUF_ERROR) fail(at, "", "the compressed variable is not a zlib stream");
+    out.resize(got);
+    return out;
+  }
+
+  const std::string& path_;
+  bool swap_;
+};
+
+// Walks a MAT 5 file's elements (see Mat5Check) before matio opens it.
+void check_mat5_layout(const std::string& path) {
+  const int fd = ::open(path.c_str(), O_RDONLY | O_CLOEXEC);
+  if (fd < 0) throw EegError(path + ": cannot open: " + std::strerror(errno));
+  struct stat st {};
+  if (::fstat(fd, &st) != 0 || st.st_size < 128) {
+    ::close(fd);
+    return;  // not MAT 5 (too short for its header): matio says what it is
+  }
+  const std::uint64_t size = static_cast<std::uint64_t>(st.st_size);
+  void* m = ::mmap(nullptr, size, PROT_READ, MAP_PRIVATE, fd, 0);
+  ::close(fd);
+  if (m == MAP_FAILED) throw EegError(path + ": cannot map the file: " + std::strerror(errno));
+  struct Unmap {
+    void* m;
+    std::uint64_t n;
+    ~Unmap() { ::munmap(m, n); }
+  } unmap{m, size};
+  const auto* b = static_cast<const std::uint8_t*>(m);
+  // Version 0x0100 and the endian indicator "IM" (as written) or "MI" (the other byte order).
+  const bool im = b[126] == 'I' && b[127] == 'M', mi = b[126] == 'M' && b[127] == 'I';
+  const std::uint16_t version = im ? static_cast<std::uint16_t>(b[124] | b[125] << 8)
+                                   : static_cast<std::uint16_t>(b[125] | b[124] << 8);
+  if (!(im || mi) || version != 0x0100) return;  // MAT 4 or HDF5 (-v7.3): matio's own readers
+  Mat5Check(path, mi).file(b, size);
+}
 
 // ------------------------------------------------------------------ reading helpers
 
@@ -298,6 +526,7 @@ MatPtr open_for_reading(const std::string& path) {
   std::error_code ec;
   if (!std::filesystem::is_regular_file(path, ec))
     throw EegError(path + ": no such file");
+  check_mat5_layout(path);
   MatPtr mat(Mat_Open(path.c_str(), MAT_ACC_RDONLY));
   if (!mat) throw EegError(path + ": not a readable MAT file" + matio_detail());
   return mat;

@@ -12,6 +12,7 @@
 #include <cstring>
 #include <filesystem>
 #include <fstream>
+#include <iterator>
 #include <string>
 #include <vector>
 
@@ -628,6 +629,47 @@ TEST(BnciMat, MalformedFilesNameTheFileAndTheField) {
       expect_error([&] { read_bnci_mat(cut); }, {cut});
     }
   }
+}
+
+// matio trusts an array's dimensions over its data element: a label file whose dimensions
+// said 289 (or 16 million) labels for 288 bytes of data was read past its data, the tail of
+// the buffer uninitialised (and 16 million labels copied twice more, 270 MB for a 500-byte
+// file). The file is walked before matio reads it, and such a file named with the byte.
+TEST(BnciMat, DimensionsBeyondTheDataAreRejected) {
+  std::vector<int> labels(288);
+  for (std::size_t i = 0; i < labels.size(); ++i) labels[i] = 1 + static_cast<int>(i % 4);
+  const std::string good = scratch("labels_288.mat");
+  write_true_labels(labels, good);
+  std::ifstream in(good, std::ios::binary);
+  std::string bytes((std::istreambuf_iterator<char>(in)), {});
+  // 128-byte header, the array's tag (8), its flags (16), the dimensions' tag (8): rows at 160.
+  std::uint32_t rows = 0;
+  std::memcpy(&rows, bytes.data() + 160, 4);
+  ASSERT_EQ(rows, 288u);
+  for (std::uint32_t declared : {289u, 16777216u}) {
+    const std::string path = scratch("labels_" + std::to_string(declared) + ".mat");
+    std::string b = bytes;
+    std::memcpy(b.data() + 160, &declared, 4);
+    std::ofstream(path, std::ios::binary) << b;
+    expect_error([&] { read_true_labels(path); },
+                 {path, "corrupt MAT file", "declares " + std::to_string(declared) + " elements", "288 bytes"});
+  }
+  // A `data` cell declaring 2^31 runs (matio allocated the table before reading one).
+  SessionSpec spec;
+  spec.eog_runs = 1;
+  spec.trial_runs = 1;
+  spec.trials_per_run = 2;
+  const std::string session = scratch("cells.mat");
+  write_bnci_mat(make_session(spec), session);
+  std::ifstream sin(session, std::ios::binary);
+  std::string s((std::istreambuf_iterator<char>(sin)), {});
+  std::uint32_t runs = 0;
+  std::memcpy(&runs, s.data() + 164, 4);  // `data` is 1 x R
+  ASSERT_EQ(runs, 2u);
+  const std::uint32_t huge = 0x80000000u;
+  std::memcpy(s.data() + 164, &huge, 4);
+  std::ofstream(session, std::ios::binary | std::ios::trunc) << s;
+  expect_error([&] { read_bnci_mat(session); }, {session, "declares 2147483648 cells"});
 }
 
 TEST(BnciMat, BadLabelFilesAndBadInputsToTheWriters) {
