@@ -17,6 +17,9 @@
 #include <sstream>
 #include <tuple>
 
+#include "bla_drone/common/files.h"
+#include "bla_drone/common/strings.h"
+
 namespace bla::io {
 
 namespace fs = std::filesystem;
@@ -290,10 +293,13 @@ SafetensorsFile SafetensorsFile::open(const std::string& path) {
   f.data_offset_ = 8 + static_cast<std::size_t>(header_len);
   const std::size_t data_bytes = file_bytes - f.data_offset_;
 
+  const std::string_view header_text(reinterpret_cast<const char*>(base + 8), f.data_offset_ - 8);
+  if (const std::size_t deep = bla::common::json_nesting_beyond(header_text); deep != std::string_view::npos)
+    fail(path + ": JSON header nested more than " + std::to_string(bla::common::kMaxJsonNesting) +
+         " levels deep at offset " + std::to_string(8 + deep));
   json header;
   try {
-    header = json::parse(reinterpret_cast<const char*>(base + 8),
-                         reinterpret_cast<const char*>(base + f.data_offset_));
+    header = json::parse(header_text.begin(), header_text.end());
   } catch (const json::exception& e) {
     fail(path + ": malformed JSON header (bytes 8.." + std::to_string(f.data_offset_) + "): " + e.what());
   }
@@ -344,7 +350,10 @@ SafetensorsFile SafetensorsFile::open(const std::string& path) {
            std::to_string(f.data_offset_ + e) + ", the file ends at " + std::to_string(file_bytes) + ")");
     }
     const std::int64_t numel = shape_numel(t.shape, where);
-    const std::uint64_t want = static_cast<std::uint64_t>(numel) * element_size(t.dtype);
+    // numel fits int64, numel x element size may not: [2^62] of F32 would wrap to 0 bytes.
+    std::uint64_t want = 0;
+    if (__builtin_mul_overflow(static_cast<std::uint64_t>(numel), element_size(t.dtype), &want))
+      fail(where + ": shape " + shape_to_string(t.shape) + " of " + to_string(t.dtype) + " has more than 2^64 bytes");
     if (e - b != want) {
       fail(where + ": " + off_text + " hold " + std::to_string(e - b) + " bytes but shape " +
            shape_to_string(t.shape) + " of " + to_string(t.dtype) + " needs " + std::to_string(want));
@@ -417,11 +426,13 @@ ModelWeights ModelWeights::open(const std::string& path) {
   }
 
   w.source_ = index_path;
-  std::ifstream in(index_path);
-  if (!in) fail(index_path + ": cannot open");
+  const std::string index_text = bla::common::read_file<IoError>(index_path);
+  if (const std::size_t deep = bla::common::json_nesting_beyond(index_text); deep != std::string::npos)
+    fail(index_path + ": JSON nested more than " + std::to_string(bla::common::kMaxJsonNesting) +
+         " levels deep at byte " + std::to_string(deep));
   json idx;
   try {
-    idx = json::parse(in);
+    idx = json::parse(index_text);
   } catch (const json::exception& e) {
     fail(index_path + ": malformed JSON: " + e.what());
   }

@@ -6,6 +6,7 @@
 #include <sstream>
 
 #include "bla_drone/common/files.h"
+#include "bla_drone/common/strings.h"
 
 namespace bla::lm {
 
@@ -34,6 +35,9 @@ std::int64_t get_int(const json& j, const std::string& src, const char* field, b
   }
   const json& v = j[field];
   if (!v.is_number_integer()) field_error(src, field, "expected an integer, got " + type_of(v));
+  // Beyond int64 (nlohmann would wrap it to a negative number).
+  if (v.is_number_unsigned() && v.get<std::uint64_t>() > static_cast<std::uint64_t>(INT64_MAX))
+    field_error(src, field, v.dump() + " is too large");
   return v.get<std::int64_t>();
 }
 
@@ -73,6 +77,22 @@ void Qwen3Config::validate(const std::string& src) const {
   for (const auto& [name, v] : positive) {
     if (v <= 0) field_error(src, name, "must be positive, got " + std::to_string(v));
   }
+  // Upper bounds far above any published model (Qwen3: vocabulary 151,936, hidden 5,120, 64
+  // layers, context 40,960), so that sizes multiplied together stay far from int64 overflow
+  // and a corrupt number is an error here, not an allocation of terabytes later.
+  const std::pair<const char*, std::pair<std::int64_t, std::int64_t>> bounded[] = {
+      {"vocab_size", {vocab_size, 1 << 24}},
+      {"hidden_size", {hidden_size, 1 << 17}},
+      {"intermediate_size", {intermediate_size, 1 << 20}},
+      {"num_hidden_layers", {num_hidden_layers, 4096}},
+      {"num_attention_heads", {num_attention_heads, 4096}},
+      {"num_key_value_heads", {num_key_value_heads, 4096}},
+      {"head_dim", {head_dim, 1 << 14}},
+      {"max_position_embeddings", {max_position_embeddings, 1 << 24}}};
+  for (const auto& [name, value_max] : bounded) {
+    if (value_max.first > value_max.second)
+      field_error(src, name, std::to_string(value_max.first) + " is above the limit of " + std::to_string(value_max.second));
+  }
   if (num_attention_heads % num_key_value_heads != 0) {
     // Grouped-query attention shares each KV head among a whole number of query heads.
     field_error(src, "num_key_value_heads",
@@ -98,6 +118,9 @@ void Qwen3Config::validate(const std::string& src) const {
 }
 
 Qwen3Config parse_qwen3_config(const std::string& text, const std::string& src) {
+  if (const std::size_t deep = bla::common::json_nesting_beyond(text); deep != std::string::npos)
+    throw LmError(src + ": JSON nested more than " + std::to_string(bla::common::kMaxJsonNesting) +
+                  " levels deep at byte " + std::to_string(deep));
   json j;
   try {
     j = json::parse(text);

@@ -481,6 +481,21 @@ TEST_F(Safetensors, MalformedEntries) {
   EXPECT_CONTAINS(e, "m.safetensors: __metadata__.format");
 }
 
+// Sizes that pass 2^64 and headers nested deeper than any real one are errors, not wraps or
+// crashes: [2^62] F32 elements used to wrap to 0 bytes and open as an empty view of 2^62
+// elements, and 100,000 nested arrays overflowed the stack in nlohmann's dump().
+TEST_F(Safetensors, OverflowingShapesAndDeepNestingAreRejected) {
+  write_raw(path("wrap.safetensors"), R"({"t": {"dtype": "F32", "shape": [4611686018427387904], "data_offsets": [0, 0]}})",
+            0);
+  std::string e = error_of([&] { SafetensorsFile::open(path("wrap.safetensors")); });
+  EXPECT_CONTAINS(e, "wrap.safetensors: tensor t");
+  EXPECT_CONTAINS(e, "more than 2^64 bytes");
+  const std::string deep = std::string(100000, '[') + std::string(100000, ']');
+  write_raw(path("deep.safetensors"), R"({"t": {"dtype": "F32", "shape": )" + deep + R"(, "data_offsets": [0, 4]}})", 4);
+  e = error_of([&] { SafetensorsFile::open(path("deep.safetensors")); });
+  EXPECT_CONTAINS(e, "deep.safetensors: JSON header nested more than 256 levels deep at offset 294");
+}
+
 // ------------------------------------------------------------------ config.json
 
 namespace {
@@ -604,6 +619,12 @@ TEST_F(Safetensors, ConfigErrorsNameFileAndField) {
       {edited("\"use_sliding_window\": false", "\"use_sliding_window\": true"), "field use_sliding_window"},
       {edited("\"model_type\": \"qwen3\"", "\"model_type\": \"llama\""), "field model_type"},
       {edited("\"rms_norm_eps\": 1e-06", "\"rms_norm_eps\": \"small\""), "field rms_norm_eps"},
+      // Sizes beyond any model, and beyond int64 (which nlohmann wrapped to -1).
+      {edited("\"hidden_size\": 1024", "\"hidden_size\": 4294967296"), "field hidden_size: 4294967296 is above the limit"},
+      {edited("\"num_hidden_layers\": 28", "\"num_hidden_layers\": 16777215"), "field num_hidden_layers"},
+      {edited("\"vocab_size\": 151936", "\"vocab_size\": 18446744073709551615"),
+       "field vocab_size: 18446744073709551615 is too large"},
+      {"{\"x\": " + std::string(300, '[') + std::string(300, ']') + "}", "nested more than 256 levels deep at byte 261"},
       {"{\"vocab_size\": 10", "malformed JSON"},
   };
   for (const Case& c : cases) {
