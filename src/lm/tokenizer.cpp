@@ -16,6 +16,7 @@
 #include <unordered_set>
 
 #include "bla_drone/common/files.h"
+#include "bla_drone/common/strings.h"
 
 namespace bla::lm {
 
@@ -23,8 +24,11 @@ namespace {
 
 using json = nlohmann::json;
 
-// Ids index a vector; a hostile file with id 2^31 must not make us allocate gigabytes.
+// Ids index a vector (33 bytes per id), so they are bounded by the number of tokens the file
+// lists plus a gap for unused ids: a file of 100 kB whose one id is 16 million must not make
+// us allocate half a gigabyte. kMaxId caps it whatever the file's size.
 constexpr int64_t kMaxId = 1 << 24;
+constexpr int64_t kMaxIdGap = 1 << 16;
 // Bounded like HF's cache so a long stream of unique words cannot grow memory forever.
 constexpr std::size_t kCacheCapacity = 10000;
 
@@ -267,6 +271,7 @@ struct Tokenizer::Impl {
   };
 
   std::string source;
+  int64_t id_limit = kMaxId;  // ids lie in [0, id_limit), set by load()
   std::unordered_map<std::string, int32_t> vocab;
   std::vector<std::string> id_to_token;  // "" where no token has that id
   std::vector<char> id_present;
@@ -315,8 +320,13 @@ struct Tokenizer::Impl {
 void Tokenizer::Impl::load(const json& j) {
   if (!j.is_object()) fail("(top level)", "not a JSON object");
   if (!j.contains("model") || !j["model"].is_object()) fail("model", "missing or not an object");
-  load_model(j["model"]);
-  load_normalizer(j.contains("normalizer") ? j["normalizer"] : json());
+  const json& m = j["model"];
+  const std::size_t entries = (m.contains("vocab") ? m["vocab"].size() : 0) +
+                              (j.contains("added_tokens") ? j["added_tokens"].size() : 0);
+  id_limit = std::min<int64_t>(kMaxId, static_cast<int64_t>(entries) + kMaxIdGap);
+  load_model(m);
+  static const json kNone;  // both branches lvalues: the ternary must not copy the normalizer
+  load_normalizer(j.contains("normalizer") ? j["normalizer"] : kNone);
   if (!j.contains("pre_tokenizer") || j["pre_tokenizer"].is_null())
     fail("pre_tokenizer", "missing: a byte-level BPE needs a ByteLevel pre_tokenizer");
   load_pre_tokenizer(j["pre_tokenizer"], "pre_tokenizer");
@@ -406,7 +416,9 @@ void Tokenizer::Impl::load_model(const json& m) {
   for (const auto& [tok, idj] : m["vocab"].items()) {
     if (!idj.is_number_integer()) fail("model.vocab[\"" + tok + "\"]", "id is not an integer");
     const int64_t id = idj.get<int64_t>();
-    if (id < 0 || id >= kMaxId) fail("model.vocab[\"" + tok + "\"]", "id " + std::to_string(id) + " out of range");
+    if (id < 0 || id >= id_limit)
+      fail("model.vocab[\"" + tok + "\"]", "id " + std::to_string(id) + " out of range (the file's " +
+                                               "tokens allow ids below " + std::to_string(id_limit) + ")");
     if (!is_valid_utf8(tok)) fail("model.vocab", "token is not valid UTF-8");
     if (static_cast<std::size_t>(id) < id_present.size() && id_present[static_cast<std::size_t>(id)])
       fail("model.vocab[\"" + tok + "\"]", "id " + std::to_string(id) + " used twice");
@@ -455,7 +467,9 @@ void Tokenizer::Impl::load_added(const json& a) {
     if (!e.contains("id") || !e["id"].is_number_integer()) fail(field + ".id", "missing or not an integer");
     if (!e.contains("content") || !e["content"].is_string()) fail(field + ".content", "missing or not a string");
     const int64_t id = e["id"].get<int64_t>();
-    if (id < 0 || id >= kMaxId) fail(field + ".id", "out of range");
+    if (id < 0 || id >= id_limit)
+      fail(field + ".id", std::to_string(id) + " out of range (the file's tokens allow ids below " +
+                              std::to_string(id_limit) + ")");
     Added t{e["content"].get<std::string>(), static_cast<int32_t>(id), e.value("special", false),
             e.value("normalized", false)};
     if (t.content.empty()) fail(field + ".content", "empty");
@@ -626,6 +640,9 @@ Tokenizer Tokenizer::from_file(const std::string& path) {
 Tokenizer Tokenizer::from_json_text(std::string_view text, const std::string& source_name) {
   auto impl = std::make_shared<Impl>();
   impl->source = source_name;
+  if (const std::size_t deep = bla::common::json_nesting_beyond(text); deep != std::string_view::npos)
+    throw TokenizerError("tokenizer.json '" + source_name + "': (top level): nested more than " +
+                         std::to_string(bla::common::kMaxJsonNesting) + " levels deep at byte " + std::to_string(deep));
   json j;
   try {
     j = json::parse(text.begin(), text.end());

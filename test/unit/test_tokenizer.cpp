@@ -242,6 +242,23 @@ TEST(Tokenizer, MalformedFilesAreRejectedWithFileAndField) {
   EXPECT_THROW(Tokenizer::from_file(kDir + "/no_such_file.json"), TokenizerError);
 }
 
+// Ids index the token table: an id far beyond the file's token count used to size it (id
+// 16,777,215 in a 3,000-token file: 550 MB); such ids are refused now. So is JSON nested
+// deeper than any tokenizer (nlohmann's copies and dump() recurse once per level).
+TEST(Tokenizer, IdsFarBeyondTheTokenCountAndDeepNestingAreRejected) {
+  const std::size_t tokens = Tokenizer::from_file(kSmall).vocab_size();
+  expect_error(small_with([](json& j) { j["model"]["vocab"].begin().value() = 16777215; }),
+               "id 16777215 out of range (the file's tokens allow ids below");
+  expect_error(small_with([](json& j) { j["added_tokens"][0]["id"] = 1000000; }),
+               "added_tokens[0].id: 1000000 out of range");
+  // A gap of unused ids (a vocabulary padded to a round size) is still fine.
+  const Tokenizer gap = Tokenizer::from_json_text(
+      small_with([&](json& j) { j["added_tokens"][0]["id"] = static_cast<std::int64_t>(tokens + 4000); }), "gap");
+  EXPECT_EQ(gap.vocab_size(), tokens + 4001);
+  expect_error(small_with([](json& j) { j["pre_tokenizer"] = json::parse(std::string(300, '[') + std::string(300, ']')); }),
+               "(top level): nested more than 256 levels deep at byte");
+}
+
 TEST(Tokenizer, AcceptsNullOrSequenceNormalizer) {
   const std::string seq = small_with([](json& j) {
     j["normalizer"] = json{{"type", "Sequence"}, {"normalizers", json::array({json{{"type", "NFC"}}})}};
