@@ -12,6 +12,7 @@
 
 #include "bla_drone/common/files.h"
 #include "bla_drone/common/paths.h"
+#include "bla_drone/common/strings.h"
 #include "bla_drone/io/safetensors.h"
 
 namespace bla::policy {
@@ -32,6 +33,21 @@ T field(const json& j, const char* name, const T& fallback, const std::string& w
   } catch (const json::exception&) {
     throw PolicyError(where + ": field " + name + " has the wrong type");
   }
+}
+
+// An integer field: a JSON integer (not 5.7, not true) in [lo, hi]. get<int>() would take
+// 4294967301 as 5, 5.7 as 5 and true as 1.
+int int_field(const json& j, const char* name, int fallback, int lo, int hi, const std::string& where) {
+  if (!j.contains(name)) return fallback;
+  const json& v = j.at(name);
+  if (!v.is_number_integer())
+    throw PolicyError(where + ": field " + name + " must be an integer, got " + v.type_name() +
+                      (v.is_primitive() ? " " + v.dump() : std::string()));
+  const bool huge = v.is_number_unsigned() && v.get<std::uint64_t>() > static_cast<std::uint64_t>(hi);
+  if (huge || v.get<std::int64_t>() < lo || v.get<std::int64_t>() > hi)
+    throw PolicyError(where + ": field " + name + " = " + v.dump() + " is outside " + std::to_string(lo) + ".." +
+                      std::to_string(hi));
+  return static_cast<int>(v.get<std::int64_t>());
 }
 
 }  // namespace
@@ -84,9 +100,14 @@ void write_manifest(const std::string& dir, const BlaManifest& manifest) {
 
 BlaManifest read_manifest(const std::string& dir) {
   const std::string path = (fs::path(dir) / "bla.json").string();
+  const std::string text = bla::common::read_file<PolicyError>(path, "is this a BLA model folder?");
+  // "training" is free-form and dumped again below: dump() recurses once per level.
+  if (const std::size_t deep = bla::common::json_nesting_beyond(text); deep != std::string::npos)
+    throw PolicyError(path + ": JSON nested more than " + std::to_string(bla::common::kMaxJsonNesting) +
+                      " levels deep at byte " + std::to_string(deep));
   json j;
   try {
-    j = json::parse(bla::common::read_file<PolicyError>(path, "is this a BLA model folder?"));
+    j = json::parse(text);
   } catch (const json::parse_error& e) {
     throw PolicyError(path + ": not valid JSON (" + e.what() + ")");
   }
@@ -94,7 +115,7 @@ BlaManifest read_manifest(const std::string& dir) {
   BlaManifest m;
   const auto type = field<std::string>(j, "model_type", "", path);
   if (type != "bla") throw PolicyError(path + ": model_type is '" + type + "', expected 'bla'");
-  m.format_version = field<int>(j, "format_version", 1, path);
+  m.format_version = int_field(j, "format_version", 1, 0, 1 << 20, path);
   if (m.format_version != 1)
     throw PolicyError(path + ": format_version " + std::to_string(m.format_version) + " is not supported (1)");
   try {
@@ -108,11 +129,11 @@ BlaManifest read_manifest(const std::string& dir) {
   if (acts.size() != static_cast<std::size_t>(kTokenValues))
     throw PolicyError(path + ": act_tokens must list 3 tokens, got " + std::to_string(acts.size()));
   for (int k = 0; k < kTokenValues; ++k) m.act_tokens[static_cast<std::size_t>(k)] = acts[static_cast<std::size_t>(k)];
-  m.brain_tokens = field<int>(j, "brain_tokens", 5, path);
-  m.token_dim = field<int>(j, "token_dim", 128, path);
-  m.num_classes = field<int>(j, "num_classes", 4, path);
-  if (m.brain_tokens < 1 || m.token_dim < 1 || m.num_classes < 1)
-    throw PolicyError(path + ": brain_tokens, token_dim and num_classes must be positive");
+  // Bounds far above any model's (5 tokens of 128, 4 classes), so that a corrupt count is an
+  // error here rather than a huge allocation when the policy is built.
+  m.brain_tokens = int_field(j, "brain_tokens", 5, 1, 4096, path);
+  m.token_dim = int_field(j, "token_dim", 128, 1, 65536, path);
+  m.num_classes = int_field(j, "num_classes", 4, 1, 1024, path);
   try {
     m.brain_input = brain_input_from_string(field<std::string>(j, "brain_input", "tokens", path));
   } catch (const std::invalid_argument& e) {

@@ -56,6 +56,34 @@ TEST(Manifest, RoundTripsAndRejectsBadFields) {
   EXPECT_CONTAINS(e, "nowhere/bla.json");
 }
 
+// Counts are JSON integers in range: get<int>() took 4294967301 as 5, 5.7 as 5 and true as 1,
+// and a count of 2^31 - 1 passed to be allocated when the policy was built. A free-form
+// "training" object nested 100,000 deep crashed dump() (a stack overflow); it is refused.
+TEST(Manifest, CountsMustBeIntegersInRangeAndNestingIsBounded) {
+  const auto dir = scratch("manifest_counts");
+  policy::write_manifest(dir, policy::BlaManifest{});
+  const std::pair<const char*, const char*> cases[] = {
+      {R"("brain_tokens": 4294967301)", "field brain_tokens = 4294967301 is outside 1..4096"},
+      {R"("brain_tokens": 2147483647)", "field brain_tokens = 2147483647 is outside 1..4096"},
+      {R"("token_dim": 5.7)", "field token_dim must be an integer, got number 5.7"},
+      {R"("num_classes": true)", "field num_classes must be an integer, got boolean true"},
+      {R"("format_version": 4294967297)", "field format_version = 4294967297 is outside"},
+      {R"("brain_tokens": 0)", "field brain_tokens = 0 is outside 1..4096"},
+  };
+  for (const auto& [field, message] : cases) {
+    std::ofstream(dir + "/bla.json", std::ios::trunc) << "{\"model_type\": \"bla\", " << field << "}";
+    const auto e = bla::test::error_of([&] { policy::read_manifest(dir); });
+    EXPECT_CONTAINS(e, dir + "/bla.json");
+    EXPECT_CONTAINS(e, message);
+  }
+  std::ofstream(dir + "/bla.json", std::ios::trunc)
+      << R"({"model_type": "bla", "training": )" << std::string(100000, '[') << std::string(100000, ']') << "}";
+  const auto e = bla::test::error_of([&] { policy::read_manifest(dir); });
+  EXPECT_CONTAINS(e, dir + "/bla.json: JSON nested more than 256 levels deep at byte");
+  std::ofstream(dir + "/bla.json", std::ios::trunc) << R"({"model_type": "bla", "brain_tokens": 7, "training": [[1]]})";
+  EXPECT_EQ(policy::read_manifest(dir).brain_tokens, 7);
+}
+
 TEST(Projector, MatchesADoublePrecisionReference) {
   const auto dir = bla::test::write_random_bla(scratch("projector"));
   const auto p = policy::Projector::load(dir + "/projector.safetensors", 128, 64);
