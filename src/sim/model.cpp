@@ -1,7 +1,9 @@
 // The quadrotor model from the URDF: urdfdom for links, joints, mass and inertia; tinyxml2
 // for the <bla_rotors> (constants) and <bla_rotor> (one per rotor joint) extension elements,
 // which urdfdom skips. Also the small free functions of model.h.
+#include <algorithm>
 #include <cmath>
+#include <cstring>
 #include <fstream>
 #include <map>
 #include <sstream>
@@ -44,16 +46,68 @@ Eigen::Matrix3d to_eigen(const urdf::Rotation& r) {
 
 // The pose of `link` in the root link's frame, at zero joint angles (rotors are axisymmetric,
 // so their angle changes neither the centre of mass nor, to first order, the inertia).
-LinkPose pose_in_root(const urdf::ModelInterface& model, const std::string& link, int depth = 0) {
-  if (depth > 64) throw SimError("URDF link chain too deep at " + link);
+LinkPose pose_in_root(const std::string& path, const urdf::ModelInterface& model, const std::string& link,
+                      int depth = 0) {
+  if (depth > 64) fail(path, "the chain of links above '" + link + "' is more than 64 deep");
   const auto l = model.getLink(link);
   if (!l || !l->parent_joint) return {};
-  const LinkPose parent = pose_in_root(model, l->parent_joint->parent_link_name, depth + 1);
+  const LinkPose parent = pose_in_root(path, model, l->parent_joint->parent_link_name, depth + 1);
   const auto& t = l->parent_joint->parent_to_joint_origin_transform;
   LinkPose out;
   out.R = parent.R * to_eigen(t.rotation);
   out.p = parent.p + parent.R * to_eigen(t.position);
   return out;
+}
+
+// URDFs nest a few levels (robot, link, inertial, origin). urdfdom's XML parser (TinyXML 1)
+// takes time quadratic in the nesting depth (30,000 levels: 6 s) before tinyxml2, which stops
+// at 100 (Debian's 9.0), is asked, so deeper documents are refused before either sees them.
+constexpr int kMaxXmlNesting = 64;
+
+// Throws naming the line where elements nest deeper than kMaxXmlNesting. A linear scan of the
+// tags (comments, declarations, CDATA and quoted attribute values skipped); malformed XML is
+// the parsers' to report.
+void check_xml_nesting(const std::string& path, const std::string& xml) {
+  int depth = 0, line = 1;
+  std::size_t i = 0;
+  auto skip_to = [&](const char* end) {
+    const std::size_t e = xml.find(end, i);
+    const std::size_t stop = e == std::string::npos ? xml.size() : e + std::strlen(end);
+    line += static_cast<int>(std::count(xml.begin() + static_cast<std::ptrdiff_t>(i),
+                                        xml.begin() + static_cast<std::ptrdiff_t>(stop), '\n'));
+    i = stop;
+  };
+  while (i < xml.size()) {
+    const char c = xml[i];
+    if (c != '<') {
+      if (c == '\n') ++line;
+      ++i;
+      continue;
+    }
+    if (xml.compare(i, 4, "<!--") == 0) {
+      skip_to("-->");
+    } else if (xml.compare(i, 9, "<![CDATA[") == 0) {
+      skip_to("]]>");
+    } else if (xml.compare(i, 2, "<?") == 0 || xml.compare(i, 2, "<!") == 0) {
+      skip_to(">");
+    } else if (xml.compare(i, 2, "</") == 0) {
+      --depth;
+      skip_to(">");
+    } else {
+      const int at_line = line;
+      char quote = 0;
+      std::size_t j = i + 1;
+      for (; j < xml.size() && (quote || xml[j] != '>'); ++j) {
+        if (xml[j] == '\n') ++line;
+        if (quote && xml[j] == quote) quote = 0;
+        else if (!quote && (xml[j] == '"' || xml[j] == '\'')) quote = xml[j];
+      }
+      if (j < xml.size() && xml[j - 1] != '/' && ++depth > kMaxXmlNesting)
+        fail(path, "XML elements nested more than " + std::to_string(kMaxXmlNesting) + " deep at line " +
+                       std::to_string(at_line));
+      i = j + 1;
+    }
+  }
 }
 
 }  // namespace
@@ -87,6 +141,7 @@ QuadrotorModel load_quadrotor_urdf(const std::string& path) {
     buf << in.rdbuf();
     xml = buf.str();
   }
+  check_xml_nesting(path, xml);
   const urdf::ModelInterfaceSharedPtr urdf_model = urdf::parseURDF(xml);
   if (!urdf_model) fail(path, "urdfdom could not parse the <robot> (malformed URDF)");
 
@@ -109,7 +164,7 @@ QuadrotorModel load_quadrotor_urdf(const std::string& path) {
     if (!link->inertial) continue;
     const auto& in = *link->inertial;
     if (!(in.mass >= 0)) fail(path, "link '" + name + "' <inertial><mass> is negative");
-    const LinkPose pose = pose_in_root(*urdf_model, name);
+    const LinkPose pose = pose_in_root(path, *urdf_model, name);
     Eigen::Matrix3d I_local;
     I_local << in.ixx, in.ixy, in.ixz, in.ixy, in.iyy, in.iyz, in.ixz, in.iyz, in.izz;
     const Eigen::Matrix3d R = pose.R * to_eigen(in.origin.rotation);
@@ -198,7 +253,7 @@ QuadrotorModel load_quadrotor_urdf(const std::string& path) {
     if (j->parent_link_name != m.base_link)
       fail(path, "rotor joint '" + j->name + "' must hang from " + m.base_link);
     r.position = to_eigen(j->parent_to_joint_origin_transform.position);
-    const Eigen::Vector3d axis = pose_in_root(*urdf_model, r.link).R * to_eigen(j->axis);
+    const Eigen::Vector3d axis = pose_in_root(path, *urdf_model, r.link).R * to_eigen(j->axis);
     if (axis.normalized().dot(Eigen::Vector3d::UnitZ()) < 0.99)
       fail(path, "rotor joint '" + j->name + "' <axis> must point along base_link z");
   }

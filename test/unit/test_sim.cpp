@@ -441,3 +441,37 @@ TEST(QuadrotorModel, BadUrdfNamesTheFileAndElement) {
   e = error_of(junk);
   EXPECT_NE(e.find(junk), std::string::npos) << e;
 }
+
+// Nesting urdfdom's parser takes quadratic time on (30,000 levels: 6 s) is refused before it
+// parses, naming the line; a chain of links deeper than the model walks names the file (the
+// error used to say only "URDF link chain too deep").
+TEST(QuadrotorModel, DeepNestingAndLongLinkChainsNameTheFile) {
+  const std::string text = read_text(bla::common::default_urdf_path());
+  const std::size_t robot_end = text.find('>', text.find("<robot")) + 1;
+  std::string nest;
+  for (int i = 0; i < 30000; ++i) nest += "<a>";
+  for (int i = 0; i < 30000; ++i) nest += "</a>";
+  const std::string deep = write_variant("deep.urdf", std::string(text).insert(robot_end, nest));
+  std::string e = error_of(deep);
+  EXPECT_NE(e.find(deep + ": XML elements nested more than 64 deep at line"), std::string::npos) << e;
+  // 64 levels of elements (and comments and quoted '>' on the way) are only XML.
+  std::string shallow = "<!-- <a><a> --><x v=\"a>b\">";
+  for (int i = 0; i < 62; ++i) shallow += "<a>";
+  for (int i = 0; i < 62; ++i) shallow += "</a>";
+  shallow += "</x>";
+  EXPECT_NO_THROW(load_quadrotor_urdf(write_variant("shallow.urdf", std::string(text).insert(robot_end, shallow))));
+
+  std::string chain;
+  for (int i = 0; i < 70; ++i) {
+    const std::string parent = i == 0 ? "base_link" : "chain_" + std::to_string(i - 1);
+    chain += "<link name=\"chain_" + std::to_string(i) +
+             "\"><inertial><mass value=\"0.001\"/><inertia ixx=\"1e-6\" ixy=\"0\" ixz=\"0\" iyy=\"1e-6\" "
+             "iyz=\"0\" izz=\"1e-6\"/></inertial></link><joint name=\"chain_j" + std::to_string(i) +
+             "\" type=\"fixed\"><parent link=\"" + parent + "\"/><child link=\"chain_" + std::to_string(i) +
+             "\"/></joint>\n";
+  }
+  const std::string chained = write_variant("chain.urdf", std::string(text).insert(robot_end, chain));
+  e = error_of(chained);
+  EXPECT_NE(e.find(chained + ": the chain of links above"), std::string::npos) << e;
+  EXPECT_NE(e.find("more than 64 deep"), std::string::npos) << e;
+}
