@@ -314,10 +314,17 @@ const char* to_string(GgmlType type) {
 }
 
 std::uint64_t ggml_row_bytes(std::uint32_t type, std::uint64_t ne0) {
+  // A corrupt header can give any ne0: a row of more than 2^64 bytes is an error, not a wrap.
+  const auto times = [&](std::uint64_t bytes_per_element) {
+    std::uint64_t bytes = 0;
+    if (__builtin_mul_overflow(ne0, bytes_per_element, &bytes))
+      throw LmError("gguf: row of " + std::to_string(ne0) + " elements has more than 2^64 bytes");
+    return bytes;
+  };
   switch (static_cast<GgmlType>(type)) {
-    case GgmlType::F32: return ne0 * 4;
+    case GgmlType::F32: return times(4);
     case GgmlType::F16:
-    case GgmlType::BF16: return ne0 * 2;
+    case GgmlType::BF16: return times(2);
     case GgmlType::Q8_0:
       if (ne0 % 32 != 0)
         throw LmError("gguf: Q8_0 row of " + std::to_string(ne0) + " elements is not a multiple of 32");
@@ -487,7 +494,11 @@ GgufInfo read_gguf_info(const std::string& path) {
     info.metadata.emplace(std::move(key), std::move(v));
   }
   if (const auto it = info.metadata.find("general.alignment"); it != info.metadata.end()) {
-    info.alignment = it->second.as_uint("general.alignment");
+    try {
+      info.alignment = it->second.as_uint("general.alignment");
+    } catch (const LmError& e) {
+      throw LmError(path + ": " + e.what());  // the accessor knows the key, not the file
+    }
     if (info.alignment == 0 || (info.alignment & (info.alignment - 1)) != 0)
       throw LmError(path + ": general.alignment " + std::to_string(info.alignment) + " is not a power of two");
   }
@@ -505,7 +516,10 @@ GgufInfo read_gguf_info(const std::string& path) {
     } catch (const LmError& e) {
       throw LmError(path + ": tensor " + t.name + ": " + e.what());
     }
-    for (std::size_t d = 1; d < t.ne.size(); ++d) t.bytes *= t.ne[d];
+    for (std::size_t d = 1; d < t.ne.size(); ++d)
+      if (__builtin_mul_overflow(t.bytes, t.ne[d], &t.bytes))
+        throw LmError(path + ": tensor " + t.name + ": ne[" + std::to_string(d) + "] = " + std::to_string(t.ne[d]) +
+                      " makes the tensor larger than 2^64 bytes");
     if (t.offset % info.alignment != 0)
       throw LmError(path + ": tensor " + t.name + " offset " + std::to_string(t.offset) + " is not aligned to " +
                     std::to_string(info.alignment));
@@ -516,13 +530,16 @@ GgufInfo read_gguf_info(const std::string& path) {
   std::vector<const GgufTensorInfo*> by_offset;
   for (const auto& t : info.tensors) by_offset.push_back(&t);
   std::sort(by_offset.begin(), by_offset.end(), [](auto* a, auto* b) { return a->offset < b->offset; });
+  // Compared as sizes left, not as sums: offset + bytes of a corrupt entry can pass 2^64.
+  const std::uint64_t data_bytes = info.file_size > info.data_offset ? info.file_size - info.data_offset : 0;
   std::uint64_t end = 0;
   for (const auto* t : by_offset) {
     if (t->offset < end) throw LmError(path + ": tensor " + t->name + " overlaps the tensor before it");
+    if (t->offset > data_bytes || t->bytes > data_bytes - t->offset)
+      throw LmError(path + ": tensor " + t->name + " (offset " + std::to_string(t->offset) + ", " +
+                    std::to_string(t->bytes) + " bytes) ends past the end of the file (" +
+                    std::to_string(info.file_size) + " bytes, data from byte " + std::to_string(info.data_offset) + ")");
     end = t->offset + t->bytes;
-    if (info.data_offset + end > info.file_size)
-      throw LmError(path + ": tensor " + t->name + " ends at byte " + std::to_string(info.data_offset + end) +
-                    ", past the end of the file (" + std::to_string(info.file_size) + ")");
   }
   return info;
 }

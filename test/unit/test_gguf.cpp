@@ -309,6 +309,41 @@ TEST_F(GgufTest, BadInputsNameTheFileAndTensor) {
   EXPECT_CONTAINS(error_of([&] { read_gguf_info(path("ok.gguf")); }), "output_norm.weight");
 }
 
+// Header numbers that overflow: ne[1] = 2^62 (the byte count wrapped, and reading the tensor
+// asked std::vector for more than it can hold), an offset near 2^64 (offset + bytes wrapped
+// past the end-of-file check), and a general.alignment of the wrong type (the error did not
+// name the file).
+TEST_F(GgufTest, OverflowingSizesAndOffsetsAreRejected) {
+  const std::string model = write_model("o", small_config(true));
+  GgufExportOptions o;
+  o.type = GgufFileType::F32;
+  export_gguf(model, kTokenizer, path("o.gguf"), o);
+  const GgufInfo info = read_gguf_info(path("o.gguf"));
+  std::ifstream in(path("o.gguf"), std::ios::binary);
+  const std::string bytes((std::istreambuf_iterator<char>(in)), {});
+  const GgufTensorInfo& t = info.tensor("token_embd.weight");
+  ASSERT_EQ(t.ne.size(), 2u);
+  // After the name: n_dims (4), ne[0] (8), ne[1] (8), type (4), offset (8).
+  const std::size_t at = bytes.rfind(t.name, info.data_offset) + t.name.size();
+  auto patched = [&](const std::string& name, std::size_t where, std::uint64_t value, std::size_t width) {
+    std::string b = bytes;
+    std::memcpy(b.data() + where, &value, width);
+    std::ofstream(path(name), std::ios::binary) << b;
+    return path(name);
+  };
+  std::string p = patched("ne.gguf", at + 12, 1ull << 62, 8);
+  std::string e = error_of([&] { read_gguf_info(p); });
+  EXPECT_CONTAINS(e, p + ": tensor token_embd.weight: ne[1] = 4611686018427387904 makes the tensor larger than 2^64 bytes");
+  p = patched("offset.gguf", at + 24, ~0ull - 31, 8);  // 2^64 - 32, aligned
+  e = error_of([&] { read_gguf_info(p); });
+  EXPECT_CONTAINS(e, p + ": tensor token_embd.weight (offset 18446744073709551584");
+  EXPECT_CONTAINS(e, "past the end of the file");
+  const std::size_t key = bytes.find("general.alignment") + std::strlen("general.alignment");
+  p = patched("align.gguf", key, 6, 4);  // value type u32 -> f32
+  e = error_of([&] { read_gguf_info(p); });
+  EXPECT_CONTAINS(e, p + ": gguf: key general.alignment is not an unsigned integer");
+}
+
 TEST_F(GgufTest, CommandLineWritesTheFile) {
   const std::string model = write_model("m", small_config(true));
   fs::copy_file(kTokenizer, model + "/tokenizer.json");
