@@ -342,6 +342,9 @@ bla_unit_test(test_encoder LIBS bla_encoder)
 bla_unit_test(test_policy LIBS bla_policy)
 bla_unit_test(test_live_policy LIBS bla_policy)
 bla_unit_test(test_dashboard LIBS bla_dashboard)
+# every file reader against seeded mutants of the files the project writes (crashes, hangs,
+# allocations beyond the file's size, errors that do not name the file)
+bla_unit_test(test_fuzz_readers LIBS bla_eeg bla_io bla_lm bla_sim bla_policy nlohmann_json::nlohmann_json)
 # the `bla` tool's commands
 bla_unit_test(test_cli TOOL LIBS bla_common)
 bla_unit_test(test_cli_encode TOOL LIBS bla_encoder)
