@@ -308,7 +308,7 @@ void add_event(Timeline& tl, std::uint16_t code, std::int64_t sample, std::int64
   tl.events.push_back({code, sample, duration, bci2a::event_description(code)});
 }
 
-Timeline build_timeline(int n_eog_runs, double rejected_fraction, Rng& rng) {
+Timeline build_timeline(int n_eog_runs, int trial_runs, int trials_per_run, double rejected_fraction, Rng& rng) {
   Timeline tl;
   std::int64_t t = 0;
 
@@ -346,12 +346,12 @@ Timeline build_timeline(int n_eog_runs, double rejected_fraction, Rng& rng) {
     for (int i = 0; i < count; ++i) rejected[order[i]] = true;
   }
 
-  for (int run = 0; run < bci2a::kRunsPerSession; ++run) {
+  for (int run = 0; run < trial_runs; ++run) {
     add_event(tl, bci2a::code::kNewRun, t, 0);
     t += to_samples(kRunLeadIn);
     std::vector<int> labels;
     for (int c = 0; c < bci2a::kNumClasses; ++c)
-      for (int k = 0; k < bci2a::kTrialsPerRun / bci2a::kNumClasses; ++k) labels.push_back(c);
+      for (int k = 0; k < trials_per_run / bci2a::kNumClasses; ++k) labels.push_back(c);
     rng.shuffle(labels);
     for (int label : labels) {
       TrialInfo trial;
@@ -464,6 +464,12 @@ Recording synthesize_session(int subject, char session, const SyntheticOptions& 
     throw std::invalid_argument("n_eog_runs must be 0..3, got " + std::to_string(options.n_eog_runs));
   if (!(options.rejected_fraction >= 0 && options.rejected_fraction <= 1))
     throw std::invalid_argument("rejected_fraction must be in [0, 1]");
+  if (options.trial_runs < 1 || options.trial_runs > bci2a::kRunsPerSession)
+    throw std::invalid_argument("trial_runs must be 1..6, got " + std::to_string(options.trial_runs));
+  if (options.trials_per_run < bci2a::kNumClasses || options.trials_per_run > bci2a::kTrialsPerRun ||
+      options.trials_per_run % bci2a::kNumClasses != 0)
+    throw std::invalid_argument("trials_per_run must be a multiple of 4 in 4..48, got " +
+                                std::to_string(options.trials_per_run));
 
   const std::uint64_t seed = options.seed;
   const SyntheticSubject subj = synthetic_subject(subject, seed);
@@ -471,7 +477,8 @@ Recording synthesize_session(int subject, char session, const SyntheticOptions& 
   const auto subj_key = static_cast<std::uint64_t>(subject);
 
   Rng events_rng(stream_key(seed, subj_key, sess, "events"));
-  Timeline tl = build_timeline(options.n_eog_runs, options.rejected_fraction, events_rng);
+  Timeline tl = build_timeline(options.n_eog_runs, options.trial_runs, options.trials_per_run,
+                               options.rejected_fraction, events_rng);
   const std::int64_t n = tl.n_samples;
   const auto pos = electrode_positions();
 

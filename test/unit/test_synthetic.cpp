@@ -195,6 +195,27 @@ TEST(Synthetic, A04TStyleSessionHasOneEogRun) {
   EXPECT_LT(rec.n_samples(), session(1, 'T').n_samples());
 }
 
+TEST(Synthetic, ShortSessionHasTheRunsAndTrialsAskedFor) {
+  SyntheticOptions opt;
+  opt.n_eog_runs = 0;
+  opt.trial_runs = 2;
+  opt.trials_per_run = 8;
+  std::vector<int> labels;
+  const Recording rec = synthesize_session(2, 'E', opt, &labels);
+  EXPECT_EQ(count_code(rec, code::kNewRun), 2);
+  EXPECT_EQ(count_code(rec, code::kTrialStart), 16);
+  EXPECT_EQ(count_code(rec, code::kCueUnknown), 16);
+  ASSERT_EQ(labels.size(), 16u);
+  for (int c = 1; c <= 4; ++c) EXPECT_EQ(std::count(labels.begin(), labels.end(), c), 4) << "class " << c;
+  EXPECT_LT(rec.n_samples(), session(2, 'E').n_samples() / 10);
+  EXPECT_EQ(rec.n_channels(), 25);
+  for (auto [runs, trials] : {std::pair{0, 48}, std::pair{7, 48}, std::pair{6, 6}, std::pair{6, 52}}) {
+    opt.trial_runs = runs;
+    opt.trials_per_run = trials;
+    EXPECT_THROW(synthesize_session(2, 'T', opt), std::invalid_argument) << runs << " runs of " << trials;
+  }
+}
+
 TEST(Synthetic, DeterministicInSeedSubjectAndSession) {
   SyntheticOptions opt;
   std::vector<int> la, lb;

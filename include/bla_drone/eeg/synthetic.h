@@ -34,6 +34,12 @@ struct SyntheticOptions {
   std::uint64_t seed = 2025;
   int n_eog_runs = 3;          // 3 as in most real sessions, 1 as in A04T
   double rejected_fraction = 0.04;
+  // A shorter session, for tests that need a real-looking recording but not 40 minutes of
+  // one: the first trial_runs motor-imagery runs, of trials_per_run trials each (a multiple
+  // of 4, the classes balanced in each run). With fewer trials per run the labels are
+  // shuffled differently, so it is not a prefix of the full session.
+  int trial_runs = 6;          // 1..6
+  int trials_per_run = 48;     // 4..48, a multiple of 4
 };
 
 // The per-subject parameters for `subject` (1..9) under `seed`.
