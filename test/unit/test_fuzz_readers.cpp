@@ -247,18 +247,19 @@ class Mutator {
     if (magic > 0) add("zero-filled after the magic", seed_.substr(0, magic) + Bytes(seed_.size() - magic, '\0'));
   }
 
-  // The standard set for a binary format.
-  void binary(const Layout& L, int scale = 1) {
+  // The standard set for a binary format; `scale` multiplies the counts of the random cases.
+  void binary(const Layout& L, double scale = 1) {
+    const auto n = [&](int count) { return static_cast<int>(std::lround(count * scale)); };
     add("the seed itself", seed_);
-    truncations(L.header_end, 24 * scale);
-    flips(0, L.header_end, 60 * scale, 1, "the header");
-    flips(0, seed_.size(), 30 * scale, 1, "the file");
-    flips(0, L.header_end, 40 * scale, 16, "the header");
-    flips(0, seed_.size(), 20 * scale, 16, "the file");
-    random_fields(0, L.header_end, 60 * scale);
+    truncations(L.header_end, n(24));
+    flips(0, L.header_end, n(60), 1, "the header");
+    flips(0, seed_.size(), n(30), 1, "the file");
+    flips(0, L.header_end, n(40), 16, "the header");
+    flips(0, seed_.size(), n(20), 16, "the file");
+    random_fields(0, L.header_end, n(60));
     if (L.tail_begin < seed_.size()) {
-      flips(L.tail_begin, seed_.size(), 30 * scale, 1, "the tail");
-      random_fields(L.tail_begin, seed_.size(), 30 * scale);
+      flips(L.tail_begin, seed_.size(), n(30), 1, "the tail");
+      random_fields(L.tail_begin, seed_.size(), n(30));
     }
     fields(L);
     wholesale(L.magic);
@@ -279,15 +280,16 @@ class Mutator {
     add(std::string("dropped the last ") + name, Bytes(seed_).erase(at.back(), 1));
   }
 
-  void text(int scale = 1) {
+  void text(double scale = 1) {
+    const auto n = [&](int count) { return static_cast<int>(std::lround(count * scale)); };
     add("the seed itself", seed_);
-    truncations(seed_.size(), 20 * scale);
-    flips(0, seed_.size(), 30 * scale, 1, "the text");
-    flips(0, seed_.size(), 15 * scale, 16, "the text");
-    drop_char("}]", 10 * scale, "a closing brace");
-    drop_char("\"", 8 * scale, "a quote");
-    drop_char(":,", 6 * scale, "a colon or comma");
-    drop_char("<>/", 10 * scale, "a tag character");
+    truncations(seed_.size(), n(20));
+    flips(0, seed_.size(), n(30), 1, "the text");
+    flips(0, seed_.size(), n(15), 16, "the text");
+    drop_char("}]", n(10), "a closing brace");
+    drop_char("\"", n(8), "a quote");
+    drop_char(":,", n(6), "a colon or comma");
+    drop_char("<>/", n(10), "a tag character");
     wholesale(0);
   }
 
@@ -346,7 +348,7 @@ void json_edits(Mutator& m, const json& doc, int n, const std::function<Bytes(co
     json edited = doc;
     edited.at(p) = v;
     const std::string shown = v.is_string() && v.get<std::string>().size() > 20 ? "a 100000-char string" : v.dump();
-    m.add("set " + p.to_string() + " = " + shown, frame(edited.dump(1)));
+    m.add("set " + p.to_string() + " = " + shown, frame(edited.dump()));
   }
   for (int i = 0; i < n / 5; ++i) {
     const json::json_pointer& p = pick();
@@ -356,14 +358,14 @@ void json_edits(Mutator& m, const json& doc, int n, const std::function<Bytes(co
       parent.erase(p.back());
     else
       parent.erase(static_cast<std::size_t>(std::stoul(p.back())));
-    m.add("removed " + p.to_string(), frame(edited.dump(1)));
+    m.add("removed " + p.to_string(), frame(edited.dump()));
   }
   const std::string placeholder = "@@deep@@";
   for (std::size_t depth : {1000u, 100000u}) {
     json edited = doc;
     const json::json_pointer& p = nodes[shallow.empty() ? 0 : shallow[m.rng().below(shallow.size())]].first;
     edited.at(p) = placeholder;
-    std::string text = edited.dump(1);
+    std::string text = edited.dump();
     text.replace(text.find(json(placeholder).dump()), json(placeholder).dump().size(), deep_arrays(depth));
     m.add("set " + p.to_string() + " to arrays nested " + std::to_string(depth) + " deep", frame(text));
   }
@@ -616,7 +618,7 @@ void fuzz(const std::string& reader, const std::vector<Case>& cases, const std::
 
 // ------------------------------------------------------------------ seeds
 
-// Runs `make` in a forked child and waits for it. What making a seed needs (a whole synthetic
+// Runs `make` in a forked child and waits for it. What making a seed needs (a synthetic
 // session, an LM's weights) then never enters this process, whose memory every case's fork
 // copies the page tables of (0.1 ms per MB here).
 void in_child(const std::function<void()>& make) {
@@ -641,15 +643,19 @@ void in_child(const std::function<void()>& make) {
 
 std::string seed_path(const std::string& name) { return (scratch() / ("seed_" + name)).string(); }
 
-// A short piece of a synthetic session (22 EEG + 3 EOG, 250 Hz): the first motor-imagery run
-// from its start through its first trial, events shifted with it; written once as GDF, EDF+,
-// BDF+ and in the BNCI .mat layout.
+// A short piece of a synthetic session (22 EEG + 3 EOG, 250 Hz): a session of one run of 4
+// trials, from the run's start through its first trial, events shifted with it; written once
+// as GDF, EDF+, BDF+ and in the BNCI .mat layout.
 void write_synthetic_seeds() {
   static bool done = false;
   if (done) return;
   in_child([] {
     using namespace bla::eeg;
-    const Recording full = synthesize_session(1, 'T');
+    SyntheticOptions short_session;
+    short_session.n_eog_runs = 0;
+    short_session.trial_runs = 1;
+    short_session.trials_per_run = 4;
+    const Recording full = synthesize_session(1, 'T', short_session);
     std::int64_t begin = -1;
     for (const Event& e : full.events)
       if (e.code == bci2a::code::kTrialStart) {
@@ -747,7 +753,7 @@ TEST_F(FuzzReaders, GdfEdfBdf) {
     const std::string seed = seed_path(std::string("rec.") + f.ext);
     Mutator m(read_bytes(seed), 0x6764660000ull + static_cast<unsigned char>(f.ext[0]));
     const Layout L = std::string(f.ext) == "gdf" ? gdf_layout(m.seed()) : edf_layout(m.seed());
-    m.binary(L);
+    m.binary(L, std::string(f.ext) == "gdf" ? 1.0 : 0.6);  // EDF and BDF share one reader
     fuzz(f.name, m.cases(), case_path(std::string("case.") + f.ext),
          [](const std::string& p) { bla::eeg::read_recording(p); });
   }
@@ -840,15 +846,15 @@ TEST_F(FuzzReaders, TokenizerJson) {
   Mutator m(read_bytes(kSource + "/models/tiny_tokenizer/tokenizer.json"), 0x746f6b);
   m.text();
   const json doc = json::parse(m.seed());
-  json_edits(m, doc, 150, json_text);
+  json_edits(m, doc, 100, json_text);  // the slowest reader per case: fewer edits
   // Ids far beyond the vocabulary's size, yet below 2^24 (ids index the token table).
   for (const std::int64_t id : {1000000, 8388608, 16777215}) {
     json edited = doc;
     edited["model"]["vocab"].begin().value() = id;
-    m.add("the first vocab id = " + std::to_string(id), edited.dump(1));
+    m.add("the first vocab id = " + std::to_string(id), edited.dump());
     edited = doc;
     edited["added_tokens"][0]["id"] = id;
-    m.add("the first added token's id = " + std::to_string(id), edited.dump(1));
+    m.add("the first added token's id = " + std::to_string(id), edited.dump());
   }
   fuzz("tokenizer.json", m.cases(), case_path("tokenizer.json"), [](const std::string& p) {
     const auto tok = bla::lm::Tokenizer::from_file(p);
