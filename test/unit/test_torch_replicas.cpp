@@ -9,6 +9,7 @@
 #include <gtest/gtest.h>
 #include <torch/torch.h>
 
+#include <algorithm>
 #include <map>
 #include <string>
 #include <thread>
@@ -79,8 +80,13 @@ TEST(EncoderReplicas, SummedGradientsAreTheWholeBatchGradient) {
       EXPECT_NEAR(a.loss_sum, b.loss_sum, 1e-4 * std::abs(a.loss_sum)) << what;
       EXPECT_EQ(a.correct, b.correct) << what;
       ASSERT_EQ(ga.size(), gb.size());
+      // A bias feeding a batch norm in training mode has a true gradient of zero and a
+      // float-noise one (~1e-7) whose value depends on the summation order: the floor of the
+      // tolerance is set by the model's largest gradient, not by each parameter's own.
+      double largest = 0;
+      for (const auto& entry : ga) largest = std::max(largest, max_abs(entry.second));
       for (const auto& [name, g] : ga)
-        EXPECT_LT(max_abs(gb.at(name) - g), 1e-4 * (1e-3 + max_abs(g))) << what << " " << name;
+        EXPECT_LT(max_abs(gb.at(name) - g), 1e-4 * (1e-2 * largest + max_abs(g))) << what << " " << name;
     }
 }
 
