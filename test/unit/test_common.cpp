@@ -327,6 +327,14 @@ TEST(Strings, TrimLowerSplitJoin) {
   EXPECT_EQ(join({}, ", "), "");
 }
 
+TEST(Strings, ExcerptForOneLogLine) {
+  EXPECT_EQ(excerpt("left hand: up"), "left hand: up");
+  EXPECT_EQ(excerpt(std::string("a\0b\n\xff", 5)), "a\\x00b\\x0a\\xff");
+  EXPECT_EQ(excerpt("\xc3\x96st"), "\\xc3\\x96st");  // UTF-8 as bytes, never half a character
+  EXPECT_EQ(excerpt(std::string(1000000, 'x'), 4), "xxxx... (1000000 bytes)");
+  EXPECT_EQ(excerpt(""), "");
+}
+
 TEST(Strings, JsonNestingBeyondALimit) {
   EXPECT_EQ(json_nesting_beyond("{\"a\": [1, {\"b\": []}]}", 4), std::string::npos);
   EXPECT_EQ(json_nesting_beyond("{\"a\": [1, {\"b\": []}]}", 2), 10u);  // the '{' of level 3

@@ -15,6 +15,10 @@ std::string lower_ascii(std::string_view s);
 // The pieces between the separators, each trimmed; empty pieces dropped.
 std::vector<std::string> split(std::string_view s, char separator);
 std::string join(const std::vector<std::string>& items, std::string_view separator);
+// Text from outside (an instruction, a label) made safe for one log line: bytes outside
+// printable ASCII as \xNN (UTF-8 included, so a line never holds a broken sequence), cut
+// after `max_bytes` of the input with "... (N bytes)" appended.
+std::string excerpt(std::string_view text, std::size_t max_bytes = 80);
 
 // JSON readers refuse documents nested deeper than this before parsing them: nlohmann parses
 // any depth, but its dump() and copies recurse once per level, so 100,000 nested arrays (a
