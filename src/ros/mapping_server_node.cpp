@@ -6,6 +6,9 @@
 #include <utility>
 
 #include "bla_drone/Mapping.h"
+#include "bla_drone/actions/instruction.h"
+#include "bla_drone/common/strings.h"
+#include "bla_drone/ros/diagnostics.h"
 #include "bla_drone/ros/mapping_msgs.h"
 
 namespace bla::nodes {
@@ -39,7 +42,26 @@ MappingServerNode::MappingServerNode(ros::NodeHandle nh, ros::NodeHandle pnh)
   instruction_sub_ = nh_.subscribe("bla/instruction", 10, &MappingServerNode::on_instruction, this);
   set_srv_ = nh_.advertiseService("bla/set_mapping", &MappingServerNode::on_set, this);
   get_srv_ = nh_.advertiseService("bla/get_mapping", &MappingServerNode::on_get, this);
+  // A respawned server: the mapping accepted before the restart, not the default.
+  std::string last;
+  if (pnh_.getParam("last_instruction", last) && !last.empty()) {
+    const policy::MappingUpdate u = register_.apply(last);
+    if (u.ok)
+      ROS_INFO("mapping_server: restored mapping %u from ~last_instruction (accepted before a restart): %s",
+               u.state.index, u.state.instruction.c_str());
+    else
+      ROS_WARN("mapping_server: ignoring ~last_instruction \"%s\": %s; starting with the default",
+               common::excerpt(last).c_str(), u.error.c_str());
+  }
+  pnh_.setParam("last_instruction", register_.state().instruction);
   publish();
+  conversions::add_health_status(updater_, "instructions", health_,
+                                 [this](diagnostic_updater::DiagnosticStatusWrapper& status) {
+    status.add("mapping index", register_.state().index);
+    status.add("mapping", register_.state().instruction);
+  });
+  diagnostics_timer_ =
+      nh_.createWallTimer(ros::WallDuration(0.5), [this](const ros::WallTimerEvent&) { updater_.update(); });
   ROS_INFO("mapping_server: %s (mapping %u)", register_.state().instruction.c_str(), register_.state().index);
 }
 
@@ -52,15 +74,21 @@ policy::MappingUpdate MappingServerNode::apply(const std::string& text, const ch
     u.error = "too many instructions: at most " + std::to_string(limiter_.max_events()) +
               " per second (max_changes_per_second)";
   }
+  const std::string shown = common::excerpt(text);
   if (!u.ok) {
-    ROS_WARN("mapping_server: rejected instruction from %s via %s \"%s\": %s; the mapping stays %s", who.c_str(), via,
-             text.c_str(), u.error.c_str(), u.state.instruction.c_str());
+    health_.increment(kRejected);
+    ROS_WARN_THROTTLE(0.2, "mapping_server: rejected instruction from %s via %s \"%s\": %s; the mapping stays %s (%lld rejected so far)",
+                      who.c_str(), via, shown.c_str(), common::excerpt(u.error, 200).c_str(), u.state.instruction.c_str(),
+                      static_cast<long long>(health_.total(kRejected)));
     std_msgs::String e;
-    e.data = "\"" + text + "\": " + u.error;
+    // Whole up to the longest instruction the parser accepts, so the sender sees what it sent.
+    e.data = "\"" + common::excerpt(text, actions::kMaxInstructionLength) + "\": " + u.error;
     error_pub_.publish(e);
   } else {
-    ROS_INFO("mapping_server: %s via %s \"%s\" -> %s (mapping %u)%s", who.c_str(), via, text.c_str(),
+    health_.increment(kAccepted);
+    ROS_INFO("mapping_server: %s via %s \"%s\" -> %s (mapping %u)%s", who.c_str(), via, shown.c_str(),
              u.state.instruction.c_str(), u.state.index, u.changed ? "" : ", unchanged");
+    pnh_.setParam("last_instruction", u.state.instruction);
     // Republished even when unchanged: a subscriber sees its instruction acknowledged.
     publish();
   }
