@@ -29,7 +29,16 @@
        doc="seconds into the session to start at (125 skips the EOG calibration runs of BCI IV 2a sessions)"/>
   <arg name="loop" default="false" doc="replay the session again when it ends"/>
   <arg name="required" default="true" doc="end the launch when the replay ends or fails"/>
-  <arg name="policy_respawn" default="false" doc="restart bla_policy if it dies"/>
+  <!-- Restarts: with respawn (the default) roslaunch restarts eeg_encoder, mapping_server,
+       bla_policy and quadrotor_sim 1 s after one dies. mapping_server then restores the last
+       accepted mapping (its ~last_instruction, reset to "" here at each launch) and
+       republishes it latched; eeg_encoder starts its windows afresh (those that ended while it
+       was down are lost); bla_policy decides again on the next brain tokens (quadrotor_sim
+       hovers after command_timeout without actions meanwhile); quadrotor_sim starts again at
+       its start pose, hovering (the flight is not restored). With respawn:=false
+       quadrotor_sim is required: the launch ends when it dies. -->
+  <arg name="respawn" default="true" doc="restart eeg_encoder, mapping_server, bla_policy and quadrotor_sim when they die"/>
+  <arg name="policy_respawn" default="$(arg respawn)" doc="restart bla_policy if it dies (default: respawn)"/>
   <arg name="restrict_to_mapping" default="false" doc="decode only the mapping's four actions"/>
   <arg name="dashboard" default="true" doc="render bla/dashboard"/>
   <arg name="alignment" default="running"
@@ -46,15 +55,20 @@
        models load (eeg_replay's wait_for_subscribers). -->
   <param name="eeg_replay/wait_for_subscribers" value="30.0"/>
 
-  <node pkg="bla_drone" type="eeg_encoder" name="eeg_encoder" output="screen">
+  <node pkg="bla_drone" type="eeg_encoder" name="eeg_encoder" output="screen" respawn="$(arg respawn)"
+        respawn_delay="1">
     <rosparam command="load" file="$(find bla_drone)/config/eeg_encoder.yaml"/>
     <param name="model" value="$(arg model)"/>
     <param name="alignment" value="$(arg alignment)"/>
   </node>
 
-  <node pkg="bla_drone" type="mapping_server" name="mapping_server" output="screen">
+  <node pkg="bla_drone" type="mapping_server" name="mapping_server" output="screen" respawn="$(arg respawn)"
+        respawn_delay="1">
     <rosparam command="load" file="$(find bla_drone)/config/mapping_server.yaml"/>
     <param name="default_instruction" value="$(arg instruction)"/>
+    <!-- Set once per launch (a respawn does not set parameters again): a new launch starts
+         with `instruction`, a respawned server with the mapping it last accepted. -->
+    <param name="last_instruction" value=""/>
   </node>
 
   <node pkg="bla_drone" type="bla_policy" name="bla_policy" output="screen" respawn="$(arg policy_respawn)"
@@ -74,5 +88,6 @@
     <arg name="rviz" value="$(arg rviz)"/>
     <arg name="rviz_config" value="$(arg rviz_config)"/>
     <arg name="rviz_args" value="$(arg rviz_args)"/>
+    <arg name="respawn" value="$(arg respawn)"/>
   </include>
 </launch>

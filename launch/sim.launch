@@ -20,12 +20,15 @@
   <arg name="speed" default="1.0" doc="1 = real time, 10 = ten times faster, 0 = as fast as possible"/>
   <arg name="drive_clock" default="false" doc="publish /clock from the simulation (sets use_sim_time)"/>
   <arg name="urdf" default="$(find bla_drone)/urdf/quadrotor.urdf"/>
+  <arg name="respawn" default="false"
+       doc="restart quadrotor_sim 1 s after it dies (at its start pose, hovering); otherwise it is required"/>
 
   <!-- The simulator is then the time source of everything in this launch. -->
   <param name="use_sim_time" value="true" if="$(arg drive_clock)"/>
   <param name="robot_description" textfile="$(arg urdf)"/>
 
-  <node pkg="bla_drone" type="quadrotor_sim" name="quadrotor_sim" output="screen" required="true">
+  <node pkg="bla_drone" type="quadrotor_sim" name="quadrotor_sim" output="screen"
+        required="$(eval not respawn)" respawn="$(arg respawn)" respawn_delay="1">
     <rosparam command="load" file="$(find bla_drone)/config/quadrotor_sim.yaml"/>
     <param name="urdf" value="$(arg urdf)"/>
     <param name="speed" value="$(arg speed)"/>

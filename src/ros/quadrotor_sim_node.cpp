@@ -109,6 +109,8 @@ QuadrotorSimNode::QuadrotorSimNode(ros::NodeHandle nh, ros::NodeHandle pnh)
   conversions::add_health_status(updater_, "flight", health_,
                                  [this](diagnostic_updater::DiagnosticStatusWrapper& status) {
     status.add("flight status", sim::to_string(sim_.status()));
+    // true: no bla/action or cmd_vel for command_timeout, the drone hovers where it is.
+    status.add("command timed out", sim_.command_timed_out());
   });
   ROS_INFO("quadrotor_sim: %s, %.3f kg, %.0f Hz physics, %.0f Hz publish, speed %s%s, start (%.2f, %.2f, %.2f)",
            params_.urdf.c_str(), sim_.model().mass, params_.world.physics_rate, params_.publish_rate,
