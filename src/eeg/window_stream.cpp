@@ -15,6 +15,8 @@ namespace {
 
 namespace code = bci2a::code;
 
+constexpr std::size_t kMaxTrials = 4096;
+
 std::string join(const std::vector<std::string>& items, const char* sep = ", ") {
   std::string out;
   for (std::size_t i = 0; i < items.size(); ++i) {
@@ -175,6 +177,8 @@ void WindowStream::add_chunk(std::int64_t first_sample, const SampleMatrix& samp
     throw WindowStreamError(where + ": " + std::to_string(samples.cols()) + " columns but " +
                             std::to_string(labels.size()) + " channel labels");
   if (first_sample < 0) throw WindowStreamError(where + ": negative sample index");
+  if (first_sample > kMaxSampleIndex - samples.rows())
+    throw WindowStreamError(where + ": sample index beyond " + std::to_string(kMaxSampleIndex));
   if (!(std::fabs(sample_rate - options_.sample_rate) <= 1e-3 * options_.sample_rate))
     throw WindowStreamError(where + ": sample rate " + std::to_string(sample_rate) +
                             " Hz, the encoder expects " + std::to_string(options_.sample_rate) + " Hz");
@@ -231,7 +235,13 @@ void WindowStream::add_chunk(std::int64_t first_sample, const SampleMatrix& samp
   stats_.samples += n;
 }
 
-void WindowStream::add_event(std::int64_t sample, std::uint16_t event_code) {
+bool WindowStream::add_event(std::int64_t sample, std::uint16_t event_code) {
+  const std::string where = "event " + std::to_string(event_code) + " at sample " + std::to_string(sample);
+  if (sample < 0) throw WindowStreamError(where + ": negative sample index");
+  if (sample > kMaxSampleIndex) throw WindowStreamError(where + ": sample index beyond " + std::to_string(kMaxSampleIndex));
+  if (end_ >= 0 && sample - end_ > capacity_)
+    throw WindowStreamError(where + ": " + std::to_string(sample - end_) + " samples ahead of the stream (at sample " +
+                            std::to_string(end_) + "; at most buffer_seconds, " + std::to_string(capacity_) + ")");
   // The latest trial that starts at or before `sample`, within one trial's length.
   const auto owner = [&]() -> Trial* {
     for (auto it = recent_.rbegin(); it != recent_.rend(); ++it)
@@ -240,7 +250,10 @@ void WindowStream::add_event(std::int64_t sample, std::uint16_t event_code) {
   };
   if (event_code == code::kTrialStart) {
     for (const Trial& t : recent_)
-      if (t.start == sample) return;  // the same event twice
+      if (t.start == sample) return false;  // the same event twice
+    // A buffer holds a few trials; thousands are a flood (before any chunk, nothing prunes them).
+    if (recent_.size() >= kMaxTrials)
+      throw WindowStreamError(where + ": " + std::to_string(kMaxTrials) + " trials are waiting already");
     Trial t;
     t.start = sample;
     t.rejected = last_reject_ == sample;
@@ -252,14 +265,14 @@ void WindowStream::add_event(std::int64_t sample, std::uint16_t event_code) {
                                       [](std::int64_t s, const Trial& x) { return s < x.start; });
       pending_.insert(p, t);
     }
-    return;
+    return true;
   }
   const bool cue = bci2a::class_of_cue(event_code) >= 0 || event_code == code::kCueUnknown;
-  if (!cue && event_code != code::kRejectedTrial) return;
+  if (!cue && event_code != code::kRejectedTrial) return false;
   Trial* t = owner();
   if (t == nullptr) {
     if (event_code == code::kRejectedTrial) last_reject_ = sample;
-    return;
+    return event_code == code::kRejectedTrial;
   }
   // The pending copy (Cue) is the one handed out; keep both in step.
   Trial* p = nullptr;
@@ -272,6 +285,7 @@ void WindowStream::add_event(std::int64_t sample, std::uint16_t event_code) {
     t->rejected = true;
     if (p) p->rejected = true;
   }
+  return true;
 }
 
 std::string WindowStream::extract(std::int64_t first, StreamWindow& out) const {

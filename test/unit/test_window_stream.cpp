@@ -404,4 +404,39 @@ TEST(WindowStream, MissingChannelsAreNamed) {
   EXPECT_EQ(parse_window_kind("Sliding"), WindowKind::Sliding);
 }
 
+// Indices no stream reaches are refused and leave the stream as it was: a chunk or event
+// beyond kMaxSampleIndex (whose arithmetic would overflow), a negative event, an event
+// further ahead of the samples than the buffer holds, a flood of trial starts.
+TEST(WindowStream, SampleIndicesOutOfRangeAreRefused) {
+  const Recording& rec = session();
+  WindowStream ws(cue_options());
+  const SampleMatrix block = rec.samples.topRows(10);
+  EXPECT_THROW(ws.add_chunk(kMaxSampleIndex - 5, block, labels_of(rec), 250.0), WindowStreamError);
+  EXPECT_EQ(ws.end_sample(), -1);
+  ws.add_chunk(1000, block, labels_of(rec), 250.0);
+  EXPECT_THROW(ws.add_event(-1, 768), WindowStreamError);
+  EXPECT_THROW(ws.add_event(kMaxSampleIndex + 1, 768), WindowStreamError);
+  EXPECT_THROW(ws.add_event(1010 + 3001, 768), WindowStreamError);  // buffer 12 s = 3000 samples
+  EXPECT_TRUE(ws.add_event(1010 + 3000, 768));
+  EXPECT_FALSE(ws.add_event(1010 + 3000, 768));  // the same trial start twice
+  EXPECT_FALSE(ws.add_event(1500, 769));         // a cue without a trial start before it
+  EXPECT_FALSE(ws.add_event(1500, 65535));       // not an event of the paradigm
+  WindowStream early(cue_options());
+  for (int i = 0; i < 4096; ++i) early.add_event(i, 768);  // before any chunk: nothing prunes them
+  EXPECT_THROW(early.add_event(5000, 768), WindowStreamError);
+  // The stream still works: the trial at 4010 gets its window.
+  const std::int64_t start = 4010;
+  for (std::int64_t s = 1010; s < start + 1500; s += 10) {
+    SampleMatrix b = rec.samples.middleRows(static_cast<Eigen::Index>(s), 10);
+    ws.add_chunk(s, b, labels_of(rec), 250.0);
+    if (s == start) {
+      EXPECT_TRUE(ws.add_event(start + 500, 769));  // its cue, once within reach
+    }
+  }
+  const std::vector<StreamWindow> got = ws.take_windows();
+  ASSERT_EQ(got.size(), 1u);
+  EXPECT_EQ(got[0].window_end_sample, start + 1499);
+  EXPECT_EQ(got[0].true_class, 0);
+}
+
 }  // namespace

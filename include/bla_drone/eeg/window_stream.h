@@ -39,6 +39,10 @@ class WindowStreamError : public bla::Error {
   using bla::Error::Error;
 };
 
+// The largest sample index a chunk or event may carry (2^62: 584 years at 250 kHz), so that
+// index arithmetic never overflows; larger ones are errors.
+constexpr std::int64_t kMaxSampleIndex = std::int64_t{1} << 62;
+
 enum class WindowKind { Cue, Sliding };
 const char* to_string(WindowKind kind);  // "cue" / "sliding"
 // "cue" / "sliding" (any case); throws WindowStreamError otherwise.
@@ -90,13 +94,18 @@ class WindowStream {
   // inside a chunk are stamped at the pace the chunk stamps advance (a replay at 10x speed
   // stamps 0.4 ms apart), at the nominal rate for the first chunk and after a jump. Throws
   // WindowStreamError, leaving the stream as it was, when the columns and labels disagree,
-  // the rate is not the expected one or a BCI IV 2a EEG channel is missing (all named).
-  // Channels beyond the 22 (EOG, ...) are ignored.
+  // the rate is not the expected one, a BCI IV 2a EEG channel is missing or first_sample is
+  // negative or beyond kMaxSampleIndex (all named). Channels beyond the 22 (EOG, ...) are
+  // ignored.
   void add_chunk(std::int64_t first_sample, const SampleMatrix& samples,
                  const std::vector<std::string>& labels, double sample_rate, std::int64_t stamp_ns = 0);
   // Adds an event (GDF code at a sample). Trial starts, cues and rejections are used, the
-  // rest ignored. Events may come before or after the chunk holding their sample.
-  void add_event(std::int64_t sample, std::uint16_t code);
+  // rest ignored; returns whether it was used (a cue with no trial start before it is not).
+  // Events may come before or after the chunk holding their sample, but not more than
+  // buffer_seconds ahead of the samples received: such an event, or one at a negative
+  // sample or beyond kMaxSampleIndex, throws WindowStreamError and changes nothing (a
+  // trial start from far in the future would wait in the pending trials for ever).
+  bool add_event(std::int64_t sample, std::uint16_t code);
 
   // The windows completed since the last call, in order of their last sample; those that
   // were skipped are appended to `skipped` (when given).
