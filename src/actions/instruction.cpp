@@ -400,6 +400,12 @@ ParsedInstruction parse_instruction(const std::string& text, ParseMode mode) {
       return result;
     }
   }
+  // Bytes that are no text at all ("\xff\xfe left hand: ..."): words are ASCII, any other
+  // character separates them, so they would otherwise pass as separators.
+  if (const std::size_t at = bla::common::invalid_utf8_at(text); at != std::string::npos) {
+    result.error = "invalid UTF-8 at offset " + std::to_string(at) + " (an instruction is text)";
+    return result;
+  }
   const bool strict = mode == ParseMode::Strict;
   std::array<std::optional<Action>, kNumClasses> assigned;
   // Pieces cut at " and " that name no class belong to the piece before them

@@ -335,6 +335,18 @@ TEST(Strings, ExcerptForOneLogLine) {
   EXPECT_EQ(excerpt(""), "");
 }
 
+TEST(Strings, InvalidUtf8At) {
+  constexpr auto npos = std::string_view::npos;
+  EXPECT_EQ(invalid_utf8_at("left hand \xe2\x86\x92 up, \xc3\x96st, \xf0\x9f\x9a\x81"), npos);  // arrow, O-umlaut, helicopter
+  EXPECT_EQ(invalid_utf8_at(""), npos);
+  EXPECT_EQ(invalid_utf8_at("ab\xff"), 2u);
+  EXPECT_EQ(invalid_utf8_at("\xc0\xaf"), 0u);           // overlong '/'
+  EXPECT_EQ(invalid_utf8_at("x\xed\xa0\x80"), 1u);     // a surrogate
+  EXPECT_EQ(invalid_utf8_at("\xf4\x90\x80\x80"), 0u);  // past U+10FFFF
+  EXPECT_EQ(invalid_utf8_at("ok \xe2\x86"), 3u);        // truncated
+  EXPECT_EQ(invalid_utf8_at("\x80"), 0u);                // a lone continuation byte
+}
+
 TEST(Strings, JsonNestingBeyondALimit) {
   EXPECT_EQ(json_nesting_beyond("{\"a\": [1, {\"b\": []}]}", 4), std::string::npos);
   EXPECT_EQ(json_nesting_beyond("{\"a\": [1, {\"b\": []}]}", 2), 10u);  // the '{' of level 3

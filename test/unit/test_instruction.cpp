@@ -139,6 +139,11 @@ TEST(Instruction, OverlongTextAndControlCharactersAreRefusedWithTheirReason) {
   EXPECT_NE(parse_error(std::string("left hand: fly forward\0; right", 30)).find("control character 0x00 at offset 22"),
             std::string::npos);
   EXPECT_TRUE(parse_instruction("left hand:\tfly forward\r\nright hand: ascend\nfeet: hover\ntongue: descend").ok());
+  EXPECT_EQ(parse_error("\xff\xfe left hand: fly forward; right hand: ascend; feet: hover; tongue: descend"),
+            "invalid UTF-8 at offset 0 (an instruction is text)");
+  EXPECT_TRUE(parse_instruction("left hand \xe2\x86\x92 fly forward; right hand \xe2\x86\x92 ascend; feet: hover; "
+                                "tongue: descend").ok())
+      << "well-formed UTF-8 (arrows) still separates words";
 }
 
 }  // namespace

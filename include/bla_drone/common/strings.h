@@ -20,6 +20,10 @@ std::string join(const std::vector<std::string>& items, std::string_view separat
 // after `max_bytes` of the input with "... (N bytes)" appended.
 std::string excerpt(std::string_view text, std::size_t max_bytes = 80);
 
+// The byte offset of the first sequence that is not well-formed UTF-8 (RFC 3629: no overlong
+// forms, no surrogates, nothing past U+10FFFF, no truncated sequence), or npos.
+std::size_t invalid_utf8_at(std::string_view text);
+
 // JSON readers refuse documents nested deeper than this before parsing them: nlohmann parses
 // any depth, but its dump() and copies recurse once per level, so 100,000 nested arrays (a
 // 200 kB file) overflow the stack. Real files nest a few levels.
