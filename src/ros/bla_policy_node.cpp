@@ -6,6 +6,8 @@
 #include <string>
 #include <utility>
 
+#include "bla_drone/common/strings.h"
+#include "bla_drone/ros/brain_tokens.h"
 #include "bla_drone/ros/diagnostics.h"
 #include "bla_drone/ros/mapping_msgs.h"
 #include "bla_drone/ros/params.h"
@@ -72,11 +74,21 @@ void BlaPolicyNode::on_mapping(const bla_drone::Mapping::ConstPtr& msg) {
     live_.set_mapping(conversions::mapping_from_msg(*msg));
     ROS_INFO("bla_policy: mapping %u: %s", msg->index, msg->instruction.c_str());
   } catch (const std::exception& e) {
-    ROS_WARN("bla_policy: ignoring bla/mapping \"%s\": %s", msg->instruction.c_str(), e.what());
+    health_.increment(kMappingsDropped);
+    ROS_WARN_THROTTLE(2.0, "bla_policy: ignoring bla/mapping \"%s\": %s", common::excerpt(msg->instruction).c_str(),
+                      e.what());
   }
 }
 
 void BlaPolicyNode::on_tokens(const bla_drone::BrainTokens::ConstPtr& msg) {
+  try {
+    conversions::check_brain_tokens(*msg);
+  } catch (const std::exception& e) {
+    health_.increment(kDropped);
+    ROS_WARN_THROTTLE(2.0, "bla_policy: dropping brain tokens (%lld so far): %s",
+                      static_cast<long long>(health_.total(kDropped)), e.what());
+    return;
+  }
   const policy::LiveResult r = live_.on_input(conversions::brain_window_from_msg(*msg), ros::Time::now().toSec());
   switch (r.outcome) {
     case policy::Outcome::Decided: health_.increment(kDecided); break;

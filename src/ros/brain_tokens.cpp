@@ -1,4 +1,5 @@
 #include <algorithm>
+#include <cmath>
 
 #include "bla_drone/ros/brain_tokens.h"
 
@@ -11,6 +12,35 @@ std::string where(const bla_drone::BrainTokens& msg) {
 }
 
 }  // namespace
+
+void check_brain_tokens(const bla_drone::BrainTokens& msg) {
+  const std::size_t want = static_cast<std::size_t>(msg.n_tokens) * msg.dim;
+  if (want == 0 || want != msg.embeddings.size())
+    throw BrainTokensError(where(msg) + ": n_tokens " + std::to_string(msg.n_tokens) + " x dim " +
+                           std::to_string(msg.dim) + " = " + std::to_string(want) + " but embeddings has " +
+                           std::to_string(msg.embeddings.size()) + " values");
+  for (std::size_t i = 0; i < msg.embeddings.size(); ++i)
+    if (!std::isfinite(msg.embeddings[i]))
+      throw BrainTokensError(where(msg) + ": embeddings[" + std::to_string(i) + "] is " +
+                             std::to_string(msg.embeddings[i]));
+  const std::size_t n = msg.class_probabilities.size();
+  if (n > kMaxClassProbabilities)
+    throw BrainTokensError(where(msg) + ": " + std::to_string(n) + " class probabilities (at most " +
+                           std::to_string(kMaxClassProbabilities) + ")");
+  for (std::size_t c = 0; c < n; ++c) {
+    const float p = msg.class_probabilities[c];
+    if (!std::isfinite(p) || p < 0.0f || p > 1.0f)
+      throw BrainTokensError(where(msg) + ": class_probabilities[" + std::to_string(c) + "] is " + std::to_string(p) +
+                             " (not in [0, 1])");
+  }
+  const auto check_class = [&](const char* field, int value) {
+    if (value < -1 || value >= static_cast<int>(n))
+      throw BrainTokensError(where(msg) + ": " + field + " " + std::to_string(value) + " (expected -1.." +
+                             std::to_string(static_cast<int>(n) - 1) + ")");
+  };
+  check_class("predicted_class", msg.predicted_class);
+  check_class("true_class", msg.true_class);
+}
 
 void to_msg(const encoder::EncodeResult& result, const WindowInfo& info, bla_drone::BrainTokens& msg) {
   msg.header.stamp = info.stamp;

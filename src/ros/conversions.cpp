@@ -3,9 +3,13 @@
 #include <tf2_eigen/tf2_eigen.h>
 
 #include <cmath>
+#include <optional>
 #include <utility>
 
+#include "bla_drone/actions/actions.h"
+#include "bla_drone/common/strings.h"
 #include "bla_drone/eeg/bci_iv_2a.h"
+#include "bla_drone/eeg/window_stream.h"
 
 namespace bla::conversions {
 
@@ -22,13 +26,28 @@ void to_msg(const eeg::ChunkView& chunk, const std::vector<std::string>& labels,
   msg.data.assign(chunk.data, chunk.data + n);  // row-major chunk = sample-major message
 }
 
-eeg::SampleMatrix samples_from_msg(const bla_drone::EegChunk& msg) {
+void check_chunk(const bla_drone::EegChunk& msg) {
+  const std::string where = "EegChunk at sample " + std::to_string(msg.first_sample);
   const std::size_t cols = msg.channels.size();
+  if (cols == 0) throw eeg::EegError(where + ": no channels");
+  if (cols > kMaxChunkChannels)
+    throw eeg::EegError(where + ": " + std::to_string(cols) + " channels (at most " +
+                        std::to_string(kMaxChunkChannels) + ")");
+  if (msg.n_samples == 0) throw eeg::EegError(where + ": no samples");
+  // n_samples < 2^32 and cols <= 512: the product cannot wrap.
   if (msg.data.size() != static_cast<std::size_t>(msg.n_samples) * cols)
-    throw eeg::EegError("EegChunk at sample " + std::to_string(msg.first_sample) + ": " +
-                        std::to_string(msg.data.size()) + " values for " +
-                        std::to_string(msg.n_samples) + " samples x " + std::to_string(cols) +
-                        " channels");
+    throw eeg::EegError(where + ": " + std::to_string(msg.data.size()) + " values for " +
+                        std::to_string(msg.n_samples) + " samples x " + std::to_string(cols) + " channels");
+  if (!std::isfinite(msg.sample_rate) || !(msg.sample_rate > 0) || msg.sample_rate > kMaxSampleRate)
+    throw eeg::EegError(where + ": sample_rate " + std::to_string(msg.sample_rate) + " Hz (expected (0, " +
+                        std::to_string(static_cast<int>(kMaxSampleRate)) + "] Hz)");
+  if (msg.first_sample > static_cast<std::uint64_t>(eeg::kMaxSampleIndex))
+    throw eeg::EegError(where + ": first_sample beyond " + std::to_string(eeg::kMaxSampleIndex));
+}
+
+eeg::SampleMatrix samples_from_msg(const bla_drone::EegChunk& msg) {
+  check_chunk(msg);
+  const std::size_t cols = msg.channels.size();
   eeg::SampleMatrix m(static_cast<Eigen::Index>(msg.n_samples), static_cast<Eigen::Index>(cols));
   std::copy(msg.data.begin(), msg.data.end(), m.data());
   return m;
@@ -86,8 +105,31 @@ std::array<std::uint8_t, 3> action_tokens_from_msg(const bla_drone::DroneAction&
   // uint8[] arrives as bytes; widen first so the core check sees the values as sent.
   const std::vector<int> tokens(msg.tokens.begin(), msg.tokens.end());
   sim::validate_action_tokens(tokens);
-  return {static_cast<std::uint8_t>(tokens[0]), static_cast<std::uint8_t>(tokens[1]),
-          static_cast<std::uint8_t>(tokens[2])};
+  const std::array<std::uint8_t, 3> t = {static_cast<std::uint8_t>(tokens[0]), static_cast<std::uint8_t>(tokens[1]),
+                                         static_cast<std::uint8_t>(tokens[2])};
+  const std::optional<actions::Action> is = actions::action_from_tokens(t);
+  const std::string shown = "[" + std::to_string(t[0]) + "," + std::to_string(t[1]) + "," + std::to_string(t[2]) + "]";
+  if (!msg.action.empty()) {
+    if (msg.action == "unlisted") {
+      if (is)
+        throw sim::SimError("action 'unlisted' but tokens " + shown + " are " + actions::action_name(*is));
+    } else {
+      const std::optional<actions::Action> named = actions::action_from_name(msg.action);
+      if (!named) throw sim::SimError("unknown action '" + common::excerpt(msg.action, 40) + "'");
+      if (named != is)
+        throw sim::SimError("action '" + msg.action + "' but tokens " + shown + " are " +
+                            (is ? actions::action_name(*is) : std::string("unlisted")));
+    }
+  }
+  if (!msg.mi_class.empty()) {
+    bool known = false;
+    for (int c = 0; c < eeg::bci2a::kNumClasses; ++c) known = known || msg.mi_class == eeg::bci2a::class_name(c);
+    if (!known) throw sim::SimError("unknown mi_class '" + common::excerpt(msg.mi_class, 40) + "'");
+  }
+  if (msg.mapping_index >= actions::kNumMappings)
+    throw sim::SimError("mapping_index " + std::to_string(msg.mapping_index) + " (expected 0.." +
+                        std::to_string(actions::kNumMappings - 1) + ")");
+  return t;
 }
 
 sim::VelocityCommand velocity_command_from_msg(const geometry_msgs::Twist& msg) {

@@ -4,9 +4,13 @@
 #include <sensor_msgs/image_encodings.h>
 #include <std_msgs/Header.h>
 
+#include "bla_drone/ros/brain_tokens.h"
+#include "bla_drone/ros/conversions.h"
+
 namespace bla::conversions {
 
 dashboard::TokensView tokens_view_from_msg(const bla_drone::BrainTokens& msg) {
+  check_brain_tokens(msg);
   dashboard::TokensView t;
   t.probabilities.assign(msg.class_probabilities.begin(), msg.class_probabilities.end());
   t.predicted_class = msg.predicted_class;
@@ -27,6 +31,7 @@ dashboard::MappingView mapping_view_from_msg(const bla_drone::Mapping& msg) {
 }
 
 dashboard::ActionView action_view_from_msg(const bla_drone::DroneAction& msg, const ros::Time& now) {
+  action_tokens_from_msg(msg);
   dashboard::ActionView a;
   a.action = msg.action;
   a.tokens.assign(msg.tokens.begin(), msg.tokens.end());

@@ -6,7 +6,9 @@
 #include <utility>
 
 #include "bla_drone/common/strings.h"
+#include "bla_drone/ros/conversions.h"
 #include "bla_drone/ros/dashboard_msgs.h"
+#include "bla_drone/ros/diagnostics.h"
 #include "bla_drone/ros/params.h"
 
 namespace bla::nodes {
@@ -49,21 +51,33 @@ DashboardNode::DashboardNode(ros::NodeHandle nh, ros::NodeHandle pnh)
   action_sub_ = nh_.subscribe("bla/action", 20, &DashboardNode::on_action, this);
   timer_ = nh_.createTimer(ros::Duration(1.0 / params_.rate), &DashboardNode::on_timer, this);
   view_.set_status("waiting for eeg/raw");
+  conversions::add_health_status(updater_, "inputs", health_);
+  diagnostics_timer_ =
+      nh_.createWallTimer(ros::WallDuration(0.5), [this](const ros::WallTimerEvent&) { updater_.update(); });
   ROS_INFO("dashboard: %d x %d at %.1f Hz on bla/dashboard", params_.view.width, params_.view.height, params_.rate);
 }
 
 void DashboardNode::on_chunk(const bla_drone::EegChunk::ConstPtr& msg) {
   try {
+    conversions::check_chunk(*msg);
     view_.add_samples(msg->data, msg->n_samples, msg->channels, msg->sample_rate);
     ++chunks_;
   } catch (const std::exception& e) {
-    ROS_ERROR_THROTTLE(2.0, "dashboard: dropped an EEG chunk: %s", e.what());
+    health_.increment(kChunksDropped);
+    ROS_ERROR_THROTTLE(2.0, "dashboard: dropped an EEG chunk (%lld so far): %s",
+                       static_cast<long long>(health_.total(kChunksDropped)), e.what());
   }
 }
 
 void DashboardNode::on_tokens(const bla_drone::BrainTokens::ConstPtr& msg) {
-  view_.set_tokens(conversions::tokens_view_from_msg(*msg));
-  ++windows_;
+  try {
+    view_.set_tokens(conversions::tokens_view_from_msg(*msg));
+    ++windows_;
+  } catch (const std::exception& e) {
+    health_.increment(kTokensDropped);
+    ROS_WARN_THROTTLE(2.0, "dashboard: dropped brain tokens (%lld so far): %s",
+                      static_cast<long long>(health_.total(kTokensDropped)), e.what());
+  }
 }
 
 void DashboardNode::on_mapping(const bla_drone::Mapping::ConstPtr& msg) {
@@ -71,7 +85,13 @@ void DashboardNode::on_mapping(const bla_drone::Mapping::ConstPtr& msg) {
 }
 
 void DashboardNode::on_action(const bla_drone::DroneAction::ConstPtr& msg) {
-  view_.set_action(conversions::action_view_from_msg(*msg, ros::Time::now()));
+  try {
+    view_.set_action(conversions::action_view_from_msg(*msg, ros::Time::now()));
+  } catch (const std::exception& e) {
+    health_.increment(kActionsDropped);
+    ROS_WARN_THROTTLE(2.0, "dashboard: dropped a bla/action (%lld so far): %s",
+                      static_cast<long long>(health_.total(kActionsDropped)), e.what());
+  }
 }
 
 void DashboardNode::on_timer(const ros::TimerEvent&) {
@@ -79,9 +99,11 @@ void DashboardNode::on_timer(const ros::TimerEvent&) {
   try {
     view_.render(frame_);
   } catch (const std::exception& e) {
+    health_.increment(kFramesFailed);
     ROS_ERROR_THROTTLE(5.0, "dashboard: rendering failed: %s", e.what());
     return;
   }
+  health_.increment(kFrames);
   if (image_pub_.getNumSubscribers() == 0) return;
   image_pub_.publish(conversions::to_image_msg(frame_, ros::Time::now(), params_.frame_id));
 }

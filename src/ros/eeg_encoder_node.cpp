@@ -136,7 +136,15 @@ void EegEncoderNode::on_chunk(const bla_drone::EegChunk::ConstPtr& msg) {
 }
 
 void EegEncoderNode::on_event(const bla_drone::EegEvent::ConstPtr& msg) {
-  stream_.add_event(static_cast<std::int64_t>(msg->sample), msg->code);
+  try {
+    // uint64 beyond int64 becomes negative, which the stream refuses.
+    if (!stream_.add_event(static_cast<std::int64_t>(msg->sample), msg->code)) health_.increment(kEventsIgnored);
+  } catch (const std::exception& e) {
+    health_.increment(kEventsDropped);
+    ROS_WARN_THROTTLE(2.0, "eeg_encoder: dropped an EEG event (%lld so far): %s",
+                      static_cast<long long>(health_.total(kEventsDropped)), e.what());
+    return;
+  }
   process();
 }
 

@@ -82,7 +82,8 @@ policy::MappingUpdate MappingServerNode::apply(const std::string& text, const ch
                       static_cast<long long>(health_.total(kRejected)));
     std_msgs::String e;
     // Whole up to the longest instruction the parser accepts, so the sender sees what it sent.
-    e.data = "\"" + common::excerpt(text, actions::kMaxInstructionLength) + "\": " + u.error;
+    e.data = "\"" + common::excerpt(text, actions::kMaxInstructionLength) + "\": " +
+             common::excerpt(u.error, actions::kMaxInstructionLength);
     error_pub_.publish(e);
   } else {
     health_.increment(kAccepted);

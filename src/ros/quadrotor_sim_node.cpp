@@ -185,7 +185,8 @@ void QuadrotorSimNode::on_action(const bla_drone::DroneAction::ConstPtr& msg) {
   } catch (const std::exception& e) {
     // A bad message must never take the drone down: it keeps its current command.
     health_.increment(kIgnored);
-    ROS_WARN("quadrotor_sim: ignoring bla/action (action \"%s\"): %s", msg->action.c_str(), e.what());
+    ROS_WARN_THROTTLE(2.0, "quadrotor_sim: ignoring bla/action (%lld so far): %s",
+                      static_cast<long long>(health_.total(kIgnored)), e.what());
   }
 }
 
@@ -195,7 +196,8 @@ void QuadrotorSimNode::on_cmd_vel(const geometry_msgs::Twist::ConstPtr& msg) {
     last_source_ = "cmd_vel";
   } catch (const std::exception& e) {
     health_.increment(kIgnored);
-    ROS_WARN("quadrotor_sim: ignoring cmd_vel: %s", e.what());
+    ROS_WARN_THROTTLE(2.0, "quadrotor_sim: ignoring cmd_vel (%lld so far): %s",
+                      static_cast<long long>(health_.total(kIgnored)), e.what());
   }
 }
 

@@ -17,9 +17,11 @@
 // watchdog checks, and repeats hover while input is missing; quadrotor_sim's command_timeout
 // is 0.5 s).
 //
-// Before the first bla/mapping arrives the node answers every window with hover. A message
-// of the wrong size, a mapping message that does not validate, or a failing decision is
-// logged and dropped; the node keeps its last good state.
+// Before the first bla/mapping arrives the node answers every window with hover. Brain
+// tokens that fail conversions::check_brain_tokens or the policy's own checks (its shape,
+// probabilities summing to 1), a mapping message that does not validate, or a failing
+// decision is logged (at most every 2 s), counted on /diagnostics ("inputs dropped",
+// "mappings dropped") and dropped; the node keeps its last good state.
 #pragma once
 
 #include <diagnostic_updater/diagnostic_updater.h>
@@ -72,6 +74,7 @@ class BlaPolicyNode {
   const std::size_t kDropped = health_.add("inputs dropped", Kind::Fault);
   const std::size_t kNoMapping = health_.add("hovers without a mapping", Kind::Fault);
   const std::size_t kWatchdog = health_.add("watchdog hovers", Kind::Fault);
+  const std::size_t kMappingsDropped = health_.add("mappings dropped", Kind::Fault);
   diagnostic_updater::Updater updater_;
   ros::WallTimer diagnostics_timer_;
 };

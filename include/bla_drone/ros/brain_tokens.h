@@ -33,6 +33,16 @@ struct WindowInfo {
   double encode_ms = 0;
 };
 
+// More class probabilities than any head has (the BCI IV 2a heads have 4).
+constexpr std::size_t kMaxClassProbabilities = 64;
+
+// Whether a BrainTokens message is sound, before any stage reads it: n_tokens x dim equal to
+// embeddings.size() and not 0, every embedding finite, at most kMaxClassProbabilities class
+// probabilities, each a finite number in [0, 1], predicted_class and true_class -1 or one
+// of those classes. Throws BrainTokensError naming the field. Whether the shape is the one a
+// policy reads, and the probabilities' sum, are the reader's to judge.
+void check_brain_tokens(const bla_drone::BrainTokens& msg);
+
 // tokens (n_tokens, dim) row-major -> embeddings; probabilities and the argmax copied.
 // Reuses the message's buffers.
 void to_msg(const encoder::EncodeResult& result, const WindowInfo& info, bla_drone::BrainTokens& msg);

@@ -30,8 +30,19 @@ namespace bla::conversions {
 void to_msg(const eeg::ChunkView& chunk, const std::vector<std::string>& labels, double sample_rate,
             const ros::Time& stamp, const std::string& frame_id, bla_drone::EegChunk& msg);
 
-// (n_samples, channels) of a chunk message. Throws eeg::EegError when data.size() is not
-// n_samples * channels.size().
+// Bounds of a chunk that no acquisition reaches.
+constexpr std::size_t kMaxChunkChannels = 512;
+constexpr double kMaxSampleRate = 100000.0;  // Hz
+
+// Whether a chunk message can be read at all, before anything is allocated for it. Throws
+// eeg::EegError naming the field: no channels or more than kMaxChunkChannels, no samples,
+// data.size() not n_samples * channels.size() (n_samples 2^31 with a few values), a
+// sample_rate that is not a finite number in (0, kMaxSampleRate] Hz, first_sample beyond
+// eeg::kMaxSampleIndex. What depends on the stream (its rate, its channel set, samples that
+// go back or jump, the stamps) is eeg::WindowStream's to judge.
+void check_chunk(const bla_drone::EegChunk& msg);
+
+// (n_samples, channels) of a chunk message, after check_chunk (its eeg::EegError).
 eeg::SampleMatrix samples_from_msg(const bla_drone::EegChunk& msg);
 
 // A recording event; `label` is its text, or BioSig's description of the code when the
@@ -52,8 +63,13 @@ std::int64_t to_ns(const ros::Time& t);
 
 // ---------------------------------------------------------------------------- quadrotor
 
-// The three tokens of an action message, checked by sim::validate_action_tokens. Throws
-// sim::SimError naming the problem ("action has 2 tokens, expected 3", "token 0 is 3, ...").
+// The three tokens of an action message, checked by sim::validate_action_tokens, and the
+// fields that describe them: action must be "" (tokens alone, as a hand-made message), the
+// name of the action the tokens are ("forward" for [2, 1, 1]) or "unlisted" for tokens
+// that are no listed action; mi_class "" or a class name (left_hand ...); mapping_index
+// below actions::kNumMappings (840). Throws sim::SimError naming the problem ("action has 2
+// tokens, expected 3", "token 0 is 3, ...", "action 'forward' but tokens [0,1,1] are
+// backward").
 std::array<std::uint8_t, 3> action_tokens_from_msg(const bla_drone::DroneAction& msg);
 
 // A Twist in the body-level terms of the simulator: linear.x forward, linear.y left,

@@ -16,14 +16,16 @@
 
 namespace bla::conversions {
 
-// The class probabilities, predicted and true class, window kind, end sample, encode time.
+// The class probabilities, predicted and true class, window kind, end sample, encode time;
+// after check_brain_tokens (brain_tokens.h), whose BrainTokensError it throws.
 dashboard::TokensView tokens_view_from_msg(const bla_drone::BrainTokens& msg);
 
 dashboard::MappingView mapping_view_from_msg(const bla_drone::Mapping& msg);
 
 // The action with its latency: end_to_end_ms = now - header.stamp (the acquisition time of
 // the EEG window's last sample), left unknown (< 0) for an action without a stamp (one made
-// by hand has no EEG window).
+// by hand has no EEG window). The message is checked as quadrotor_sim checks it
+// (action_tokens_from_msg in conversions.h, whose sim::SimError it throws).
 dashboard::ActionView action_view_from_msg(const bla_drone::DroneAction& msg, const ros::Time& now);
 
 // A BGR frame (CV_8UC3, rows may be padded) as a packed bgr8 image.

@@ -8,12 +8,19 @@
 // Private parameters: rate (5 Hz), width (960), height (540), channels (["C3", "Cz", "C4"]
 // or "C3,Cz,C4"), seconds (5: span of the traces), frame_id ("").
 //
+// Inputs are checked before they are shown (conversions::check_chunk, check_brain_tokens,
+// action_tokens_from_msg): a bad one is dropped, logged at most every 2 s and counted on
+// /diagnostics ("dashboard: inputs": frames rendered; chunks, brain tokens and actions
+// dropped, frames failed).
+//
 // End-to-end latency: the action's header stamp is the acquisition time of the EEG window's
 // last sample, so now - stamp when the action arrives is what the whole chain took.
 #pragma once
 
+#include <diagnostic_updater/diagnostic_updater.h>
 #include <ros/node_handle.h>
 
+#include <cstddef>
 #include <cstdint>
 #include <opencv2/core.hpp>
 #include <string>
@@ -22,6 +29,7 @@
 #include "bla_drone/DroneAction.h"
 #include "bla_drone/EegChunk.h"
 #include "bla_drone/Mapping.h"
+#include "bla_drone/common/health.h"
 #include "bla_drone/dashboard/dashboard.h"
 
 namespace bla::nodes {
@@ -54,6 +62,15 @@ class DashboardNode {
   ros::Subscriber raw_sub_, tokens_sub_, mapping_sub_, action_sub_;
   ros::Timer timer_;
   std::int64_t chunks_ = 0, windows_ = 0;
+  using Kind = common::HealthCounters::Kind;
+  common::HealthCounters health_;
+  const std::size_t kFrames = health_.add("frames rendered", Kind::Expected);
+  const std::size_t kChunksDropped = health_.add("chunks dropped", Kind::Fault);
+  const std::size_t kTokensDropped = health_.add("brain tokens dropped", Kind::Fault);
+  const std::size_t kActionsDropped = health_.add("actions dropped", Kind::Fault);
+  const std::size_t kFramesFailed = health_.add("frames failed", Kind::Fault);
+  diagnostic_updater::Updater updater_;
+  ros::WallTimer diagnostics_timer_;
 };
 
 }  // namespace bla::nodes

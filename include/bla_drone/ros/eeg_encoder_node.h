@@ -13,6 +13,14 @@
 // windows seen so far, after alignment_min_windows (8) of them | "trained": keep the
 // training session's reference).
 //
+// Input: a chunk that fails conversions::check_chunk or eeg::WindowStream's checks (another
+// rate, a BCI IV 2a channel missing) is dropped; an event at a sample out of reach (negative,
+// beyond eeg::kMaxSampleIndex, more than buffer_seconds ahead of the samples) is dropped;
+// both logged at most every 2 s and counted on /diagnostics ("chunks dropped", "events
+// dropped"). Events the windows do not use (other codes, a cue without its trial start) are
+// counted as "events ignored". Samples that go back or jump start the windows afresh (a
+// replay looping), reported as a skipped window.
+//
 // Stamps: a BrainTokens message carries the acquisition stamp of its window's last sample,
 // the stamp of the chunk holding it plus its offset in that chunk / rate.
 #pragma once
@@ -71,6 +79,8 @@ class EegEncoderNode {
   const std::size_t kDropped = health_.add("chunks dropped", Kind::Fault);
   const std::size_t kMissing = health_.add("samples missing", Kind::Fault);
   const std::size_t kFailed = health_.add("encodings failed", Kind::Fault);
+  const std::size_t kEventsDropped = health_.add("events dropped", Kind::Fault);
+  const std::size_t kEventsIgnored = health_.add("events ignored", Kind::Info);
   diagnostic_updater::Updater updater_;
   ros::WallTimer diagnostics_timer_;
 };

@@ -6,10 +6,11 @@
 // Topics (relative): subscribes bla/instruction (std_msgs/String, free text); publishes
 // bla/mapping (bla_drone/Mapping, latched: the active mapping, once at start and after each
 // accepted instruction) and bla/instruction_error (std_msgs/String, latched: one line per
-// rejected instruction, `"<instruction>": <reason>`, the text as common::excerpt gives it, up
-// to 1,000 bytes, so that a topic user who cannot see the log learns why nothing changed). Services: bla/set_mapping (bla_drone/SetMapping:
-// ok, error = the parser's reason, mapping = the active one afterwards, unchanged when
-// rejected) and bla/get_mapping (bla_drone/GetMapping).
+// rejected instruction, `"<instruction>": <reason>`, both as common::excerpt gives them, up
+// to 1,000 bytes, printable ASCII, so that a topic user who cannot see the log learns why
+// nothing changed). Services: bla/set_mapping (bla_drone/SetMapping: ok, error = the
+// parser's reason, mapping = the active one afterwards, unchanged when rejected) and
+// bla/get_mapping (bla_drone/GetMapping).
 //
 // Private parameters: default_instruction ("left hand: fly forward; right hand: ascend;
 // feet: hover; tongue: turn left"; one that does not parse is fatal, exit 1, with the
