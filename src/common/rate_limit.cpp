@@ -19,4 +19,22 @@ bool RateLimiter::allow(std::int64_t now_ns) {
   return true;
 }
 
+LogThrottle::LogThrottle(std::int64_t repeat_ns, int max_per_second)
+    : repeat_ns_(repeat_ns), budget_(max_per_second, 1'000'000'000) {
+  if (repeat_ns < 0) throw CommonError("log throttle: the repeat period must be >= 0 ns, got " + std::to_string(repeat_ns));
+}
+
+bool LogThrottle::allow(const std::string& text, std::int64_t now_ns) {
+  const bool news = !logged_once_ || text != last_ || now_ns - last_ns_ >= repeat_ns_;
+  if (!news || !budget_.allow(now_ns)) {
+    ++suppressed_;
+    return false;
+  }
+  logged_once_ = true;
+  last_ = text;
+  last_ns_ = now_ns;
+  suppressed_ = 0;
+  return true;
+}
+
 }  // namespace bla::common

@@ -110,6 +110,25 @@ TEST(Pacer, SteadyClockSleepsToTheDeadline) {
   EXPECT_GE(late, 0);
 }
 
+TEST(LogThrottle, NewTextAtOnceTheSameAgainAfterThePeriodNeverMoreThanTheBudget) {
+  const std::int64_t s = 1'000'000'000;
+  bla::common::LogThrottle log(2 * s, 3);  // the same line every 2 s, at most 3 lines a second
+  EXPECT_TRUE(log.allow("2 tokens", 0));
+  EXPECT_FALSE(log.allow("2 tokens", s / 10));  // a flood of one problem: once
+  EXPECT_FALSE(log.allow("2 tokens", s / 5));
+  EXPECT_EQ(log.suppressed(), 2);
+  EXPECT_TRUE(log.allow("token 1 is 5", s / 4));  // another problem: at once
+  EXPECT_EQ(log.suppressed(), 0);
+  EXPECT_TRUE(log.allow("2 tokens", s / 3));
+  EXPECT_FALSE(log.allow("NaN", s / 2));  // a fourth line within the second
+  EXPECT_TRUE(log.allow("NaN", s + s / 10));
+  EXPECT_TRUE(log.allow("NaN", 3 * s + s / 10));  // the same line, 2 s later
+  bla::common::LogThrottle every(0, 0);
+  for (int i = 0; i < 100; ++i) EXPECT_TRUE(every.allow("same", i));
+  EXPECT_THROW(bla::common::LogThrottle(-1, 1), bla::common::CommonError);
+  EXPECT_THROW(bla::common::LogThrottle(0, -1), bla::common::CommonError);
+}
+
 // ---------------------------------------------------------------------------- thread pool
 
 TEST(RateLimiter, AllowsNPerSlidingWindowAndDoesNotCountRefusals) {

@@ -3,6 +3,7 @@
 
 #include <cstdint>
 #include <deque>
+#include <string>
 
 namespace bla::common {
 
@@ -21,6 +22,29 @@ class RateLimiter {
   int max_events_;
   std::int64_t window_ns_;
   std::deque<std::int64_t> allowed_;  // times of the allowed events still inside the window
+};
+
+// Which lines of a stream of warnings to log, so that a flood of bad messages cannot flood the
+// log while each new kind of problem still gets its line: a line is logged when its text
+// differs from the last logged one or `repeat_ns` has passed since that one, and never more
+// than `max_per_second` a second (0: no such limit). Throws CommonError for a negative
+// repeat or count.
+class LogThrottle {
+ public:
+  LogThrottle(std::int64_t repeat_ns, int max_per_second);
+
+  // Whether to log `text` at `now_ns` (non-decreasing across calls).
+  bool allow(const std::string& text, std::int64_t now_ns);
+  // Lines not logged since the last logged one (reset by each allowed line).
+  std::int64_t suppressed() const { return suppressed_; }
+
+ private:
+  std::int64_t repeat_ns_;
+  RateLimiter budget_;
+  std::string last_;
+  std::int64_t last_ns_ = 0;
+  bool logged_once_ = false;
+  std::int64_t suppressed_ = 0;
 };
 
 }  // namespace bla::common
