@@ -77,9 +77,11 @@ policy::MappingUpdate MappingServerNode::apply(const std::string& text, const ch
   const std::string shown = common::excerpt(text);
   if (!u.ok) {
     health_.increment(kRejected);
-    ROS_WARN_THROTTLE(0.2, "mapping_server: rejected instruction from %s via %s \"%s\": %s; the mapping stays %s (%lld rejected so far)",
-                      who.c_str(), via, shown.c_str(), common::excerpt(u.error, 200).c_str(), u.state.instruction.c_str(),
-                      static_cast<long long>(health_.total(kRejected)));
+    if (rejected_log_.allow(shown, ros::WallTime::now().toNSec()))
+      ROS_WARN("mapping_server: rejected instruction from %s via %s \"%s\": %s; the mapping stays %s "
+               "(%lld rejected so far)",
+               who.c_str(), via, shown.c_str(), common::excerpt(u.error, 200).c_str(), u.state.instruction.c_str(),
+               static_cast<long long>(health_.total(kRejected)));
     std_msgs::String e;
     // Whole up to the longest instruction the parser accepts, so the sender sees what it sent.
     e.data = "\"" + common::excerpt(text, actions::kMaxInstructionLength) + "\": " +

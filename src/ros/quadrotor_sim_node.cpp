@@ -185,8 +185,9 @@ void QuadrotorSimNode::on_action(const bla_drone::DroneAction::ConstPtr& msg) {
   } catch (const std::exception& e) {
     // A bad message must never take the drone down: it keeps its current command.
     health_.increment(kIgnored);
-    ROS_WARN_THROTTLE(2.0, "quadrotor_sim: ignoring bla/action (%lld so far): %s",
-                      static_cast<long long>(health_.total(kIgnored)), e.what());
+    if (ignored_log_.allow(e.what(), ros::WallTime::now().toNSec()))
+      ROS_WARN("quadrotor_sim: ignoring bla/action (%lld ignored so far): %s",
+               static_cast<long long>(health_.total(kIgnored)), e.what());
   }
 }
 
@@ -196,8 +197,9 @@ void QuadrotorSimNode::on_cmd_vel(const geometry_msgs::Twist::ConstPtr& msg) {
     last_source_ = "cmd_vel";
   } catch (const std::exception& e) {
     health_.increment(kIgnored);
-    ROS_WARN_THROTTLE(2.0, "quadrotor_sim: ignoring cmd_vel (%lld so far): %s",
-                      static_cast<long long>(health_.total(kIgnored)), e.what());
+    if (ignored_log_.allow(e.what(), ros::WallTime::now().toNSec()))
+      ROS_WARN("quadrotor_sim: ignoring cmd_vel (%lld ignored so far): %s",
+               static_cast<long long>(health_.total(kIgnored)), e.what());
   }
 }
 

@@ -17,8 +17,9 @@
 // reason) and max_changes_per_second (5; 0: no limit): instructions beyond it within a
 // second are rejected ("too many instructions: ...") without being parsed. Every instruction
 // is logged with who sent it (the publisher's or the service caller's node name), as an
-// excerpt (common::excerpt: at most 80 bytes, binary as \xNN); rejections are logged at most
-// 5 times a second (each one still answers on bla/instruction_error and the service).
+// excerpt (common::excerpt: at most 80 bytes, binary as \xNN); rejections beyond 20 lines a
+// second are not logged (each one still answers on bla/instruction_error and the service,
+// and is counted).
 //
 // Restarts: the canonical text of the active mapping is kept in the private parameter
 // ~last_instruction (set at start and after each accepted instruction). A node that starts
@@ -75,6 +76,8 @@ class MappingServerNode {
   const std::size_t kRejected = health_.add("instructions rejected", Kind::Fault);
   diagnostic_updater::Updater updater_;
   ros::WallTimer diagnostics_timer_;
+  // Rejections: every one logged, up to 20 lines a second.
+  common::LogThrottle rejected_log_{0, 20};
 };
 
 }  // namespace bla::nodes

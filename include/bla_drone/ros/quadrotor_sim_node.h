@@ -40,6 +40,7 @@
 
 #include "bla_drone/DroneAction.h"
 #include "bla_drone/common/health.h"
+#include "bla_drone/common/rate_limit.h"
 #include "bla_drone/sim/quadrotor.h"
 
 namespace bla::nodes {
@@ -97,6 +98,8 @@ class QuadrotorSimNode {
   const std::size_t kBehind = health_.add("physics backlogs dropped", Kind::Fault);
   const std::size_t kIgnored = health_.add("commands ignored", Kind::Fault);
   diagnostic_updater::Updater updater_;
+  // Ignored commands: each new reason logged at once, the same one every 2 s, at most 10 a second.
+  common::LogThrottle ignored_log_{2'000'000'000, 10};
 };
 
 }  // namespace bla::nodes
