@@ -109,6 +109,8 @@ QuadrotorSimNode::QuadrotorSimNode(ros::NodeHandle nh, ros::NodeHandle pnh)
   conversions::add_health_status(updater_, "flight", health_,
                                  [this](diagnostic_updater::DiagnosticStatusWrapper& status) {
     status.add("flight status", sim::to_string(sim_.status()));
+    // true: no bla/action or cmd_vel for command_timeout, the drone hovers where it is.
+    status.add("command timed out", sim_.command_timed_out());
   });
   ROS_INFO("quadrotor_sim: %s, %.3f kg, %.0f Hz physics, %.0f Hz publish, speed %s%s, start (%.2f, %.2f, %.2f)",
            params_.urdf.c_str(), sim_.model().mass, params_.world.physics_rate, params_.publish_rate,
@@ -183,7 +185,9 @@ void QuadrotorSimNode::on_action(const bla_drone::DroneAction::ConstPtr& msg) {
   } catch (const std::exception& e) {
     // A bad message must never take the drone down: it keeps its current command.
     health_.increment(kIgnored);
-    ROS_WARN("quadrotor_sim: ignoring bla/action (action \"%s\"): %s", msg->action.c_str(), e.what());
+    if (ignored_log_.allow(e.what(), ros::WallTime::now().toNSec()))
+      ROS_WARN("quadrotor_sim: ignoring bla/action (%lld ignored so far): %s",
+               static_cast<long long>(health_.total(kIgnored)), e.what());
   }
 }
 
@@ -193,7 +197,9 @@ void QuadrotorSimNode::on_cmd_vel(const geometry_msgs::Twist::ConstPtr& msg) {
     last_source_ = "cmd_vel";
   } catch (const std::exception& e) {
     health_.increment(kIgnored);
-    ROS_WARN("quadrotor_sim: ignoring cmd_vel: %s", e.what());
+    if (ignored_log_.allow(e.what(), ros::WallTime::now().toNSec()))
+      ROS_WARN("quadrotor_sim: ignoring cmd_vel (%lld ignored so far): %s",
+               static_cast<long long>(health_.total(kIgnored)), e.what());
   }
 }
 

@@ -110,6 +110,25 @@ TEST(Pacer, SteadyClockSleepsToTheDeadline) {
   EXPECT_GE(late, 0);
 }
 
+TEST(LogThrottle, NewTextAtOnceTheSameAgainAfterThePeriodNeverMoreThanTheBudget) {
+  const std::int64_t s = 1'000'000'000;
+  bla::common::LogThrottle log(2 * s, 3);  // the same line every 2 s, at most 3 lines a second
+  EXPECT_TRUE(log.allow("2 tokens", 0));
+  EXPECT_FALSE(log.allow("2 tokens", s / 10));  // a flood of one problem: once
+  EXPECT_FALSE(log.allow("2 tokens", s / 5));
+  EXPECT_EQ(log.suppressed(), 2);
+  EXPECT_TRUE(log.allow("token 1 is 5", s / 4));  // another problem: at once
+  EXPECT_EQ(log.suppressed(), 0);
+  EXPECT_TRUE(log.allow("2 tokens", s / 3));
+  EXPECT_FALSE(log.allow("NaN", s / 2));  // a fourth line within the second
+  EXPECT_TRUE(log.allow("NaN", s + s / 10));
+  EXPECT_TRUE(log.allow("NaN", 3 * s + s / 10));  // the same line, 2 s later
+  bla::common::LogThrottle every(0, 0);
+  for (int i = 0; i < 100; ++i) EXPECT_TRUE(every.allow("same", i));
+  EXPECT_THROW(bla::common::LogThrottle(-1, 1), bla::common::CommonError);
+  EXPECT_THROW(bla::common::LogThrottle(0, -1), bla::common::CommonError);
+}
+
 // ---------------------------------------------------------------------------- thread pool
 
 TEST(RateLimiter, AllowsNPerSlidingWindowAndDoesNotCountRefusals) {
@@ -325,6 +344,26 @@ TEST(Strings, TrimLowerSplitJoin) {
   EXPECT_TRUE(split("  ", ',').empty());
   EXPECT_EQ(join({"a", "b", "c"}, ", "), "a, b, c");
   EXPECT_EQ(join({}, ", "), "");
+}
+
+TEST(Strings, ExcerptForOneLogLine) {
+  EXPECT_EQ(excerpt("left hand: up"), "left hand: up");
+  EXPECT_EQ(excerpt(std::string("a\0b\n\xff", 5)), "a\\x00b\\x0a\\xff");
+  EXPECT_EQ(excerpt("\xc3\x96st"), "\\xc3\\x96st");  // UTF-8 as bytes, never half a character
+  EXPECT_EQ(excerpt(std::string(1000000, 'x'), 4), "xxxx... (1000000 bytes)");
+  EXPECT_EQ(excerpt(""), "");
+}
+
+TEST(Strings, InvalidUtf8At) {
+  constexpr auto npos = std::string_view::npos;
+  EXPECT_EQ(invalid_utf8_at("left hand \xe2\x86\x92 up, \xc3\x96st, \xf0\x9f\x9a\x81"), npos);  // arrow, O-umlaut, helicopter
+  EXPECT_EQ(invalid_utf8_at(""), npos);
+  EXPECT_EQ(invalid_utf8_at("ab\xff"), 2u);
+  EXPECT_EQ(invalid_utf8_at("\xc0\xaf"), 0u);           // overlong '/'
+  EXPECT_EQ(invalid_utf8_at("x\xed\xa0\x80"), 1u);     // a surrogate
+  EXPECT_EQ(invalid_utf8_at("\xf4\x90\x80\x80"), 0u);  // past U+10FFFF
+  EXPECT_EQ(invalid_utf8_at("ok \xe2\x86"), 3u);        // truncated
+  EXPECT_EQ(invalid_utf8_at("\x80"), 0u);                // a lone continuation byte
 }
 
 TEST(Strings, JsonNestingBeyondALimit) {
