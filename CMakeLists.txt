@@ -49,6 +49,8 @@ if(BLA_WITH_ROS)
     Mapping.msg)
   add_service_files(DIRECTORY srv FILES SetMapping.srv GetMapping.srv)
   generate_messages(DEPENDENCIES std_msgs geometry_msgs)
+  # Sourcing setup.bash keeps a local graph on the loopback (env-hooks/50.bla_drone_loopback.sh).
+  catkin_add_env_hooks(50.bla_drone_loopback SHELLS sh DIRECTORY ${CMAKE_CURRENT_SOURCE_DIR}/env-hooks)
   catkin_package(
     INCLUDE_DIRS include
     LIBRARIES bla_common bla_eeg bla_actions bla_eval bla_sim bla_io bla_lm bla_encoder bla_policy
@@ -235,6 +237,15 @@ endif()
 target_compile_options(bla PRIVATE ${BLA_WARNINGS} ${BLA_ARCH})
 set_target_properties(bla PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${BLA_RUNTIME_DIR})
 
+# ---------------------------------------------------------------- loopback-only preload
+# libbla_loopback_only.so (src/loopback): preloaded by the demo and the launch files so that
+# roscpp's XML-RPC servers, which bind every interface, listen on the loopback alone while
+# ROS_HOSTNAME / ROS_IP name it. Found by name through LD_LIBRARY_PATH (devel/lib, lib).
+add_library(bla_loopback_only SHARED src/loopback/loopback_only.cpp)
+target_link_libraries(bla_loopback_only PRIVATE ${CMAKE_DL_LIBS})
+target_compile_options(bla_loopback_only PRIVATE ${BLA_WARNINGS})
+set_target_properties(bla_loopback_only PROPERTIES CXX_VISIBILITY_PRESET hidden)
+
 # ---------------------------------------------------------------- ROS nodes
 if(BLA_WITH_ROS)
   # The ROS boundary (src/ros/, headers in include/bla_drone/ros/): message <-> core
@@ -404,12 +415,21 @@ if(BLA_WITH_ROS AND CATKIN_ENABLE_TESTING)
     target_compile_definitions(${name}_rostest PRIVATE BLA_TOOL="$<TARGET_FILE:bla>"
       BLA_EEG_REPLAY="$<TARGET_FILE:eeg_replay>" BLA_SOURCE_DIR="${CMAKE_CURRENT_SOURCE_DIR}")
   endforeach()
+  # The demo's network: scripts/demo itself, run headless, must listen on the loopback alone
+  # (a gtest that starts the demo, not a rostest: the demo starts its own master).
+  catkin_add_gtest(demo_loopback test/ros/demo_loopback.cpp)
+  target_link_libraries(demo_loopback GTest::gtest_main)
+  add_dependencies(demo_loopback bla_loopback_only ${BLA_NODE_TARGETS})
+  target_compile_options(demo_loopback PRIVATE ${BLA_WARNINGS})
+  target_compile_definitions(demo_loopback PRIVATE BLA_SOURCE_DIR="${CMAKE_CURRENT_SOURCE_DIR}"
+    BLA_LOOPBACK_LIBRARY="$<TARGET_FILE:bla_loopback_only>")
 endif()
 
 if(BLA_WITH_ROS)
   # Every library, the tool and the nodes (their interface names), the headers and the
   # package's data.
-  set(BLA_INSTALL_TARGETS bla_common bla_eeg bla_actions bla_eval bla_sim bla_io bla_lm bla_encoder bla_policy bla_ros bla)
+  set(BLA_INSTALL_TARGETS bla_common bla_eeg bla_actions bla_eval bla_sim bla_io bla_lm bla_encoder bla_policy bla_ros bla
+    bla_loopback_only)
   if(TARGET bla_dashboard)
     list(APPEND BLA_INSTALL_TARGETS bla_dashboard)
   endif()

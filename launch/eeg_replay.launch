@@ -2,6 +2,9 @@
      eeg/events at 250 Hz. Example:
        roslaunch bla_drone eeg_replay.launch source:=synthetic:A01T speed:=1 -->
 <launch>
+  <!-- roscpp's XML-RPC servers listen on every interface; while ROS_HOSTNAME / ROS_IP name the
+       loopback (setup.bash sets localhost for a local master) this preload keeps them on it. -->
+  <env name="LD_PRELOAD" value="libbla_loopback_only.so $(optenv LD_PRELOAD)"/>
   <arg name="source" default="synthetic:A01T" doc="file path (.gdf .edf .bdf .mat) or synthetic:A0[1-9][TE]"/>
   <arg name="speed" default="1.0" doc="1 = real time, 2 = twice as fast, 0 = as fast as possible"/>
   <arg name="chunk_size" default="10" doc="samples per EegChunk (10 = 25 Hz at 250 Hz)"/>

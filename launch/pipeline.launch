@@ -15,6 +15,9 @@
        roslaunch bla_drone pipeline.launch
        roslaunch bla_drone pipeline.launch subject:=2 speed:=4 rviz:=false -->
 <launch>
+  <!-- roscpp's XML-RPC servers listen on every interface; while ROS_HOSTNAME / ROS_IP name the
+       loopback (setup.bash sets localhost for a local master) this preload keeps them on it. -->
+  <env name="LD_PRELOAD" value="libbla_loopback_only.so $(optenv LD_PRELOAD)"/>
   <arg name="subject" default="1" doc="BCI IV 2a subject 1..9 of the synthetic session"/>
   <arg name="source" default="synthetic:A0$(arg subject)E" doc="file path (.gdf .edf .bdf .mat) or synthetic:A0[1-9][TE]"/>
   <arg name="model" default="$(eval optenv('BLA_MODEL', find('bla_drone') + '/models/bla_tiny/A0' + str(arg('subject'))))"

@@ -5,6 +5,9 @@
      window_end_sample). Example:
        roslaunch bla_drone replay.launch bag:=/tmp/run.bag -->
 <launch>
+  <!-- roscpp's XML-RPC servers listen on every interface; while ROS_HOSTNAME / ROS_IP name the
+       loopback (setup.bash sets localhost for a local master) this preload keeps them on it. -->
+  <env name="LD_PRELOAD" value="libbla_loopback_only.so $(optenv LD_PRELOAD)"/>
   <arg name="bag" doc="bag file written by record.launch"/>
   <arg name="model" default="$(find bla_drone)/models/bla_tiny/A01"/>
   <arg name="rate" default="1.0" doc="playback rate"/>

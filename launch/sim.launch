@@ -14,6 +14,9 @@
        roslaunch bla_drone sim.launch
        roslaunch bla_drone sim.launch rviz:=false speed:=10 drive_clock:=true -->
 <launch>
+  <!-- roscpp's XML-RPC servers listen on every interface; while ROS_HOSTNAME / ROS_IP name the
+       loopback (setup.bash sets localhost for a local master) this preload keeps them on it. -->
+  <env name="LD_PRELOAD" value="libbla_loopback_only.so $(optenv LD_PRELOAD)"/>
   <arg name="rviz" default="true" doc="start rviz with config/bla_drone.rviz"/>
   <arg name="rviz_config" default="$(find bla_drone)/config/bla_drone.rviz"/>
   <arg name="rviz_args" default="" doc="more rviz options, e.g. --fullscreen (3-D view only)"/>

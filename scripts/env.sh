@@ -19,3 +19,13 @@ bla_source_ws() {
   source "$BLA_WS/devel/setup.bash"
   set -u
 }
+
+bla_loopback_env() {
+  # The demo's and the soak's graph: a master on this machine, every process on the loopback.
+  # Sourcing setup.bash has set ROS_HOSTNAME=localhost unless the user chose an address
+  # (env-hooks/50.bla_drone_loopback.sh); roscpp's XML-RPC servers (rosout and every C++ node)
+  # bind all interfaces whatever ROS_HOSTNAME says, so the preload moves them to the loopback
+  # too (it does nothing where ROS_IP / ROS_HOSTNAME name a real address).
+  export ROS_MASTER_URI="${ROS_MASTER_URI:-http://localhost:11311}"
+  export LD_PRELOAD="libbla_loopback_only.so${LD_PRELOAD:+ $LD_PRELOAD}"
+}
