@@ -25,6 +25,7 @@
 #include "bla_drone/common/paths.h"
 #include "bla_drone/common/random.h"
 #include "bla_drone/common/rate_limit.h"
+#include "bla_drone/common/stats.h"
 #include "bla_drone/common/strings.h"
 #include "bla_drone/common/thread_pool.h"
 
@@ -509,4 +510,18 @@ TEST(HealthCounters, NamesAreUniqueAndNotEmpty) {
   EXPECT_THROW(h.add("decisions", HealthCounters::Kind::Fault), CommonError);
   EXPECT_THROW(h.add("", HealthCounters::Kind::Info), CommonError);
   EXPECT_EQ(std::string(to_string(HealthLevel::Warn)), "warn");
+}
+
+TEST(Stats, PercentilesInterpolateAndSummaryHoldsTheTail) {
+  std::vector<double> v;
+  for (int i = 100; i >= 1; --i) v.push_back(i);  // 1..100, unsorted
+  EXPECT_DOUBLE_EQ(bla::common::percentile(v, 50), 50.5);
+  EXPECT_DOUBLE_EQ(bla::common::percentile(v, 99), 99.01);
+  EXPECT_DOUBLE_EQ(bla::common::percentile({}, 50), 0.0);
+  const bla::common::Summary s = bla::common::summarize(v);
+  EXPECT_EQ(s.count, 100u);
+  EXPECT_DOUBLE_EQ(s.mean, 50.5);
+  EXPECT_DOUBLE_EQ(s.max, 100.0);
+  EXPECT_DOUBLE_EQ(s.p99, 99.01);
+  EXPECT_EQ(bla::common::summarize({}).count, 0u);
 }

@@ -7,6 +7,8 @@
 #include <string>
 #include <vector>
 
+#include "bla_drone/common/stats.h"
+
 #ifdef BLA_HAVE_BENCHMARK
 #include <benchmark/benchmark.h>
 #endif
@@ -14,7 +16,7 @@
 namespace bla::tools {
 
 // Linear-interpolated percentile (p in 0..100) of v; 0 for an empty vector.
-double percentile(std::vector<double> v, double p);
+using bla::common::percentile;
 
 // The 1-minute load average (-1 when unknown): figures are only comparable on an otherwise
 // idle machine, so every report records it (llama.cpp's and OpenMP's spinning threads suffer
