@@ -33,6 +33,9 @@
   <node pkg="bla_drone" type="mapping_server" name="mapping_server" output="screen">
     <rosparam command="load" file="$(find bla_drone)/config/mapping_server.yaml"/>
     <param name="default_instruction" value="$(arg instruction)"/>
+    <!-- The replay starts from `instruction`, not from a mapping a previous launch on this
+         master left in ~last_instruction (what a respawned server restores). -->
+    <param name="last_instruction" value=""/>
   </node>
 
   <node pkg="bla_drone" type="bla_policy" name="bla_policy" output="screen">
