@@ -43,6 +43,12 @@ pkg_check_modules(URDFDOM REQUIRED IMPORTED_TARGET urdfdom)
 pkg_check_modules(TINYXML2 REQUIRED IMPORTED_TARGET tinyxml2)
 pkg_check_modules(PCRE2 REQUIRED IMPORTED_TARGET libpcre2-8)
 pkg_check_modules(UTF8PROC REQUIRED IMPORTED_TARGET libutf8proc)
+# EEG acquisition devices (eeg/acquisition.h); its plugins (eegdev-plugins-free) live in
+# <libdir>/eegdev, which the acquisition names when a plugin is missing. Found by hand:
+# Debian's eegdev.pc requires libusb-1.0's .pc (Requires.private) without depending on it.
+find_path(EEGDEV_INCLUDE_DIR eegdev.h REQUIRED)
+find_library(EEGDEV_LIBRARY eegdev REQUIRED)
+get_filename_component(EEGDEV_LIBDIR ${EEGDEV_LIBRARY} DIRECTORY)
 
 if(BLA_WITH_ROS)
   add_message_files(DIRECTORY msg FILES EegChunk.msg EegEvent.msg DroneAction.msg BrainTokens.msg
@@ -78,9 +84,12 @@ target_compile_definitions(bla_common PRIVATE BLA_SOURCE_SHARE="${CMAKE_CURRENT_
 file(GLOB BLA_EEG_SOURCES CONFIGURE_DEPENDS src/eeg/*.cpp)
 add_library(bla_eeg ${BLA_EEG_SOURCES})
 target_include_directories(bla_eeg PUBLIC
-  $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include> ${BIOSIG_INCLUDE_DIR})
+  $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include> ${BIOSIG_INCLUDE_DIR}
+  PRIVATE ${EEGDEV_INCLUDE_DIR})  # acquisition.h declares no eegdev type but its handle
 target_link_libraries(bla_eeg PUBLIC bla_common Eigen3::Eigen PRIVATE ${BIOSIG_LIBRARY} PkgConfig::MATIO
-  ZLIB::ZLIB nlohmann_json::nlohmann_json)
+  ZLIB::ZLIB nlohmann_json::nlohmann_json ${EEGDEV_LIBRARY})
+set_property(SOURCE src/eeg/acquisition.cpp APPEND PROPERTY COMPILE_DEFINITIONS
+  BLA_EEGDEV_PLUGINS_DIR="${EEGDEV_LIBDIR}/eegdev")
 # The arch flags are PUBLIC: Eigen's alignment (16 vs 32 bytes with AVX) is part of the ABI,
 # so a test or node compiled without them frees matrices the library allocated differently.
 target_compile_options(bla_eeg PRIVATE ${BLA_WARNINGS} PUBLIC ${BLA_ARCH})
@@ -346,6 +355,7 @@ bla_unit_test(test_csp_lda LIBS bla_eeg)
 bla_unit_test(test_gdf LIBS bla_eeg ${BIOSIG_LIBRARY})       # reads back with libbiosig itself
 bla_unit_test(test_montage LIBS bla_eeg)
 bla_unit_test(test_replay LIBS bla_eeg)
+bla_unit_test(test_acquisition LIBS bla_eeg)  # on eegdev's datafile plugin
 bla_unit_test(test_synthetic LIBS bla_eeg)
 bla_unit_test(test_window_stream LIBS bla_eeg)
 bla_unit_test(test_actions LIBS bla_actions)

@@ -40,6 +40,11 @@
   <depend>tinyxml2</depend>
   <depend>biosig</depend>
   <depend>libmatio-dev</depend>
+  <!-- EEG acquisition devices (eeg_acquisition): eegdev and its free plugins (biosemi, tobiia,
+       datafile, which plays xdffileio-readable files) -->
+  <depend>libeegdev-dev</depend>
+  <exec_depend>eegdev-plugins-free</exec_depend>
+  <test_depend>libxdffileio-dev</test_depend>
   <depend>zlib</depend>
   <depend>nlohmann-json-dev</depend>
   <depend>libpcre2-dev</depend>
