@@ -282,7 +282,7 @@ if(BLA_WITH_ROS)
     list(APPEND BLA_NODE_TARGETS ${target})
   endmacro()
   set(BLA_NODE_TARGETS)
-  foreach(node eeg_replay eeg_encoder mapping_server quadrotor_sim dashboard pipeline_monitor)
+  foreach(node eeg_replay eeg_acquisition eeg_encoder mapping_server quadrotor_sim dashboard pipeline_monitor)
     bla_add_node(${node} ${node})
   endforeach()
   bla_add_node(bla_policy_node bla_policy)
@@ -424,7 +424,8 @@ if(BLA_WITH_ROS AND CATKIN_ENABLE_TESTING)
     target_link_libraries(${name}_rostest bla_ros)
     add_dependencies(${name}_rostest ${PROJECT_NAME}_generate_messages_cpp bla ${BLA_NODE_TARGETS})
     target_compile_definitions(${name}_rostest PRIVATE BLA_TOOL="$<TARGET_FILE:bla>"
-      BLA_EEG_REPLAY="$<TARGET_FILE:eeg_replay>" BLA_SOURCE_DIR="${CMAKE_CURRENT_SOURCE_DIR}")
+      BLA_EEG_REPLAY="$<TARGET_FILE:eeg_replay>"
+      BLA_EEG_ACQUISITION="$<TARGET_FILE:eeg_acquisition>" BLA_SOURCE_DIR="${CMAKE_CURRENT_SOURCE_DIR}")
   endforeach()
   # The demo's network: scripts/demo itself, run headless, must listen on the loopback alone
   # (a gtest that starts the demo, not a rostest: the demo starts its own master).
