@@ -13,13 +13,15 @@
 
      Examples:
        roslaunch bla_drone pipeline.launch
-       roslaunch bla_drone pipeline.launch subject:=2 speed:=4 rviz:=false -->
+       roslaunch bla_drone pipeline.launch subject:=2 speed:=4 rviz:=false
+       roslaunch bla_drone pipeline.launch source:=device device:='datafile|path|/data/A01E.gdf' -->
 <launch>
   <!-- roscpp's XML-RPC servers listen on every interface; while ROS_HOSTNAME / ROS_IP name the
        loopback (setup.bash sets localhost for a local master) this preload keeps them on it. -->
   <env name="LD_PRELOAD" value="libbla_loopback_only.so $(optenv LD_PRELOAD)"/>
   <arg name="subject" default="1" doc="BCI IV 2a subject 1..9 of the synthetic session"/>
-  <arg name="source" default="synthetic:A0$(arg subject)E" doc="file path (.gdf .edf .bdf .mat) or synthetic:A0[1-9][TE]"/>
+  <arg name="source" default="synthetic:A0$(arg subject)E" doc="file path (.gdf .edf .bdf .mat), synthetic:A0[1-9][TE], or device (live, through eeg_acquisition)"/>
+  <arg name="device" default="" doc="with source:=device, the eegdev device string, e.g. datafile|path|FILE or biosemi|numch|64"/>
   <arg name="model" default="$(eval optenv('BLA_MODEL', find('bla_drone') + '/models/bla_tiny/A0' + str(arg('subject'))))"
        doc="BLA model folder (encoder, LM, projector); default $BLA_MODEL or the bundled one of the subject"/>
   <arg name="speed" default="1.0" doc="EEG replay speed: 1 = real time, 4 = four times faster"/>
@@ -47,16 +49,22 @@
   <arg name="alignment" default="running"
        doc="eeg_encoder input alignment: running (re-centred on the windows seen) or trained"/>
 
-  <include file="$(find bla_drone)/launch/eeg_replay.launch">
+  <include file="$(find bla_drone)/launch/eeg_replay.launch" unless="$(eval arg('source') == 'device')">
     <arg name="source" value="$(arg source)"/>
     <arg name="speed" value="$(arg speed)"/>
     <arg name="loop" value="$(arg loop)"/>
     <arg name="start_offset" value="$(arg start_offset)"/>
     <arg name="required" value="$(arg required)"/>
   </include>
-  <!-- The replay starts its clock once the encoder listens, so no window is lost while the
-       models load (eeg_replay's wait_for_subscribers). -->
+  <!-- source:=device: a live device instead (speed, loop and start_offset do not apply). -->
+  <include file="$(find bla_drone)/launch/eeg_acquisition.launch" if="$(eval arg('source') == 'device')">
+    <arg name="device" value="$(arg device)"/>
+    <arg name="required" value="$(arg required)"/>
+  </include>
+  <!-- The replay (or the acquisition) starts its clock once the encoder listens, so no window
+       is lost while the models load (wait_for_subscribers). -->
   <param name="eeg_replay/wait_for_subscribers" value="30.0"/>
+  <param name="eeg_acquisition/wait_for_subscribers" value="30.0"/>
 
   <node pkg="bla_drone" type="eeg_encoder" name="eeg_encoder" output="screen" respawn="$(arg respawn)"
         respawn_delay="1">
