@@ -33,11 +33,11 @@ constexpr double kHeadRadiusCm = 9.0;
 constexpr double kEyesOpenSeconds = 60.0;
 constexpr double kEyesClosedSeconds = 30.0;
 constexpr double kEyeMovementSeconds = 30.0;
-constexpr double kRunLeadIn = 3.0;     // 32766 -> first 768 of a trial run
-constexpr double kRunTail = 2.0;       // after the last trial's break
-constexpr double kTrialActive = 6.0;   // 768 .. end of imagery (duration of the 768 event)
-constexpr double kBreakMin = 1.5;
-constexpr double kBreakMax = 2.5;
+constexpr double kRunLeadIn = bci2a::kRunLeadIn;    // 32766 -> first 768 of a trial run
+constexpr double kRunTail = bci2a::kRunTail;        // after the last trial's break
+constexpr double kTrialActive = bci2a::kImageryEnd; // 768 .. end of imagery (duration of the 768 event)
+constexpr double kBreakMin = bci2a::kBreakMin;
+constexpr double kBreakMax = bci2a::kBreakMax;
 
 // Physical ranges written to the channel headers; samples are saturated to them like an
 // amplifier would, so int16 quantisation (range / 65535, about 0.008 uV for EEG) never wraps.

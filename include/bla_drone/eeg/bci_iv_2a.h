@@ -45,6 +45,12 @@ constexpr std::uint16_t kNewRun = 32766;
 constexpr double kCueOnset = 2.0;
 constexpr double kCueDuration = 1.25;
 constexpr double kImageryEnd = 6.0;
+// The rest of the Graz schedule: a randomised break after each trial, uniform in
+// [kBreakMin, kBreakMax] s, and the quiet seconds a run starts (32766 -> first 768) and ends with.
+constexpr double kBreakMin = 1.5;
+constexpr double kBreakMax = 2.5;
+constexpr double kRunLeadIn = 3.0;
+constexpr double kRunTail = 2.0;
 constexpr double kWindowStart = 2.5;  // the decoding window of the reference implementation
 constexpr double kWindowLength = 3.5;
 constexpr int kWindowSamples = 875;   // kWindowLength * kSampleRate
