@@ -17,6 +17,8 @@
 // no uninitialised padding, so equal recordings give byte-identical files.
 
 #include <biosig.h>
+#include <fcntl.h>
+#include <unistd.h>
 
 #include <algorithm>
 #include <cerrno>
@@ -27,6 +29,7 @@
 #include <limits>
 #include <numeric>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "bla_drone/eeg/io.h"
@@ -121,33 +124,31 @@ int default_samples_per_record(std::int64_t n_samples, double fs) {
   return 1;
 }
 
-}  // namespace
 
-void write_gdf(const Recording& rec, const std::string& path, const GdfWriteOptions& options) {
-  const std::string where = "write_gdf " + path;
-  try {
-    rec.validate();
-  } catch (const EegError& e) {
-    throw EegError(where + ": " + e.what());
-  }
-  const int ns = rec.n_channels();
-  if (ns <= 0) throw EegError(where + ": recording has no channels");
-  if (ns > 65535 - 1) throw EegError(where + ": too many channels (" + std::to_string(ns) + ")");
+// The GDF layout of a recording's channels, shared by write_gdf and GdfStreamWriter.
+struct GdfLayout {
+  int ns = 0;
+  int spr = 0;
+  bool as_float = false;
+  std::uint32_t duration_num = 0, duration_den = 0;  // record duration in s, a fraction
+  std::vector<double> cal, off;                      // int16: physical = digital * cal + off
+  std::size_t record_bytes() const { return static_cast<std::size_t>(ns) * spr * (as_float ? 4 : 2); }
+};
+
+// Checks the recording's channels and rate (not its samples) and derives the layout.
+GdfLayout gdf_layout(const Recording& rec, int spr, bool as_float, const std::string& where) {
+  GdfLayout L;
+  L.ns = rec.n_channels();
+  L.spr = spr;
+  L.as_float = as_float;
+  if (L.ns <= 0) throw EegError(where + ": recording has no channels");
+  if (L.ns > 65535 - 1) throw EegError(where + ": too many channels (" + std::to_string(L.ns) + ")");
+  if (spr <= 0) throw EegError(where + ": samples per record must be positive, got " + std::to_string(spr));
   for (const Channel& ch : rec.channels)
     if (!(ch.physical_max > ch.physical_min) || !std::isfinite(ch.physical_min) ||
         !std::isfinite(ch.physical_max))
       throw EegError(where + ": channel '" + ch.label + "' needs physical_min < physical_max, got " +
                      std::to_string(ch.physical_min) + " .. " + std::to_string(ch.physical_max));
-  if (rec.events.size() > 0xFFFFFFu)
-    throw EegError(where + ": " + std::to_string(rec.events.size()) +
-                   " events exceed the 24-bit event count of GDF 2");
-
-  const bool as_float = options.sample_type == GdfWriteOptions::SampleType::Float32;
-  const std::int64_t n = rec.n_samples();
-  const int spr = options.samples_per_record > 0 ? options.samples_per_record
-                                                 : default_samples_per_record(n, rec.sample_rate);
-  const std::int64_t n_records = (n + spr - 1) / spr;
-
   // Record duration = spr / fs = spr * q / p, reduced.
   std::uint64_t p = 0, q = 0;
   if (!rate_as_fraction(rec.sample_rate, p, q))
@@ -160,12 +161,23 @@ void write_gdf(const Recording& rec, const std::string& path, const GdfWriteOpti
   if (num > 0xFFFFFFFFu || den > 0xFFFFFFFFu)
     throw EegError(where + ": record duration " + std::to_string(num) + "/" + std::to_string(den) +
                    " s does not fit GDF's 32-bit fraction");
+  L.duration_num = static_cast<std::uint32_t>(num);
+  L.duration_den = static_cast<std::uint32_t>(den);
+  L.cal.resize(L.ns);
+  L.off.resize(L.ns);
+  for (int k = 0; k < L.ns; ++k) {
+    L.cal[k] = (rec.channels[k].physical_max - rec.channels[k].physical_min) / 65535.0;
+    L.off[k] = rec.channels[k].physical_min + 32768.0 * L.cal[k];
+  }
+  return L;
+}
 
-  std::vector<std::uint8_t> bytes;
-  const std::size_t bytes_per_sample = as_float ? 4 : 2;
-  bytes.reserve(256 * (ns + 1) + n_records * spr * ns * bytes_per_sample + 8 + rec.events.size() * 12);
-  ByteWriter w(bytes);
-
+// Fixed header (256 bytes) and variable header (256 * NS bytes).
+void write_header(ByteWriter& w, const Recording& rec, const GdfLayout& L, std::int64_t n_records,
+                  const std::string& where) {
+  const int ns = L.ns;
+  const bool as_float = L.as_float;
+  const std::size_t begin = w.size();
   // ---------------------------------------------------------------- fixed header (256 bytes)
   w.text("GDF 2.20", 8);
   // Patient field: "<code> <name>"; the name is unknown ("X") and never stored.
@@ -186,13 +198,13 @@ void write_gdf(const Recording& rec, const std::string& path, const GdfWriteOpti
   w.zeros(6);         // IP address
   w.zeros(6);         // head size (3 x uint16): unknown
   for (int i = 0; i < 6; ++i) w.f32(0.0f);  // reference and ground electrode positions
-  w.i64(n_records);
-  w.u32(static_cast<std::uint32_t>(num));
-  w.u32(static_cast<std::uint32_t>(den));
+  w.i64(n_records);   // at byte kRecordCountOffset; -1 = unknown
+  w.u32(L.duration_num);
+  w.u32(L.duration_den);
   w.u16(static_cast<std::uint16_t>(ns));
   w.zeros(2);         // reserved
-  if (w.size() != 256) throw EegError(where + ": internal error, fixed header is " +
-                                      std::to_string(w.size()) + " bytes");
+  if (w.size() - begin != 256) throw EegError(where + ": internal error, fixed header is " +
+                                              std::to_string(w.size() - begin) + " bytes");
 
   // ---------------------------------------------------------------- variable header
   std::vector<std::uint16_t> dim_codes(ns);
@@ -212,7 +224,7 @@ void write_gdf(const Recording& rec, const std::string& path, const GdfWriteOpti
   for (int k = 0; k < ns; ++k) w.f32(unknown);  // low pass: not kept in Recording
   for (int k = 0; k < ns; ++k) w.f32(unknown);  // high pass
   for (int k = 0; k < ns; ++k) w.f32(unknown);  // notch
-  for (int k = 0; k < ns; ++k) w.u32(static_cast<std::uint32_t>(spr));
+  for (int k = 0; k < ns; ++k) w.u32(static_cast<std::uint32_t>(L.spr));
   for (int k = 0; k < ns; ++k) w.u32(as_float ? kGdfFloat32 : kGdfInt16);
   for (int k = 0; k < ns; ++k)
     for (int i = 0; i < 3; ++i) w.f32(0.0f);  // sensor position: unknown
@@ -220,35 +232,35 @@ void write_gdf(const Recording& rec, const std::string& path, const GdfWriteOpti
     w.f32(unknown);  // impedance (v2.19+: float32 in Ohm) or probe frequency: unknown
     w.zeros(16);     // reserved
   }
-  if (w.size() != 256u * (ns + 1))
-    throw EegError(where + ": internal error, header is " + std::to_string(w.size()) + " bytes");
+  if (w.size() - begin != 256u * (ns + 1))
+    throw EegError(where + ": internal error, header is " + std::to_string(w.size() - begin) + " bytes");
+}
 
-  // ---------------------------------------------------------------- data records
-  std::vector<double> cal(ns), off(ns);
-  for (int k = 0; k < ns; ++k) {
-    cal[k] = (rec.channels[k].physical_max - rec.channels[k].physical_min) / 65535.0;
-    off[k] = rec.channels[k].physical_min + 32768.0 * cal[k];
-  }
+// Data records of `rows` samples (row-major, rows x NS, from `data`); `rows` is a multiple of
+// spr except for the last record of write_gdf, which is padded with zeros in physical units.
+void write_records(ByteWriter& w, const GdfLayout& L, const float* data, std::int64_t rows) {
+  const std::int64_t n_records = (rows + L.spr - 1) / L.spr;
   for (std::int64_t r = 0; r < n_records; ++r) {
-    for (int k = 0; k < ns; ++k) {
-      for (int s = 0; s < spr; ++s) {
-        const std::int64_t row = r * spr + s;
-        // A partly filled last record (only with an explicit samples_per_record) is padded
-        // with zeros in physical units.
-        const double x = row < n ? static_cast<double>(rec.samples(row, k)) : 0.0;
-        if (as_float) {
+    for (int k = 0; k < L.ns; ++k) {
+      for (int s = 0; s < L.spr; ++s) {
+        const std::int64_t row = r * L.spr + s;
+        const double x = row < rows ? static_cast<double>(data[row * L.ns + k]) : 0.0;
+        if (L.as_float) {
           w.f32(static_cast<float>(x));
         } else {
-          double d = std::isnan(x) ? -32768.0 : std::round((x - off[k]) / cal[k]);
+          double d = std::isnan(x) ? -32768.0 : std::round((x - L.off[k]) / L.cal[k]);
           d = std::clamp(d, -32768.0, 32767.0);
           w.i16(static_cast<std::int16_t>(d));
         }
       }
     }
   }
+}
 
-  // ---------------------------------------------------------------- event table, mode 3
-  std::vector<Event> events = rec.events;
+// Event table, mode 3 (positions, types, channels, durations), sorted by sample.
+void write_event_table(ByteWriter& w, std::vector<Event> events, double sample_rate, const std::string& where) {
+  if (events.size() > 0xFFFFFFu)
+    throw EegError(where + ": " + std::to_string(events.size()) + " events exceed the 24-bit event count of GDF 2");
   std::stable_sort(events.begin(), events.end(),
                    [](const Event& a, const Event& b) { return a.sample < b.sample; });
   const std::uint32_t n_events = static_cast<std::uint32_t>(events.size());
@@ -256,9 +268,9 @@ void write_gdf(const Recording& rec, const std::string& path, const GdfWriteOpti
   w.u8(static_cast<std::uint8_t>(n_events));
   w.u8(static_cast<std::uint8_t>(n_events >> 8));
   w.u8(static_cast<std::uint8_t>(n_events >> 16));
-  w.f32(static_cast<float>(rec.sample_rate));
+  w.f32(static_cast<float>(sample_rate));
   for (const Event& e : events) {
-    if (e.sample + 1 > 0xFFFFFFFFll || e.duration < 0 || e.duration > 0xFFFFFFFFll)
+    if (e.sample < 0 || e.sample + 1 > 0xFFFFFFFFll || e.duration < 0 || e.duration > 0xFFFFFFFFll)
       throw EegError(where + ": event " + std::to_string(e.code) + " at sample " +
                      std::to_string(e.sample) + " does not fit GDF's 32-bit positions");
     w.u32(static_cast<std::uint32_t>(e.sample + 1));  // GDF positions are 1-based
@@ -266,12 +278,166 @@ void write_gdf(const Recording& rec, const std::string& path, const GdfWriteOpti
   for (const Event& e : events) w.u16(e.code);
   for (std::size_t i = 0; i < events.size(); ++i) w.u16(0);  // channel 0: all channels
   for (const Event& e : events) w.u32(static_cast<std::uint32_t>(e.duration));
+}
+
+}  // namespace
+
+void write_gdf(const Recording& rec, const std::string& path, const GdfWriteOptions& options) {
+  const std::string where = "write_gdf " + path;
+  try {
+    rec.validate();
+  } catch (const EegError& e) {
+    throw EegError(where + ": " + e.what());
+  }
+  const bool as_float = options.sample_type == GdfWriteOptions::SampleType::Float32;
+  const std::int64_t n = rec.n_samples();
+  const int spr = options.samples_per_record > 0 ? options.samples_per_record
+                                                 : default_samples_per_record(n, rec.sample_rate);
+  const GdfLayout L = gdf_layout(rec, spr, as_float, where);
+  const std::int64_t n_records = (n + spr - 1) / spr;
+
+  std::vector<std::uint8_t> bytes;
+  bytes.reserve(256 * (L.ns + 1) + n_records * L.record_bytes() + 8 + rec.events.size() * 12);
+  ByteWriter w(bytes);
+  write_header(w, rec, L, n_records, where);
+  write_records(w, L, rec.samples.data(), n);
+  write_event_table(w, rec.events, rec.sample_rate, where);
 
   std::ofstream out(path, std::ios::binary | std::ios::trunc);
   if (!out) throw EegError("cannot open " + path + " for writing: " + std::strerror(errno));
   out.write(reinterpret_cast<const char*>(bytes.data()), static_cast<std::streamsize>(bytes.size()));
   out.close();
   if (!out) throw EegError(where + ": write failed after " + std::to_string(bytes.size()) + " bytes");
+}
+
+// ------------------------------------------------------------------------------ streaming
+
+namespace {
+constexpr std::uint64_t kRecordCountOffset = 236;  // int64 NRec in the fixed header
+
+void write_all(int fd, const std::vector<std::uint8_t>& bytes, std::uint64_t at, const std::string& path) {
+  std::size_t done = 0;
+  while (done < bytes.size()) {
+    const ssize_t n = ::pwrite(fd, bytes.data() + done, bytes.size() - done, static_cast<off_t>(at + done));
+    if (n < 0 && errno == EINTR) continue;
+    if (n <= 0)
+      throw EegError(path + ": write failed at byte " + std::to_string(at + done) + ": " + std::strerror(errno));
+    done += static_cast<std::size_t>(n);
+  }
+}
+
+void write_record_count(int fd, std::int64_t n, const std::string& path) {
+  std::vector<std::uint8_t> b;
+  ByteWriter(b).i64(n);
+  write_all(fd, b, kRecordCountOffset, path);
+}
+}  // namespace
+
+GdfStreamWriter::GdfStreamWriter(const std::string& path, const Recording& header, const GdfWriteOptions& options)
+    : path_(path), options_(options) {
+  const std::string where = "GdfStreamWriter " + path;
+  header_.source = header.source;
+  header_.patient_id = header.patient_id;
+  header_.recording_id = header.recording_id;
+  header_.start_unix_seconds = header.start_unix_seconds;
+  header_.sample_rate = header.sample_rate;
+  header_.channels = header.channels;
+  if (!(header_.sample_rate > 0))
+    throw EegError(where + ": sample rate must be positive, got " + std::to_string(header_.sample_rate));
+  spr_ = options.samples_per_record > 0
+             ? options.samples_per_record
+             : std::max(1, static_cast<int>(std::lround(header_.sample_rate / 10.0)));
+  const bool as_float = options.sample_type == GdfWriteOptions::SampleType::Float32;
+  const GdfLayout L = gdf_layout(header_, spr_, as_float, where);
+  std::vector<std::uint8_t> bytes;
+  ByteWriter w(bytes);
+  write_header(w, header_, L, -1, where);
+  fd_ = ::open(path.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0644);
+  if (fd_ < 0) {
+    const int err = errno;
+    if (err == EEXIST) throw EegError(path + ": file exists; the recorder never overwrites a recording");
+    throw EegError("cannot create " + path + ": " + std::strerror(err));
+  }
+  try {
+    write_all(fd_, bytes, 0, path_);
+  } catch (...) {
+    ::close(fd_);
+    fd_ = -1;
+    throw;
+  }
+  data_end_ = bytes.size();
+}
+
+GdfStreamWriter::~GdfStreamWriter() {
+  try {
+    close();
+  } catch (...) {
+  }
+}
+
+void GdfStreamWriter::append(const float* data, std::int64_t n_rows) {
+  if (fd_ < 0) throw EegError(path_ + ": append after close");
+  if (n_rows <= 0) return;
+  pending_.insert(pending_.end(), data, data + n_rows * header_.n_channels());
+  appended_ += n_rows;
+}
+
+void GdfStreamWriter::add_event(const Event& event) {
+  if (fd_ < 0) throw EegError(path_ + ": add_event after close");
+  if (event.sample < 0 || event.sample + 1 > 0xFFFFFFFFll)
+    throw EegError(path_ + ": event " + std::to_string(event.code) + " at sample " + std::to_string(event.sample) +
+                   " does not fit GDF's 32-bit positions");
+  events_.push_back(event);
+}
+
+void GdfStreamWriter::flush() {
+  if (fd_ < 0) return;
+  const int ns = header_.n_channels();
+  const std::int64_t rows = static_cast<std::int64_t>(pending_.size()) / ns;
+  const std::int64_t new_records = rows / spr_;
+  // Readers refuse an event past the last sample: the table holds those the data covers,
+  // the others wait for their samples.
+  const std::int64_t covered = (records_on_disk_ + new_records) * spr_;
+  std::vector<Event> table;
+  for (const Event& e : events_)
+    if (e.sample < covered) table.push_back(e);
+  if (new_records == 0 && static_cast<std::int64_t>(table.size()) == events_on_disk_) return;
+  const bool as_float = options_.sample_type == GdfWriteOptions::SampleType::Float32;
+  const GdfLayout L = gdf_layout(header_, spr_, as_float, path_);
+  std::vector<std::uint8_t> bytes;
+  ByteWriter w(bytes);
+  write_records(w, L, pending_.data(), new_records * spr_);
+  const std::size_t record_bytes = bytes.size();
+  write_event_table(w, std::move(table), header_.sample_rate, path_);
+  // The table after the data moves: while it is rewritten the count says "unknown".
+  write_record_count(fd_, -1, path_);
+  write_all(fd_, bytes, data_end_, path_);
+  if (::ftruncate(fd_, static_cast<off_t>(data_end_ + bytes.size())) != 0)
+    throw EegError(path_ + ": cannot truncate: " + std::strerror(errno));
+  write_record_count(fd_, records_on_disk_ + new_records, path_);
+  ::fdatasync(fd_);
+  records_on_disk_ += new_records;
+  data_end_ += record_bytes;
+  events_on_disk_ = 0;
+  for (const Event& e : events_) events_on_disk_ += e.sample < covered;
+  pending_.erase(pending_.begin(), pending_.begin() + new_records * spr_ * ns);
+}
+
+void GdfStreamWriter::close() {
+  if (fd_ < 0) return;
+  const int ns = header_.n_channels();
+  const std::int64_t rows = static_cast<std::int64_t>(pending_.size()) / ns;
+  if (rows % spr_ != 0) pending_.resize(static_cast<std::size_t>((rows / spr_ + 1) * spr_ * ns), 0.0f);
+  const int fd = fd_;
+  try {
+    flush();
+  } catch (...) {
+    ::close(fd);
+    fd_ = -1;
+    throw;
+  }
+  fd_ = -1;
+  if (::close(fd) != 0) throw EegError(path_ + ": close failed: " + std::strerror(errno));
 }
 
 }  // namespace bla::eeg

@@ -2,6 +2,7 @@
 // encoder (so that MNE and BioSig both open it), and the BNCI Horizon .mat layout of BCI IV 2a.
 #pragma once
 
+#include <cstdint>
 #include <string>
 #include <vector>
 
@@ -29,6 +30,63 @@ struct GdfWriteOptions {
 // channel, data records, event table mode 3 with durations). The output is a pure function
 // of the recording (no clock is read), so equal recordings give equal bytes.
 void write_gdf(const Recording& rec, const std::string& path, const GdfWriteOptions& options = {});
+
+// Writes a GDF 2.20 file as the samples come (a recorder's writer), in the layout of
+// write_gdf, so that a reader never needs to know how the file was made:
+//
+//   open        header with the record count -1 ("unknown", GDF 2), no records, no events
+//   flush()     the complete data records appended since the last flush, then the event
+//               table of every event so far that the data on disk covers (readers refuse an
+//               event past the last sample), then the record count; then fdatasync
+//   close()     flush, the partly filled last record padded with zeros; events past the
+//               end of the data are left out (events_pending() says how many)
+//
+// Between two flushes the file is a complete GDF file: its record count and event table
+// describe what it holds, so a process killed between flushes (kill -9) leaves a file that
+// opens with every sample and event up to its last flush. During a flush, which rewrites the
+// table that follows the data, the count reads -1: read_biosig then takes the records the
+// file holds and no events (see GdfStreamWriter.CountMinusOneOpens).
+//
+// The file must not exist: the writer creates it with O_EXCL and never overwrites one.
+class GdfStreamWriter {
+ public:
+  // `header` gives the channels (labels, units, physical ranges), sample_rate, patient_id,
+  // recording_id and start_unix_seconds; its samples and events are ignored.
+  // options.samples_per_record 0 = a tenth of a second. Throws EegError naming the file when
+  // it exists or cannot be created, or naming the header field at fault.
+  GdfStreamWriter(const std::string& path, const Recording& header, const GdfWriteOptions& options = {});
+  ~GdfStreamWriter();  // close(), errors swallowed
+  GdfStreamWriter(const GdfStreamWriter&) = delete;
+  GdfStreamWriter& operator=(const GdfStreamWriter&) = delete;
+
+  // `n_rows` samples, row-major (n_rows x n_channels, microvolts), appended after the last.
+  void append(const float* data, std::int64_t n_rows);
+  void append(const SampleMatrix& rows) { append(rows.data(), rows.rows()); }
+  // An event; `sample` counts from the file's first sample (0-based).
+  void add_event(const Event& event);
+  void flush();
+  void close();
+
+  const std::string& path() const { return path_; }
+  std::int64_t samples_appended() const { return appended_; }
+  std::int64_t samples_on_disk() const { return records_on_disk_ * spr_; }  // as of the last flush
+  std::int64_t events_on_disk() const { return events_on_disk_; }
+  std::int64_t events_pending() const { return static_cast<std::int64_t>(events_.size()) - events_on_disk_; }
+  int samples_per_record() const { return spr_; }
+
+ private:
+  std::string path_;
+  int fd_ = -1;
+  Recording header_;
+  GdfWriteOptions options_;
+  int spr_ = 0;
+  std::vector<float> pending_;       // samples not yet on disk, row-major
+  std::vector<Event> events_;
+  std::int64_t appended_ = 0;
+  std::int64_t records_on_disk_ = 0;
+  std::int64_t events_on_disk_ = 0;
+  std::uint64_t data_end_ = 0;       // byte after the last record on disk
+};
 
 // Writes EDF+ (or BDF+ with 24-bit samples when `bdf`): the exchange format of BCI2000 and
 // PhysioNet exports; events become EDF+ annotations ("768" style text when `text` is empty).
