@@ -15,7 +15,6 @@
 #include <signal.h>
 #include <sys/wait.h>
 #include <unistd.h>
-#include <XmlRpcValue.h>
 
 #include <algorithm>
 #include <cmath>
@@ -30,61 +29,18 @@
 #include "bla_drone/EegChunk.h"
 #include "bla_drone/EegEvent.h"
 #include "bla_drone/eeg/io.h"
+#include "test_processes.h"
 
 namespace {
 
 namespace fs = std::filesystem;
 using bla::eeg::Recording;
 
-const std::string kBinDir = fs::path(BLA_EEG_REPLAY).parent_path().string();
-
-bool wait_for(const std::function<bool()>& done, double seconds) {
-  const ros::WallTime end = ros::WallTime::now() + ros::WallDuration(seconds);
-  while (ros::ok() && ros::WallTime::now() < end) {
-    if (done()) return true;
-    ros::WallDuration(0.02).sleep();
-  }
-  return done();
-}
-
-pid_t spawn(const std::string& cmd) {
-  std::printf("starting: %s\n", cmd.c_str());
-  std::fflush(stdout);
-  const pid_t pid = ::fork();
-  if (pid == 0) {
-    ::execl("/bin/sh", "sh", "-c", ("exec " + cmd).c_str(), static_cast<char*>(nullptr));
-    ::_exit(127);
-  }
-  return pid;
-}
-
-// Sends `sig` and waits up to `seconds`; returns the exit status (-1 if it had to be killed).
-int finish(pid_t pid, int sig, double seconds) {
-  if (sig) ::kill(pid, sig);
-  const ros::WallTime end = ros::WallTime::now() + ros::WallDuration(seconds);
-  int status = 0;
-  while (ros::WallTime::now() < end) {
-    if (::waitpid(pid, &status, WNOHANG) == pid) return status;
-    ros::WallDuration(0.05).sleep();
-  }
-  ::kill(pid, SIGKILL);
-  ::waitpid(pid, &status, 0);
-  return -1;
-}
-
-// Whether node `name` subscribes to `topic`, from the master's system state.
-bool subscribes(const std::string& name, const std::string& topic) {
-  XmlRpc::XmlRpcValue args, result, payload;
-  args[0] = ros::this_node::getName();
-  if (!ros::master::execute("getSystemState", args, result, payload, false)) return false;
-  XmlRpc::XmlRpcValue& subs = payload[1];
-  for (int i = 0; i < subs.size(); ++i) {
-    if (static_cast<std::string>(subs[i][0]) != topic) continue;
-    for (int j = 0; j < subs[i][1].size(); ++j)
-      if (static_cast<std::string>(subs[i][1][j]) == name) return true;
-  }
-  return false;
-}
+using bla_test::finish;
+using bla_test::spawn;
+using bla_test::subscribes;
+using bla_test::wait_for;
+const std::string kBinDir = bla_test::node_dir();
 
 struct Seen {
   std::mutex mutex;

@@ -9,6 +9,7 @@
 #include <stdexcept>
 #include <vector>
 
+#include "bla_drone/eeg/acquisition_clock.h"
 #include "bla_drone/eeg/bci_iv_2a.h"
 #include "bla_drone/eeg/cue_paradigm.h"
 #include "bla_drone/eeg/synthetic.h"
@@ -156,6 +157,35 @@ TEST(CueParadigm, ScheduleFromARecordingMatchesItsEvents) {
   for (const CueMarker& m : cue_markers(se)) unknown += m.code == code::kCueUnknown;
   EXPECT_EQ(unknown, 16);
   EXPECT_THROW(cue_schedule_from_events({}, 250.0, "empty"), EegError);
+}
+
+}  // namespace
+
+namespace {
+
+using bla::eeg::AcquisitionClock;
+
+// A stream replayed at speed 10: 250 Hz of samples, chunks of 10 every 4 ms of stamp time.
+TEST(AcquisitionClock, MeasuresTheStreamRateAndMapsBothWays) {
+  AcquisitionClock c;
+  EXPECT_FALSE(c.valid());
+  const std::int64_t t0 = 1'000'000'000'000;
+  for (int i = 0; i <= 400; ++i) c.observe(5000 + 10 * i, t0 + i * 4'000'000, 250.0);  // 1.6 s
+  ASSERT_TRUE(c.valid());
+  EXPECT_NEAR(c.samples_per_second(), 2500.0, 1e-6);
+  const std::int64_t last = t0 + 400 * 4'000'000;
+  EXPECT_EQ(c.sample_at(last), 9000);
+  EXPECT_EQ(c.sample_at(last + 2'000'000), 9005);  // 2 ms later: 5 samples at 2500/s
+  EXPECT_EQ(c.stamp_of(9000), last);
+  EXPECT_EQ(c.sample_at(c.stamp_of(12345)), 12345);
+  // A restart re-anchors, and before 50 ms of stamps the nominal rate holds.
+  c.observe(0, last + 1, 250.0);
+  EXPECT_DOUBLE_EQ(c.samples_per_second(), 250.0);
+  EXPECT_EQ(c.sample_at(last + 1 + 1'000'000'000), 250);
+  c.observe(10, last + 1 + 40'000'000, 250.0);  // 40 ms: still nominal
+  EXPECT_DOUBLE_EQ(c.samples_per_second(), 250.0);
+  c.observe(250, last + 1 + 100'000'000, 250.0);  // 250 samples in 0.1 s: speed 10
+  EXPECT_NEAR(c.samples_per_second(), 2500.0, 1e-6);
 }
 
 }  // namespace

@@ -8,6 +8,7 @@
 #include <opencv2/core.hpp>
 #include <opencv2/imgproc.hpp>
 
+#include "bla_drone/dashboard/cue_view.h"
 #include "bla_drone/dashboard/dashboard.h"
 
 namespace {
@@ -183,6 +184,41 @@ TEST(Dashboard, NanSampleNeitherCrashesNorPoisonsThePlot) {
   std::vector<float> nan(50 * kLabels.size(), std::numeric_limits<float>::quiet_NaN());
   dirty.add_samples(nan, 50, kLabels, 250.0);
   EXPECT_NO_THROW(dirty.render());
+}
+
+// The cue screen: blank is black; the cross is white at the centre; each arrow's red lies on
+// its side of the centre (left hand left, right hand right, feet below, tongue above).
+TEST(CueView, CrossAndArrowsPointTheirWay) {
+  using bla::eeg::CueFrame;
+  CueFrame f;
+  const cv::Mat blank = render_cue(f, 240);
+  ASSERT_EQ(blank.rows, 240);
+  EXPECT_EQ(cv::countNonZero(blank.reshape(1)), 0);
+  f.display = CueFrame::Display::Fixation;
+  const cv::Mat cross = render_cue(f, 240);
+  EXPECT_EQ(cross.at<cv::Vec3b>(120, 120), cv::Vec3b(255, 255, 255));
+  f.display = CueFrame::Display::Arrow;
+  for (int c = 0; c < 4; ++c) {
+    f.class_index = c;
+    const cv::Mat img = render_cue(f, 240);
+    double sx = 0, sy = 0, n = 0;
+    for (int y = 0; y < img.rows; ++y)
+      for (int x = 0; x < img.cols; ++x) {
+        const cv::Vec3b p = img.at<cv::Vec3b>(y, x);
+        if (p[2] > 200 && p[1] < 60) {  // red
+          sx += x - 120;
+          sy += y - 120;
+          ++n;
+        }
+      }
+    ASSERT_GT(n, 100) << c;
+    sx /= n;
+    sy /= n;
+    const double want_x[4] = {-1, 1, 0, 0}, want_y[4] = {0, 0, 1, -1};
+    // The arrow head carries more red than its tail: the centroid leans its way.
+    EXPECT_GT(sx * want_x[c] + sy * want_y[c], 3) << c;
+    EXPECT_LT(std::abs(sx * want_y[c]) + std::abs(sy * want_x[c]), 3) << c;  // and not sideways
+  }
 }
 
 }  // namespace
