@@ -45,6 +45,9 @@ EegRecorderNode::EegRecorderNode(ros::NodeHandle nh, ros::NodeHandle pnh)
   std::error_code ec;
   if (std::filesystem::exists(params_.path, ec))
     throw EegError(params_.path + ": file exists; the recorder never overwrites a recording (choose another ~path)");
+  const std::filesystem::path parent = std::filesystem::path(params_.path).parent_path();
+  if (!parent.empty() && !std::filesystem::create_directories(parent, ec) && ec)
+    throw EegError(params_.path + ": cannot create its folder: " + ec.message());
   using Kind = common::HealthCounters::Kind;
   samples_counter_ = health_.add("samples written", Kind::Expected);
   events_counter_ = health_.add("events written", Kind::Info);
@@ -57,7 +60,14 @@ EegRecorderNode::EegRecorderNode(ros::NodeHandle nh, ros::NodeHandle pnh)
     s.add("stopped", stopped_);
   });
   raw_sub_ = nh_.subscribe("eeg/raw", 200, &EegRecorderNode::on_chunk, this);
-  event_sub_ = nh_.subscribe("eeg/events", 200, &EegRecorderNode::on_event, this);
+  // eeg/events only once eeg/raw is connected: a source that waits for subscribers on both
+  // topics (eeg_replay's ~wait_for_subscribers) then starts when the recorder gets its first
+  // chunk, so the file begins at the first sample.
+  connect_timer_ = nh_.createWallTimer(ros::WallDuration(0.02), [this](const ros::WallTimerEvent&) {
+    if (raw_sub_.getNumPublishers() == 0 || event_sub_) return;
+    event_sub_ = nh_.subscribe("eeg/events", 200, &EegRecorderNode::on_event, this);
+    connect_timer_.stop();
+  });
   flush_timer_ = nh_.createWallTimer(ros::WallDuration(params_.flush_period), [this](const ros::WallTimerEvent&) {
     flush();
     updater_->update();

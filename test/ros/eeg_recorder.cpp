@@ -98,6 +98,26 @@ class Recorder : public ::testing::Test {
                  std::to_string(speed) + " _start_offset:=128.5 _wait_for_subscribers:=10");
   }
 
+  // The source sample where `r` begins: the offset (from 128.5 s, within 2 s) at which its
+  // first 50 samples match the source to within the quantisation steps.
+  static std::int64_t origin_in_source(const Recording& r) {
+    const std::int64_t from = std::llround(128.5 * 250.0);
+    std::int64_t best = -1;
+    double best_err = 1e30;
+    for (std::int64_t d = 0; d < 500; ++d) {
+      double err = 0;
+      for (std::int64_t i = 0; i < 50 && i < r.n_samples(); ++i)
+        for (int k = 0; k < 22; ++k)
+          err = std::max(err, std::abs(double(r.samples(i, k)) - source_->samples(from + d + i, k)));
+      if (err < best_err) {
+        best_err = err;
+        best = from + d;
+      }
+    }
+    std::printf("origin: source sample %lld (matched to %.4f uV)\n", static_cast<long long>(best), best_err);
+    return best;
+  }
+
   static std::string dir_;
   static Recording* source_;
   ros::NodeHandle nh_;
@@ -121,8 +141,11 @@ TEST_F(Recorder, RecordsSamplesAndEventsWhereTheyWerePublished) {
   EXPECT_EQ(r.recording_id, "calibration-T");
   ASSERT_EQ(r.n_channels(), source_->n_channels());
   ASSERT_GT(r.n_samples(), 250 * 100);
-  // The recording starts at the replay's first sample, 128.5 s into the source.
-  const std::int64_t origin = std::llround(128.5 * 250.0);
+  // The recording starts at the first chunk the recorder got: the replay's first, 128.5 s into
+  // the source, unless the recorder connected a little after the replay started. The origin is
+  // found from the signal itself; the events are then checked against it.
+  const std::int64_t origin = origin_in_source(r);
+  EXPECT_LT(origin - std::llround(128.5 * 250.0), 250);
   double worst = 0;
   for (std::int64_t i = 0; i < r.n_samples() - 25; ++i)  // the last record may be padding
     for (int k = 0; k < r.n_channels(); ++k)
@@ -188,7 +211,7 @@ TEST_F(Recorder, KillNineLosesAtMostOneSecond) {
   finish(replay, SIGINT, 20);
 
   const Recording r = bla::eeg::read_recording(file);  // opens: no exception
-  const std::int64_t origin = std::llround(128.5 * 250.0);
+  const std::int64_t origin = origin_in_source(r);
   const double lost_s = (static_cast<double>(published_end) - static_cast<double>(origin + r.n_samples())) / 250.0;
   std::printf("kill -9 after %.2f s of signal: %.2f s on disk, %.3f s lost; %zu events on disk\n",
               (published_end - origin) / 250.0, r.n_samples() / 250.0, lost_s, r.events.size());

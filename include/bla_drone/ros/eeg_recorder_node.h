@@ -4,11 +4,12 @@
 // is acquisition sample first_sample + i, and an event's position is its `sample` minus that
 // origin, so events stay on the samples the source gave them. A gap in first_sample is filled
 // with NaN (int16: the lowest digital value) so later samples keep their positions; chunks
-// that go back are dropped. Data-quality warnings (codes >= 0xF000) are not written.
+// that go back are dropped. Data-quality warnings (codes >= 0xF000) are not written. It
+// subscribes to eeg/events once eeg/raw is connected (see the constructor).
 // src/nodes/eeg_recorder.cpp runs it.
 //
-// Private parameters: path (required; an existing file is never overwritten: the node
-// exits with an error naming it), subject (the GDF patient code, e.g. "A01"), session (the
+// Private parameters: path (required; its folder is created; an existing file is never
+// overwritten: the node exits with an error naming it), subject (the GDF patient code, e.g. "A01"), session (the
 // GDF recording field, e.g. "calibration T"), flush_period (0.5 s: flushed when that much
 // wall time or that much signal has passed, whichever first), samples_per_record (0 = a
 // tenth of a second), sample_type ("int16" | "float32"), physical_range (500 uV: int16
@@ -69,7 +70,7 @@ class EegRecorderNode {
   std::vector<bla_drone::EegEvent> early_events_;  // before the first chunk
   std::int64_t flushed_at_samples_ = 0;
   ros::Subscriber raw_sub_, event_sub_;
-  ros::WallTimer flush_timer_;
+  ros::WallTimer flush_timer_, connect_timer_;
   common::HealthCounters health_;
   std::size_t samples_counter_ = 0, events_counter_ = 0, gaps_counter_ = 0, dropped_counter_ = 0;
   std::unique_ptr<diagnostic_updater::Updater> updater_;
