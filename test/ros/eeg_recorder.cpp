@@ -79,17 +79,21 @@ class Recorder : public ::testing::Test {
     std::error_code ec;
     fs::remove_all(dir_, ec);
   }
-  void SetUp() override {
+  void SetUp() override { raw_sub_ = nh_.subscribe("eeg/raw", 1000, &Seen::on_chunk, &seen_); }
+  // This client's eeg/events subscription comes after the recorder's: the replay starts once
+  // eeg/events has a subscriber, and it must be the recorder (which subscribes to it once its
+  // eeg/raw is connected), as in calibrate.launch.
+  void listen_to_events(const std::string& recorder) {
+    EXPECT_TRUE(wait_for([&] { return subscribes("/" + recorder, "/eeg/events"); }, 20));
     event_sub_ = nh_.subscribe("eeg/events", 1000, &Seen::on_event, &seen_);
-    raw_sub_ = nh_.subscribe("eeg/raw", 1000, &Seen::on_chunk, &seen_);
   }
 
-  // Starts a recorder named `name` on `file` and waits until it listens to both topics.
+  // Starts a recorder named `name` on `file` and waits until it listens to eeg/raw (it
+  // subscribes to eeg/events once a source is connected).
   pid_t start_recorder(const std::string& name, const std::string& file) {
     const pid_t pid = spawn(kBinDir + "/eeg_recorder __name:=" + name + " _path:=" + file +
                             " _subject:=A01 _session:=calibration-T");
-    EXPECT_TRUE(wait_for([&] { return subscribes("/" + name, "/eeg/raw") && subscribes("/" + name, "/eeg/events"); }, 20))
-        << name << " did not subscribe";
+    EXPECT_TRUE(wait_for([&] { return subscribes("/" + name, "/eeg/raw"); }, 20)) << name << " did not subscribe";
     return pid;
   }
   pid_t start_replay(const std::string& name, double speed) {
@@ -131,6 +135,7 @@ TEST_F(Recorder, RecordsSamplesAndEventsWhereTheyWerePublished) {
   const std::string file = dir_ + "/calibration.gdf";
   const pid_t rec = start_recorder("rec_a", file);
   const pid_t replay = start_replay("replay_a", 20.0);
+  listen_to_events("rec_a");
   // 8 s at speed 20: 160 s of signal, about 20 trials.
   ros::WallDuration(8.0).sleep();
   EXPECT_EQ(finish(rec, SIGINT, 20), 0);  // a clean stop closes the file
@@ -162,13 +167,17 @@ TEST_F(Recorder, RecordsSamplesAndEventsWhereTheyWerePublished) {
     published = seen_.events;
   }
   ASSERT_GE(r.events.size(), 30u);
+  ASSERT_FALSE(published.empty());
   std::int64_t worst_published = 0, worst_source = 0;
   for (const bla::eeg::Event& e : r.events) {
     const std::int64_t at = e.sample + origin;
     std::int64_t best = 1 << 30;
-    for (const auto& p : published)
-      if (p.code == e.code) best = std::min<std::int64_t>(best, std::abs(static_cast<std::int64_t>(p.sample) - at));
-    worst_published = std::max(worst_published, best);
+    // (this client may have connected after the replay's first event)
+    if (at >= static_cast<std::int64_t>(published.front().sample)) {
+      for (const auto& p : published)
+        if (p.code == e.code) best = std::min<std::int64_t>(best, std::abs(static_cast<std::int64_t>(p.sample) - at));
+      worst_published = std::max(worst_published, best);
+    }
     best = 1 << 30;
     for (const auto& s : source_->events)
       if (s.code == e.code) best = std::min<std::int64_t>(best, std::abs(s.sample - at));
@@ -178,12 +187,16 @@ TEST_F(Recorder, RecordsSamplesAndEventsWhereTheyWerePublished) {
               r.events.size(), static_cast<long long>(worst_published), static_cast<long long>(worst_source));
   EXPECT_EQ(worst_published, 0);
   EXPECT_EQ(worst_source, 0);
-  // Every trial start published within the recorded stretch is in the file.
-  std::size_t trials_published = 0, trials_recorded = 0;
-  for (const auto& p : published)
-    trials_published += p.code == 768 && static_cast<std::int64_t>(p.sample) < origin + r.n_samples() - 25;
+  // Every event of the source from the recording's first sample to a second before its end
+  // is in the file, once (at the stop, an event may come before its chunk, which never does:
+  // it would lie past the data).
+  std::size_t in_source = 0;
+  for (const auto& s : source_->events)
+    in_source += s.sample >= origin && s.sample < origin + r.n_samples() - 250;
+  EXPECT_GE(r.events.size(), in_source);
+  EXPECT_LE(r.events.size(), in_source + 3);
+  std::size_t trials_recorded = 0;
   for (const auto& e : r.events) trials_recorded += e.code == 768;
-  EXPECT_GE(trials_recorded, trials_published);
   EXPECT_GE(trials_recorded, 10u);
 
   // A second recorder on the same path exits with an error and leaves the file as it was.
@@ -201,6 +214,7 @@ TEST_F(Recorder, KillNineLosesAtMostOneSecond) {
   seen_.clear();
   const pid_t rec = start_recorder("rec_k", file);
   const pid_t replay = start_replay("replay_k", 1.0);
+  listen_to_events("rec_k");
   ASSERT_TRUE(wait_for([&] { return seen_.end() > 0; }, 20));
   ros::WallDuration(6.3).sleep();
   const std::uint64_t published_end = seen_.end();
