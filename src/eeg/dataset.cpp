@@ -29,18 +29,32 @@ SampleMatrix widened_window(const Recording& rec, const Trial& t, double context
 
 }  // namespace
 
-SessionWindows load_session_windows(const std::string& dir, int subject, char session, double context_seconds) {
+std::string SessionFiles::path(int subject, char session) const {
+  if (!train_file.empty()) return session == 'T' ? train_file : test_file;
   const std::string stem = "A0" + std::to_string(subject) + session;
-  std::string path = (fs::path(dir) / (stem + ".gdf")).string();
-  if (!fs::exists(path)) path = (fs::path(dir) / (stem + ".mat")).string();
-  if (!fs::exists(path)) throw EegError("no " + stem + ".gdf or " + stem + ".mat in " + dir);
+  std::string p = (fs::path(dir) / (stem + ".gdf")).string();
+  if (!fs::exists(p)) p = (fs::path(dir) / (stem + ".mat")).string();
+  if (!fs::exists(p)) throw EegError("no " + stem + ".gdf or " + stem + ".mat in " + dir);
+  return p;
+}
+
+SessionWindows load_session_windows(const SessionFiles& files, int subject, char session, double context_seconds) {
+  const std::string path = files.path(subject, session);
+  if (path.empty())
+    throw EegError(std::string("no ") + (session == 'T' ? "training" : "test") + " session file given");
   const Recording rec = read_recording(path);
   std::vector<int> true_labels;
   if (session == 'E') {
-    const fs::path labels = fs::path(dir) / "true_labels" / (stem + ".mat");
+    const fs::path labels = fs::path(path).parent_path() / "true_labels" / (fs::path(path).stem().string() + ".mat");
     if (fs::exists(labels)) true_labels = read_true_labels(labels.string());
   }
   return session_windows(rec, subject, session, true_labels, path, context_seconds);
+}
+
+SessionWindows load_session_windows(const std::string& dir, int subject, char session, double context_seconds) {
+  SessionFiles files;
+  files.dir = dir;
+  return load_session_windows(files, subject, session, context_seconds);
 }
 
 SessionWindows session_windows(const Recording& rec, int subject, char session, const std::vector<int>& true_labels,

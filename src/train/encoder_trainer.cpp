@@ -46,13 +46,20 @@ std::pair<torch::Tensor, torch::Tensor> SubjectData::gather(const std::vector<ev
 }
 
 SubjectData load_subject(const std::string& dir, int subject, int context_samples) {
+  bla::eeg::SessionFiles files;
+  files.dir = dir;
+  return load_subject(files, subject, context_samples);
+}
+
+SubjectData load_subject(const bla::eeg::SessionFiles& files, int subject, int context_samples) {
   SubjectData data;
   data.subject = subject;
   data.context = std::max(0, context_samples);
   const long widened = 875 + 2L * data.context;
   std::vector<torch::Tensor> windows, widened_windows;
   for (char session : {'T', 'E'}) {
-    const auto s = bla::eeg::load_session_windows(dir, subject, session, data.context / 250.0);
+    if (files.path(subject, session).empty()) continue;  // a training file without a test file
+    const auto s = bla::eeg::load_session_windows(files, subject, session, data.context / 250.0);
     for (std::size_t i = 0; i < s.windows.size(); ++i) {
       const auto& w = s.windows[i];
       if (w.rows() != widened || w.cols() != 22)

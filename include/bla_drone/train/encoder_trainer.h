@@ -11,6 +11,7 @@
 #include <string>
 #include <vector>
 
+#include "bla_drone/eeg/dataset.h"
 #include "bla_drone/eeg/filters.h"
 #include "bla_drone/eval/evaluation.h"
 #include "bla_drone/train/distributed.h"
@@ -47,6 +48,9 @@ struct SubjectData {
 // naming the file; std::invalid_argument when the windows are not 875 x 22.
 // context_samples > 0 also keeps the widened raw windows for training crops.
 SubjectData load_subject(const std::string& dir, int subject, int context_samples = 0);
+// The same from explicit files or a folder (eeg::SessionFiles): the sessions it names (T, and
+// E unless train_file is given without test_file).
+SubjectData load_subject(const bla::eeg::SessionFiles& files, int subject, int context_samples = 0);
 
 // The input half of the training recipe, everything fitted without session E's labels.
 struct InputOptions {

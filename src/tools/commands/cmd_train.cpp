@@ -79,8 +79,9 @@ BLA_COMMAND(run_train_encoder, "train-encoder",
       "all their training trials before each subject's fine-tuning. --band none --align none\n"
       "--standardize none --crop 0 --label-smoothing 0 --schedule constant --pretrain-epochs 0\n"
       "is the paper's plain training on raw microvolts.");
-  args.option("data", "DIR", "folder with A0<s>T/E.gdf (or .mat) and true_labels/", "", true)
-      .option("subjects", "LIST", "subjects, e.g. 1-9 or 1,3,7,8", "1")
+  bla::tools::add_data_options(args);
+  args.option("subjects", "LIST", "subjects, e.g. 1-9 or 1,3,7,8 (with --train-file: the one number its\n"
+              "outputs are named after, A0<s>)", "1")
       .option("arch", "NAME|all",
               "mlp, rnn, lstm, gru, cnn, subcnn, transformer, subtransformer, inception, or all",
               "inception")
@@ -138,6 +139,9 @@ BLA_COMMAND(run_train_encoder, "train-encoder",
   if (args.get("preset") != "paper" && args.get("preset") != "compact")
     throw bla::tools::UsageError("--preset must be paper or compact");
   const auto subjects = bla::tools::parse_range_list(args.get("subjects"), 1, 9);
+  const bla::eeg::SessionFiles files = bla::tools::session_files(args, protocol);
+  if (!files.train_file.empty() && subjects.size() != 1)
+    throw bla::tools::UsageError("--train-file is one subject's session: give one --subjects number");
   double band_low = 0, band_high = 0;
   if (args.get("band") != "none") {
     const std::string b = args.get("band");
@@ -222,7 +226,7 @@ BLA_COMMAND(run_train_encoder, "train-encoder",
   std::vector<bla::train::SubjectData> datas;
   std::vector<bla::eval::TrialSplit> splits;
   for (int s : subjects) {
-    auto data = bla::train::load_subject(args.get("data"), s, options.crop);
+    auto data = bla::train::load_subject(files, s, options.crop);
     const auto split = bla::eval::split_trials(data.trials, protocol, args.get_double("validation"),
                                                args.get_double("test-fraction"), options.seed);
     baseline[s] = csp_lda_accuracy(data, split);  // on the raw windows (it filters 8-30 Hz itself)

@@ -136,8 +136,8 @@ BLA_COMMAND(run_train_bla, "train-bla",
       "Writes into OUT: the runtime folder the BLA policy loads (bla.json, encoder/, lm/,\n"
       "projector.safetensors; with several subjects OUT/lm, OUT/projector.safetensors and\n"
       "OUT/A0<s>/{bla.json,encoder/}), README.md (the model card), metrics.json and log.csv.");
-  args.option("data", "DIR", "folder with A0<s>T/E.gdf (or .mat) and true_labels/", "", true)
-      .option("subject", "N", "subject 1..9 (one subject; see --subjects)", "1")
+  bla::tools::add_data_options(args);
+  args.option("subject", "N", "subject 1..9 (one subject; see --subjects)", "1")
       .option("subjects", "LIST", "several subjects, e.g. 1-9: one LM and projector over their encoders")
       .option("encoder", "CKPT",
               "stage-1 encoder: a train-encoder EEG-Inception model folder, or encoder.safetensors;\n"
@@ -219,6 +219,9 @@ BLA_COMMAND(run_train_bla, "train-bla",
   } catch (const std::invalid_argument& e) {
     throw bla::tools::UsageError(e.what());
   }
+  const bla::eeg::SessionFiles files = bla::tools::session_files(args, protocol);
+  if (!files.train_file.empty() && several)
+    throw bla::tools::UsageError("--train-file is one subject's session: give --subject N, not --subjects");
   if (brain_input == bla::policy::BrainInput::OracleClass)
     throw bla::tools::UsageError("--brain-input oracle_class: use --oracle-class (a diagnostic, not a policy)");
   if (oracle) brain_input = bla::policy::BrainInput::OracleClass;
@@ -308,7 +311,7 @@ BLA_COMMAND(run_train_bla, "train-bla",
   bla::train::BrainCache cache;
   bla::eval::TrialSplit split;  // all subjects' trials
   for (auto& r : runs) {
-    r.data = bla::train::load_subject(args.get("data"), r.subject);
+    r.data = bla::train::load_subject(files, r.subject);
     // The stage-1 encoder's input preprocessing (band-pass, spatial transform, each session
     // re-centred on its own unlabelled windows): what the runtime encoder sees.
     bla::train::apply_encoder_inputs(r.data, (*bla::train::inception_network(*r.encoder))->config());
@@ -444,7 +447,12 @@ BLA_COMMAND(run_train_bla, "train-bla",
   for (const auto& [style, weight] : options.phrasing_weights) phrasing_weights_json[bla::actions::to_string(style)] = weight;
   // What `bla eval` needs to rebuild the split and the test samples exactly (per subject).
   const auto training_json = [&](const SubjectRun& r) {
-    return json{{"data", fs::absolute(args.get("data")).lexically_normal().string()},
+    // `bla eval` rebuilds the split from "data" (a folder); a run on files names them
+    // instead, and eval then asks for --data.
+    const auto absolute = [](const std::string& p) { return p.empty() ? p : fs::absolute(p).lexically_normal().string(); };
+    return json{{"data", absolute(files.dir)},
+                {"train_file", absolute(files.train_file)},
+                {"test_file", absolute(files.test_file)},
                 {"subject", r.subject},
                 {"subjects", subjects},
                 {"protocol", bla::eval::to_string(protocol)},
@@ -538,7 +546,7 @@ BLA_COMMAND(run_train_bla, "train-bla",
                : "the learned embedding of the true class (diagnostic).")
        << "\n\nTrained " << utc_now() << " with\n\n```\n" << command_line(argc, argv) << "\n```\n\n"
        << "| | |\n|---|---|\n"
-       << "| data | `" << args.get("data") << "`, " << subject_names << " |\n"
+       << "| data | `" << bla::tools::describe(files) << "`, " << subject_names << " |\n"
        << "| protocol | " << bla::eval::to_string(protocol) << " (" << split.train.size() << " train, "
        << split.validation.size() << " validation, " << split.test.size() << " test trials) |\n"
        << "| seed | " << options.seed << " |\n"
