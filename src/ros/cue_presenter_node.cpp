@@ -107,6 +107,7 @@ void CuePresenterNode::tick() {
     const std::int64_t sample = origin_ + std::llround(m.time * fs);
     if (sample > now) break;
     ++next_marker_;
+    if (next_marker_ == markers_.size()) ROS_INFO("cue_presenter: the last cue of the schedule is out");
     if (!publish_events_) continue;
     bla_drone::EegEvent e;
     e.header.stamp = conversions::to_ros_time(clock_.stamp_of(sample));

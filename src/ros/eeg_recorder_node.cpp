@@ -80,7 +80,11 @@ EegRecorderNode::~EegRecorderNode() {
   if (!writer_) return;
   try {
     writer_->close();
-    ROS_INFO("eeg_recorder: closed %s, %.1f s", params_.path.c_str(), writer_->samples_on_disk() / sample_rate_);
+    ROS_INFO("eeg_recorder: closed %s, %.1f s, %lld events", params_.path.c_str(),
+             writer_->samples_on_disk() / sample_rate_, static_cast<long long>(writer_->events_on_disk()));
+    if (writer_->events_pending() > 0)
+      ROS_WARN("eeg_recorder: %lld events past the last sample were left out",
+               static_cast<long long>(writer_->events_pending()));
   } catch (const std::exception& e) {
     ROS_ERROR("eeg_recorder: %s", e.what());
   }
@@ -172,7 +176,11 @@ void EegRecorderNode::on_chunk(const bla_drone::EegChunk::ConstPtr& msg) {
 void EegRecorderNode::on_event(const bla_drone::EegEvent::ConstPtr& msg) {
   if (stopped_ || msg->code >= 0xF000) return;  // quality warnings live on the topic only
   if (!writer_) {
-    early_events_.push_back(*msg);
+    constexpr std::size_t kMaxEarlyEvents = 10000;  // events of a source whose chunks never come
+    if (early_events_.size() < kMaxEarlyEvents)
+      early_events_.push_back(*msg);
+    else
+      health_.increment(dropped_counter_);
     return;
   }
   add_event(*msg);
