@@ -1,10 +1,7 @@
 #include "bla_drone/ros/pipeline_monitor_node.h"
 
-#include <ros/master.h>
 #include <ros/names.h>
-#include <ros/network.h>
 #include <ros/ros.h>
-#include <xmlrpcpp/XmlRpcClient.h>
 
 #include <cmath>
 #include <cstdio>
@@ -14,6 +11,7 @@
 #include <utility>
 
 #include "bla_drone/eeg/bci_iv_2a.h"
+#include "bla_drone/ros/graph.h"
 #include "bla_drone/ros/params.h"
 
 namespace bla::nodes {
@@ -26,24 +24,6 @@ namespace {
 double seconds(const ros::Time& t) { return t.toSec(); }
 
 }  // namespace
-
-int node_pid(const std::string& node_name) {
-  XmlRpc::XmlRpcValue args, result, payload;
-  args[0] = ros::this_node::getName();
-  args[1] = node_name;
-  if (!ros::master::execute("lookupNode", args, result, payload, false)) return 0;
-  const std::string uri = payload;
-  std::string host;
-  std::uint32_t port = 0;
-  if (!ros::network::splitURI(uri, host, port)) return 0;
-  XmlRpc::XmlRpcClient client(host.c_str(), static_cast<int>(port), "/");
-  XmlRpc::XmlRpcValue call_args, answer;
-  call_args[0] = ros::this_node::getName();
-  if (!client.execute("getPid", call_args, answer) || answer.getType() != XmlRpc::XmlRpcValue::TypeArray ||
-      answer.size() < 3 || answer[2].getType() != XmlRpc::XmlRpcValue::TypeInt)
-    return 0;
-  return static_cast<int>(answer[2]);
-}
 
 double resident_kib(int pid) {
   if (pid <= 0) return 0;
@@ -162,10 +142,10 @@ void PipelineMonitorNode::on_memory_timer(const ros::WallTimerEvent&) {
   for (const std::string& node : params_.nodes) {
     const std::string name = ros::names::resolve(node);
     int& pid = pids_[node];
-    if (pid == 0) pid = node_pid(name);
+    if (pid <= 0) pid = ros_graph::node_pid(name);
     const double kib = resident_kib(pid);
     if (kib > 0) account_.on_memory(node, kib);
-    else pid = 0;  // gone (restarted?): look it up again
+    else pid = -1;  // gone (restarted?): look it up again
   }
 }
 

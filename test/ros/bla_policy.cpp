@@ -29,6 +29,7 @@
 #include "bla_drone/Mapping.h"
 #include "bla_drone/policy/policy.h"
 #include "bla_drone/ros/mapping_msgs.h"
+#include "test_processes.h"
 
 namespace {
 
@@ -87,14 +88,7 @@ struct Received {
   }
 };
 
-bool wait_for(const std::function<bool()>& done, double seconds) {
-  const ros::WallTime end = ros::WallTime::now() + ros::WallDuration(seconds);
-  while (ros::ok() && ros::WallTime::now() < end) {
-    if (done()) return true;
-    ros::WallDuration(0.01).sleep();
-  }
-  return done();
-}
+using bla_test::wait_for;
 
 // Runs a command in the background with `sh -c`; returns its process id.
 pid_t spawn(const std::string& cmd) {

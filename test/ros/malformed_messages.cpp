@@ -52,6 +52,8 @@
 #include "bla_drone/Mapping.h"
 #include "bla_drone/actions/actions.h"
 #include "bla_drone/eeg/bci_iv_2a.h"
+#include "bla_drone/ros/graph.h"
+#include "test_processes.h"
 
 namespace {
 
@@ -65,31 +67,11 @@ struct Tally {
   int tried = 0, rejected = 0, tolerated = 0, crashed = 0;
 } tally;
 
-bool wait_for(const std::function<bool()>& done, double seconds) {
-  const ros::WallTime end = ros::WallTime::now() + ros::WallDuration(seconds);
-  while (ros::ok() && ros::WallTime::now() < end) {
-    if (done()) return true;
-    ros::WallDuration(0.02).sleep();
-  }
-  return done();
-}
+using bla_test::wait_for;
 
 void sleep_s(double s) { ros::WallDuration(s).sleep(); }
 
-int node_pid(const std::string& node) {
-  XmlRpc::XmlRpcValue args, result, payload;
-  args[0] = ros::this_node::getName();
-  args[1] = node;
-  if (!ros::master::execute("lookupNode", args, result, payload, false)) return -1;
-  std::string host;
-  std::uint32_t port = 0;
-  if (!ros::network::splitURI(static_cast<std::string>(payload), host, port)) return -1;
-  XmlRpc::XmlRpcClient client(host.c_str(), static_cast<int>(port), "/");
-  XmlRpc::XmlRpcValue a, r;
-  a[0] = ros::this_node::getName();
-  if (!client.execute("getPid", a, r) || r.getType() != XmlRpc::XmlRpcValue::TypeArray || r.size() < 3) return -1;
-  return static_cast<int>(r[2]);
-}
+using bla::ros_graph::node_pid;
 
 // Resident memory of a process in kB (VmRSS), -1 when it is gone.
 long rss_kb(int pid) {

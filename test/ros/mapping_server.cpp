@@ -24,6 +24,7 @@
 #include "bla_drone/GetMapping.h"
 #include "bla_drone/Mapping.h"
 #include "bla_drone/SetMapping.h"
+#include "test_processes.h"
 
 namespace {
 
@@ -77,14 +78,7 @@ struct Received {
   }
 };
 
-bool wait_for(const std::function<bool()>& done, double seconds) {
-  const ros::WallTime end = ros::WallTime::now() + ros::WallDuration(seconds);
-  while (ros::ok() && ros::WallTime::now() < end) {
-    if (done()) return true;
-    ros::WallDuration(0.01).sleep();
-  }
-  return done();
-}
+using bla_test::wait_for;
 
 class MappingServerTest : public testing::Test {
  protected:

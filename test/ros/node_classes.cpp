@@ -29,6 +29,7 @@
 #include "bla_drone/ros/bla_policy_node.h"
 #include "bla_drone/ros/mapping_msgs.h"
 #include "bla_drone/ros/mapping_server_node.h"
+#include "test_processes.h"
 
 namespace {
 
@@ -43,14 +44,7 @@ const char* kFreeTextCanonical = "left hand: fly forward; right hand: ascend; fe
 const acts::Mapping kDefault = {Action::Backward, Action::Descend, Action::TurnRight, Action::Hover};
 const acts::Mapping kFree = {Action::Forward, Action::Ascend, Action::Hover, Action::TurnLeft};
 
-bool wait_for(const std::function<bool()>& done, double seconds) {
-  const ros::WallTime end = ros::WallTime::now() + ros::WallDuration(seconds);
-  while (ros::ok() && ros::WallTime::now() < end) {
-    if (done()) return true;
-    ros::WallDuration(0.01).sleep();
-  }
-  return done();
-}
+using bla_test::wait_for;
 
 // What the nodes published, kept by the callbacks of the spinner.
 struct Received {

@@ -23,6 +23,7 @@
 #include "bla_drone/actions/actions.h"
 #include "bla_drone/DroneAction.h"
 #include "bla_drone/policy/policy.h"
+#include "test_processes.h"
 
 namespace {
 
@@ -47,14 +48,7 @@ struct Received {
   }
 };
 
-bool wait_for(const std::function<bool()>& done, double seconds) {
-  const ros::WallTime end = ros::WallTime::now() + ros::WallDuration(seconds);
-  while (ros::ok() && ros::WallTime::now() < end) {
-    if (done()) return true;
-    ros::WallDuration(0.05).sleep();
-  }
-  return done();
-}
+using bla_test::wait_for;
 
 pid_t spawn(const std::string& cmd) {
   std::printf("starting: %s\n", cmd.c_str());

@@ -33,6 +33,8 @@
 #include "bla_drone/GetMapping.h"
 #include "bla_drone/Mapping.h"
 #include "bla_drone/SetMapping.h"
+#include "bla_drone/ros/graph.h"
+#include "test_processes.h"
 
 namespace {
 
@@ -86,30 +88,9 @@ struct Received {
   }
 };
 
-bool wait_for(const std::function<bool()>& done, double seconds) {
-  const ros::WallTime end = ros::WallTime::now() + ros::WallDuration(seconds);
-  while (ros::ok() && ros::WallTime::now() < end) {
-    if (done()) return true;
-    ros::WallDuration(0.02).sleep();
-  }
-  return done();
-}
+using bla_test::wait_for;
 
-// The process id of a node, asked over its XML-RPC API (getPid); -1 when it does not answer.
-int node_pid(const std::string& node) {
-  XmlRpc::XmlRpcValue args, result, payload;
-  args[0] = ros::this_node::getName();
-  args[1] = node;
-  if (!ros::master::execute("lookupNode", args, result, payload, false)) return -1;
-  std::string host;
-  std::uint32_t port = 0;
-  if (!ros::network::splitURI(static_cast<std::string>(payload), host, port)) return -1;
-  XmlRpc::XmlRpcClient client(host.c_str(), static_cast<int>(port), "/");
-  XmlRpc::XmlRpcValue a, r;
-  a[0] = ros::this_node::getName();
-  if (!client.execute("getPid", a, r) || r.getType() != XmlRpc::XmlRpcValue::TypeArray || r.size() < 3) return -1;
-  return static_cast<int>(r[2]);
-}
+using bla::ros_graph::node_pid;
 
 // Whether the master lists `node` as a publisher (which = 0) or subscriber (1) of `topic`.
 bool registered(const std::string& node, const std::string& topic, int which) {

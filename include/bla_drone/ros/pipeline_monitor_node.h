@@ -60,9 +60,7 @@ class PipelineMonitorNode {
   ros::WallTimer memory_timer_, write_timer_;
 };
 
-// A node's pid through its XML-RPC getPid (0 when it is not registered or does not answer),
-// and a process's resident set size in KiB from /proc (0 when it is gone).
-int node_pid(const std::string& node_name);
+// A process's resident set size in KiB from /proc (0 when it is gone).
 double resident_kib(int pid);
 
 }  // namespace bla::nodes
