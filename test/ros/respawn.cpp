@@ -221,17 +221,22 @@ TEST(Respawn, EveryNodeComesBackWithItsState) {
     for (const auto& t : rx.tokens) lost += t.received > bp.killed && t.received < t_listening;
     std::printf("respawn: %zu window(s) arrived while bla_policy was down or connecting\n", lost);
   }
-  const auto tokens_after = [&](double t) {
+  const auto tokens_between = [&](double from, double to) {
     std::lock_guard<std::mutex> lock(rx.mutex);
     std::vector<std::uint64_t> out;
     for (const auto& x : rx.tokens)
-      if (x.received > t) out.push_back(x.value);
+      if (x.received > from && x.received < to) out.push_back(x.value);
     return out;
   };
+  const auto tokens_after = [&](double from) { return tokens_between(from, now() + 3600.0); };
   ASSERT_TRUE(wait_for([&] { return tokens_after(t_listening).size() >= 3; }, 40)) << "no brain tokens";
-  ros::WallDuration(2.0).sleep();  // each decision takes a few ms; the last one has come by now
+  // The windows that have arrived by now; each decision takes a few ms, so 2 s later every
+  // one of them has its action (windows arriving meanwhile are not judged: theirs may still
+  // be on the way).
+  const double judged_until = now();
+  ros::WallDuration(2.0).sleep();
   {
-    const std::vector<std::uint64_t> windows = tokens_after(t_listening);
+    const std::vector<std::uint64_t> windows = tokens_between(t_listening, judged_until);
     std::lock_guard<std::mutex> lock(rx.mutex);
     std::set<std::uint64_t> answered;
     for (const auto& a : rx.actions)
