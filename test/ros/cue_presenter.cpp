@@ -134,7 +134,16 @@ TEST_F(CuePresenter, PublishesTheSeededScheduleOnTheAcquisitionClock) {
     EXPECT_EQ(seen_.rows, 240);
   }
   ASSERT_EQ(got.size(), markers.size());
-  const std::int64_t origin = static_cast<std::int64_t>(first) + 250;
+  // The schedule starts 1 s (250 samples) after the first chunk the presenter received. The
+  // replay starts once any subscriber listens (this test is one), so the presenter's first
+  // chunk may be a little later than this test's: the origin is taken from the first event
+  // and must lie within a second of signal after this test's first chunk + 250; every event
+  // after it must sit exactly at its scheduled offset.
+  ASSERT_FALSE(got.empty());
+  const std::int64_t origin =
+      static_cast<std::int64_t>(got[0].event.sample) - std::llround(markers[0].time * 250.0);
+  EXPECT_GE(origin, static_cast<std::int64_t>(first) + 250);
+  EXPECT_LE(origin, static_cast<std::int64_t>(first) + 500);
   double worst_stamp = 0, worst_lag = 0;
   for (std::size_t i = 0; i < markers.size(); ++i) {
     const bla_drone::EegEvent& e = got[i].event;
@@ -165,6 +174,9 @@ TEST_F(CuePresenter, CuesFromARecordingMatchItsEvents) {
   const std::string file = (tmp / "session.gdf").string();
   bla::eeg::write_gdf(rec, file);
   seen_.presenter = "/cues_f";
+  // The replay starts once eeg/raw has a subscriber: here that must be the presenter, whose
+  // schedule begins at the file's first samples, not this test.
+  raw_sub_.shutdown();
   const std::string dir = bla_test::node_dir();
   const pid_t cues = spawn(dir + "/cue_presenter __name:=cues_f _cues_from:=" + file + " _rate:=100");
   ASSERT_TRUE(wait_for([] { return subscribes("/cues_f", "/eeg/raw"); }, 20));
