@@ -4,16 +4,21 @@
 #pragma once
 
 #include <XmlRpcValue.h>
+#include <fcntl.h>
 #include <ros/master.h>
 #include <ros/ros.h>
 #include <signal.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <chrono>
 #include <cstdio>
 #include <filesystem>
 #include <functional>
+#include <sstream>
 #include <string>
+#include <thread>
+#include <vector>
 
 namespace bla_test {
 
@@ -68,6 +73,71 @@ inline bool subscribes(const std::string& name, const std::string& topic) {
       if (static_cast<std::string>(subs[i][1][j]) == name) return true;
   }
   return false;
+}
+
+struct NodeRun {
+  int exit_code = -1;  // -1: killed after the timeout
+  std::string err;
+};
+
+// Runs `binary` with ROS arguments (same master, the test's namespace) and extra environment
+// ("NAME=value"), stdout to /dev/null; its exit code and stderr, or -1 when it was killed
+// after `timeout_s`.
+inline NodeRun run_binary(const std::string& binary, const std::vector<std::string>& ros_args,
+                          const std::vector<std::string>& env, double timeout_s) {
+  int pipe_fd[2];
+  if (pipe(pipe_fd) != 0) return {};
+  const pid_t pid = fork();
+  if (pid == 0) {
+    dup2(pipe_fd[1], STDERR_FILENO);
+    const int devnull = open("/dev/null", O_WRONLY);
+    dup2(devnull, STDOUT_FILENO);
+    close(pipe_fd[0]);
+    for (const std::string& e : env) putenv(const_cast<char*>(e.c_str()));
+    std::vector<std::string> args = {binary};
+    args.insert(args.end(), ros_args.begin(), ros_args.end());
+    std::vector<char*> argv;
+    for (auto& a : args) argv.push_back(a.data());
+    argv.push_back(nullptr);
+    execv(argv[0], argv.data());
+    _exit(127);
+  }
+  close(pipe_fd[1]);
+  fcntl(pipe_fd[0], F_SETFL, O_NONBLOCK);
+  NodeRun out;
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::duration<double>(timeout_s);
+  int status = 0;
+  bool exited = false;
+  char buf[4096];
+  while (true) {
+    ssize_t n;
+    while ((n = read(pipe_fd[0], buf, sizeof buf)) > 0) out.err.append(buf, static_cast<std::size_t>(n));
+    if (exited) break;
+    if (waitpid(pid, &status, WNOHANG) == pid) {
+      exited = true;
+      continue;
+    }
+    if (std::chrono::steady_clock::now() > deadline) {
+      kill(pid, SIGKILL);
+      waitpid(pid, &status, 0);
+      close(pipe_fd[0]);
+      return out;
+    }
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  }
+  close(pipe_fd[0]);
+  out.exit_code = WIFEXITED(status) ? WEXITSTATUS(status) : 128 + WTERMSIG(status);
+  return out;
+}
+
+// The non-empty lines of `text`.
+inline std::vector<std::string> lines_of(const std::string& text) {
+  std::vector<std::string> out;
+  std::istringstream in(text);
+  std::string line;
+  while (std::getline(in, line))
+    if (!line.empty()) out.push_back(line);
+  return out;
 }
 
 }  // namespace bla_test
