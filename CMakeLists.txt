@@ -361,6 +361,7 @@ bla_unit_test(test_bnci_mat LIBS bla_eeg PkgConfig::MATIO)  # writes .mat files 
 bla_unit_test(test_csp_lda LIBS bla_eeg)
 bla_unit_test(test_gdf LIBS bla_eeg ${BIOSIG_LIBRARY})       # reads back with libbiosig itself
 bla_unit_test(test_gdf_stream LIBS bla_eeg)
+bla_unit_test(test_excerpt_compare LIBS bla_eeg)
 bla_unit_test(test_cue_paradigm LIBS bla_eeg)
 bla_unit_test(test_dataset LIBS bla_eeg)
 bla_unit_test(test_montage LIBS bla_eeg)

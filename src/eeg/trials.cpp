@@ -83,4 +83,41 @@ SampleMatrix trial_window(const Recording& rec, const Trial& trial, double offse
   return window;
 }
 
+Recording excerpt_trials(const Recording& rec, int first, int count, double lead_seconds) {
+  TrialOptions all_trials;
+  all_trials.include_rejected = true;
+  const std::vector<Trial> trials = extract_trials(rec, all_trials);
+  if (first < 0 || count < 1 || static_cast<std::size_t>(first) + static_cast<std::size_t>(count) > trials.size())
+    throw EegError(rec.source + ": trials " + std::to_string(first + 1) + ".." + std::to_string(first + count) +
+                   " asked, the recording has " + std::to_string(trials.size()));
+  const std::int64_t lead = std::llround(std::max(0.0, lead_seconds) * rec.sample_rate);
+  const std::int64_t begin = std::max<std::int64_t>(0, trials[first].start_sample - lead);
+  const std::size_t after = static_cast<std::size_t>(first + count);
+  const std::int64_t end = after < trials.size() ? trials[after].start_sample : rec.n_samples();
+
+  Recording out;
+  out.source = rec.source + " (trials " + std::to_string(first + 1) + ".." + std::to_string(first + count) + ")";
+  out.patient_id = rec.patient_id;
+  out.recording_id = rec.recording_id;
+  out.start_unix_seconds = rec.start_unix_seconds + static_cast<std::int64_t>(begin / rec.sample_rate);
+  out.sample_rate = rec.sample_rate;
+  out.channels = rec.channels;
+  out.samples = rec.samples.middleRows(begin, end - begin);
+  for (const Event& e : rec.events) {
+    if (e.sample < begin || e.sample >= end) continue;
+    Event moved = e;
+    moved.sample -= begin;
+    moved.duration = std::min(e.duration, end - e.sample);
+    out.events.push_back(moved);
+  }
+  // A run's marker more than the lead before its first trial is out of the stretch: the
+  // stretch still starts a run.
+  if (out.events.empty() || out.events.front().code != code::kNewRun) {
+    const bool in_a_run = std::any_of(rec.events.begin(), rec.events.end(),
+                                      [&](const Event& e) { return e.code == code::kNewRun && e.sample < begin; });
+    if (in_a_run) out.events.insert(out.events.begin(), Event{code::kNewRun, 0, 0, ""});
+  }
+  return out;
+}
+
 }  // namespace bla::eeg

@@ -146,3 +146,53 @@ TEST_F(CliTest, BaselineWritesJsonWithAnAccuracyAboveChance) {
   // Chance is 0.25 for four balanced classes; subject 1 is a responder.
   EXPECT_GT(j["mean_accuracy"].get<double>(), 0.4);
 }
+
+TEST_F(CliTest, ExcerptCutsTrialsWithTheirLabelsAndCompareJudgesTheRoundTrip) {
+  ASSERT_EQ(run_bla("synth --out " + dir_.string() + " --subjects 3 --formats gdf").status, 0);
+  const fs::path e = dir_ / "A03E.gdf", part = dir_ / "cut" / "A03E_5.gdf";
+  RunResult r = run_bla("excerpt " + e.string() + " --trials 5 --first 3 --out " + part.string());
+  ASSERT_EQ(r.status, 0) << r.output;
+  // The evaluation session's labels came along, rows 3..7, beside the excerpt.
+  const fs::path labels = dir_ / "cut" / "true_labels" / "A03E_5.mat";
+  ASSERT_TRUE(fs::exists(labels)) << r.output;
+  const fs::path json_path = dir_ / "part.json";
+  r = run_bla("inspect " + part.string() + " --labels " + labels.string() + " --json " + json_path.string());
+  ASSERT_EQ(r.status, 0) << r.output;
+  std::ifstream in(json_path);
+  const nlohmann::json j = nlohmann::json::parse(in);
+  EXPECT_EQ(j["trials"]["total"].get<int>(), 5);
+  EXPECT_EQ(j["events"]["783"]["count"].get<int>(), 5);
+  int labelled = 0;
+  for (const auto& [name, n] : j["trials"]["per_class"].items()) {
+    EXPECT_NE(name, "unknown");
+    labelled += n.get<int>();
+  }
+  EXPECT_EQ(labelled + j["trials"]["rejected"].get<int>(), 5);
+
+  // Nothing is overwritten.
+  r = run_bla("excerpt " + e.string() + " --trials 2 --out " + part.string());
+  EXPECT_EQ(r.status, 2) << r.output;
+  EXPECT_NE(r.output.find("exists"), std::string::npos) << r.output;
+  r = run_bla("excerpt " + e.string() + " --trials 300 --out " + (dir_ / "x.gdf").string());
+  EXPECT_EQ(r.status, 1) << r.output;
+  EXPECT_NE(r.output.find("the recording has 288"), std::string::npos) << r.output;
+
+  // A file against itself round-trips; an excerpt of it (its trials 2-3) is found at its
+  // offset, and the rest counts as missing: not a round trip.
+  const fs::path cmp = dir_ / "compare.json";
+  r = run_bla("compare " + part.string() + " " + part.string() + " --json " + cmp.string());
+  EXPECT_EQ(r.status, 0) << r.output;
+  EXPECT_NE(r.output.find("round trip ok"), std::string::npos) << r.output;
+  const fs::path inner = dir_ / "cut" / "inner.gdf";
+  ASSERT_EQ(run_bla("excerpt " + part.string() + " --first 2 --trials 2 --out " + inner.string()).status, 0);
+  EXPECT_TRUE(fs::exists(dir_ / "cut" / "true_labels" / "inner.mat"));
+  r = run_bla("compare " + inner.string() + " " + part.string() + " --offset auto --json " + cmp.string());
+  EXPECT_EQ(r.status, 1) << r.output;
+  std::ifstream cin(cmp);
+  const nlohmann::json c = nlohmann::json::parse(cin);
+  EXPECT_GT(c["offset"].get<int>(), 0);
+  EXPECT_LE(c["worst_in_steps"].get<double>(), 1.0);
+  EXPECT_GT(c["samples_missing"].get<int>(), 0);
+  EXPECT_EQ(c["events_missing"].get<int>(), 0);
+  EXPECT_FALSE(c["round_trip"].get<bool>());
+}

@@ -32,6 +32,16 @@ std::vector<Trial> extract_trials(const Recording& rec, const TrialOptions& opti
 SampleMatrix trial_window(const Recording& rec, const Trial& trial, double offset_seconds = 2.5,
                           double length_seconds = 3.5);
 
+// The stretch of `rec` holding `count` consecutive trials from the 0-based trial `first`
+// (rejected trials included, in the order of their 768 events): from `lead_seconds` before the
+// first one's 768 (the run marker 32766 of a run starting there included, never before the
+// recording's start) to the next trial's 768, or the recording's end after the last. The
+// events inside it move with the samples; header and channels are kept. A short calibration
+// session, or a quick try of a long one. An evaluation session's labels (783 cues) stay in its
+// label file: rows first .. first + count - 1 are this stretch's. Throws EegError naming the
+// recording when it has fewer than first + count trials or count < 1.
+Recording excerpt_trials(const Recording& rec, int first, int count, double lead_seconds = 1.0);
+
 // Indices of the channels of kind Eeg, in order.
 std::vector<int> eeg_channel_indices(const Recording& rec);
 

@@ -1,4 +1,4 @@
-// EEG subcommands: bla synth, bla inspect, bla baseline.
+// EEG subcommands: bla synth, bla inspect, bla excerpt, bla compare, bla baseline.
 #include <algorithm>
 #include <cstdio>
 #include <filesystem>
@@ -9,6 +9,7 @@
 #include <sstream>
 
 #include "bla_drone/eeg/bci_iv_2a.h"
+#include "bla_drone/eeg/compare.h"
 #include "bla_drone/eeg/csp_lda.h"
 #include "bla_drone/eeg/io.h"
 #include "bla_drone/eeg/synthetic.h"
@@ -125,6 +126,112 @@ namespace {
 using bla::eeg::load_session_windows;
 
 }  // namespace
+
+BLA_COMMAND(run_excerpt, "excerpt", "cut a recording to a run of its trials (GDF, events kept)") {
+  bla::tools::ArgParser args("excerpt",
+                             "Writes the stretch of FILE that holds --trials consecutive trials from --first\n"
+                             "(1-based, rejected trials counted) as GDF: from --lead seconds before the first\n"
+                             "trial's start to the next trial's start, with the events inside it and the\n"
+                             "header and channels of FILE. A short calibration session, e.g. for the datafile\n"
+                             "device. An evaluation session's true labels (783 cues: --labels, or\n"
+                             "true_labels/<stem>.mat beside FILE) are cut the same way and written beside\n"
+                             "the output as true_labels/<out stem>.mat, where the replay and the trainers look.");
+  args.positional("FILE", "recording (.gdf .edf .bdf .mat)")
+      .option("trials", "N", "trials to keep", "", true)
+      .option("first", "K", "first trial kept, 1-based", "1")
+      .option("lead", "SECONDS", "signal kept before the first trial's start", "1.0")
+      .option("labels", "FILE", "true-label file of FILE (default: true_labels/<stem>.mat beside it, if there)")
+      .option("out", "FILE", "the GDF file to write (not overwritten)", "", true);
+  if (!args.parse(argc, argv)) return 0;
+  const long count = args.get_int("trials"), first = args.get_int("first");
+  const double lead = args.get_double("lead");
+  if (count < 1 || first < 1) throw bla::tools::UsageError("--trials and --first must be >= 1");
+  if (!(lead >= 0 && lead <= 60)) throw bla::tools::UsageError("--lead must be in 0..60 s");
+  const std::string out = args.get("out");
+  if (fs::exists(out)) throw bla::tools::UsageError(out + ": exists (nothing is overwritten)");
+  const bla::eeg::Recording rec = bla::eeg::read_recording(args.positionals().at(0));
+  const bla::eeg::Recording part =
+      bla::eeg::excerpt_trials(rec, static_cast<int>(first - 1), static_cast<int>(count), lead);
+  const fs::path in_path = args.positionals().at(0);
+  const fs::path labels_in = args.has("labels") ? fs::path(args.get("labels"))
+                                                : in_path.parent_path() / "true_labels" / (in_path.stem().string() + ".mat");
+  const fs::path labels_out = fs::path(out).parent_path() / "true_labels" / (fs::path(out).stem().string() + ".mat");
+  std::vector<int> labels;
+  if (args.has("labels") || fs::exists(labels_in)) {
+    labels = bla::eeg::read_true_labels(labels_in.string());
+    bla::eeg::TrialOptions all_trials;
+    all_trials.include_rejected = true;
+    all_trials.true_labels = labels;
+    bla::eeg::extract_trials(rec, all_trials);  // throws unless one label per trial
+    if (fs::exists(labels_out)) throw bla::tools::UsageError(labels_out.string() + ": exists (nothing is overwritten)");
+    labels = std::vector<int>(labels.begin() + (first - 1), labels.begin() + (first - 1 + count));
+  }
+  if (fs::path(out).has_parent_path()) fs::create_directories(fs::path(out).parent_path());
+  bla::eeg::write_gdf(part, out);
+  if (!labels.empty()) {
+    fs::create_directories(labels_out.parent_path());
+    bla::eeg::write_true_labels(labels, labels_out.string());
+  }
+  std::cout << "excerpt: trials " << first << ".." << first + count - 1 << " of " << rec.source << ", "
+            << std::fixed << std::setprecision(1) << part.duration_seconds() << " s, " << part.events.size()
+            << " events" << std::endl;
+  print_written(out);
+  if (!labels.empty()) print_written(labels_out.string());
+  return 0;
+}
+
+BLA_COMMAND(run_compare, "compare", "a recording against the file it was acquired from (samples, events)") {
+  bla::tools::ArgParser args("compare",
+                             "Compares RECORDED (e.g. what eeg_recorder wrote while a datafile device or the\n"
+                             "replay played SOURCE) with SOURCE: channels by label, samples row by row from\n"
+                             "the offset, events by code at their samples. Exit status 1 when the round trip\n"
+                             "fails: a sample more than --steps int16 steps of the recording off, a source\n"
+                             "event missing or a recorded one extra, or source samples missing at the end.");
+  args.positional("RECORDED", "the recording")
+      .positional("SOURCE", "the file it came from")
+      .option("offset", "N|auto", "source sample of the recording's first sample (auto: searched in the first 10 s)", "0")
+      .option("tolerance", "N", "samples an event may lie from its source sample", "0")
+      .option("steps", "X", "largest sample difference accepted, in int16 steps of the recording", "1")
+      .option("json", "FILE", "also write the comparison as JSON ('-' = stdout only JSON)");
+  if (!args.parse(argc, argv)) return 0;
+  const bla::eeg::Recording recorded = bla::eeg::read_recording(args.positionals().at(0));
+  const bla::eeg::Recording source = bla::eeg::read_recording(args.positionals().at(1));
+  const long offset = args.get("offset") == "auto" ? -1 : args.get_int("offset");
+  const long tolerance = args.get_int("tolerance");
+  const double steps = args.get_double("steps");
+  if (offset < -1 || tolerance < 0 || !(steps > 0)) throw bla::tools::UsageError("--offset, --tolerance must be >= 0, --steps > 0");
+  const bla::eeg::RecordingComparison c = bla::eeg::compare_recordings(
+      recorded, source, offset, tolerance, static_cast<std::int64_t>(10 * source.sample_rate));
+  const bool ok = c.worst_in_steps <= steps && c.events_missing == 0 && c.events_extra == 0 && c.samples_missing == 0;
+  json j{{"recorded", args.positionals().at(0)},
+         {"source", args.positionals().at(1)},
+         {"offset", c.offset},
+         {"samples_compared", c.samples_compared},
+         {"samples_missing", c.samples_missing},
+         {"channels_compared", c.channels_compared},
+         {"channels_missing", c.channels_missing},
+         {"worst_difference", c.worst_difference},
+         {"worst_in_steps", c.worst_in_steps},
+         {"worst_channel", c.worst_channel},
+         {"events_source", c.events_source},
+         {"events_matched", c.events_matched},
+         {"events_missing", c.events_missing},
+         {"events_extra", c.events_extra},
+         {"worst_event_offset", c.worst_event_offset},
+         {"round_trip", ok}};
+  if (args.get("json") != "-") {
+    std::cout << std::fixed << std::setprecision(4) << "compare: " << c.samples_compared << " samples x "
+              << c.channels_compared << " channels from source sample " << c.offset << ", worst difference "
+              << c.worst_difference << " (" << c.worst_channel << ", " << std::setprecision(2) << c.worst_in_steps
+              << " int16 steps), " << c.samples_missing << " source samples missing; events " << c.events_matched << " of "
+              << c.events_source << " at their samples (worst offset " << c.worst_event_offset << "), "
+              << c.events_missing << " missing, " << c.events_extra << " extra: round trip "
+              << (ok ? "ok" : "FAILED") << std::endl;
+    if (!c.channels_missing.empty()) std::cout << "  channels missing: " << c.channels_missing.size() << std::endl;
+  }
+  if (args.has("json")) bla::tools::write_json_file(j, args.get("json"));
+  return ok ? 0 : 1;
+}
 
 BLA_COMMAND(run_baseline, "baseline", "CSP+LDA accuracy, session T -> E, for one subject") {
   bla::tools::ArgParser args("baseline",
