@@ -40,19 +40,24 @@ void SoakAccount::on_trial_start(std::uint64_t sample) {
 
 void SoakAccount::on_trial_rejected(std::uint64_t sample) { rejected_marks_.push_back(sample); }
 
-void SoakAccount::on_window(std::uint64_t end_sample, bool cue, double stamp_s, double now_s, double encode_ms) {
+void SoakAccount::on_window(std::uint64_t end_sample, bool cue, double stamp_s, double now_s, double encode_ms,
+                            int true_class, int decoded_class) {
   ++(cue ? counts_.cue_windows : counts_.sliding_windows);
+  score_.on_window(end_sample, cue, true_class, decoded_class);
   if (cue) cue_ends_.insert(end_sample);
   window_to_tokens_.push_back((now_s - stamp_s) * 1e3);
   encode_.push_back(encode_ms);
   token_arrival_[end_sample] = now_s;
 }
 
-void SoakAccount::on_decision(std::uint64_t end_sample, double stamp_s, double now_s, double policy_ms) {
+void SoakAccount::on_decision(std::uint64_t end_sample, double stamp_s, double now_s, double policy_ms,
+                              const std::optional<actions::Mapping>& mapping,
+                              const std::optional<actions::Action>& action) {
   if (end_sample == 0) {
     ++counts_.watchdog_hovers;
     return;
   }
+  if (mapping) score_.on_decision(end_sample, *mapping, action);
   ++counts_.decisions;
   window_to_action_.push_back((now_s - stamp_s) * 1e3);
   policy_.push_back(policy_ms);
@@ -99,6 +104,9 @@ SoakReport SoakAccount::report() const {
     const bool decided = first != decided_ends.end() && (i + 1 == starts.size() || *first <= starts[i + 1]);
     r.trials_without_decision += !decided;
   }
+  r.scored_windows = score_.scored();
+  r.exact = score_.exact();
+  r.fidelity = score_.fidelity();
   r.window_to_tokens_ms = common::summarize(window_to_tokens_);
   r.encode_ms = common::summarize(encode_);
   r.tokens_to_action_ms = common::summarize(tokens_to_action);
@@ -133,6 +141,8 @@ std::string to_json(const SoakReport& r) {
   j["watchdog_hovers"] = r.watchdog_hovers;
   j["cue_windows_decided"] = r.cue_windows_decided;
   j["trials_without_decision"] = r.trials_without_decision;
+  j["score"] = {{"scored_windows", r.scored_windows}, {"exact", r.exact}, {"fidelity", r.fidelity},
+                {"chance", LiveScore::kChance}};
   j["chunks"] = r.chunks;
   j["chunk_gaps"] = r.chunk_gaps;
   j["samples_missing"] = r.samples_missing;
@@ -171,6 +181,11 @@ std::string to_text(const SoakReport& r) {
   std::snprintf(line, sizeof line, "  decisions %lld, watchdog hovers %lld\n", static_cast<long long>(r.decisions),
                 static_cast<long long>(r.watchdog_hovers));
   out << line;
+  if (r.scored_windows > 0) {
+    std::snprintf(line, sizeof line, "  exact %.1f %% of %lld cue windows of known class (chance %.0f %%), fidelity %.1f %%\n",
+                  100 * r.exact, static_cast<long long>(r.scored_windows), 100 * LiveScore::kChance, 100 * r.fidelity);
+    out << line;
+  }
   out << summary_text("window->tokens", r.window_to_tokens_ms) << summary_text("encode", r.encode_ms)
       << summary_text("tokens->action", r.tokens_to_action_ms) << summary_text("policy", r.policy_ms)
       << summary_text("window->action", r.window_to_action_ms);

@@ -7,9 +7,11 @@
 #include <cstdio>
 #include <cstdlib>
 #include <fstream>
+#include <optional>
 #include <sstream>
 #include <utility>
 
+#include "bla_drone/actions/actions.h"
 #include "bla_drone/eeg/bci_iv_2a.h"
 #include "bla_drone/ros/graph.h"
 #include "bla_drone/ros/params.h"
@@ -114,11 +116,15 @@ void PipelineMonitorNode::on_event(const bla_drone::EegEvent::ConstPtr& msg) {
 
 void PipelineMonitorNode::on_tokens(const bla_drone::BrainTokens::ConstPtr& msg) {
   account_.on_window(msg->window_end_sample, msg->window_kind == "cue", seconds(msg->header.stamp),
-                     seconds(ros::Time::now()), msg->encode_ms);
+                     seconds(ros::Time::now()), msg->encode_ms, msg->true_class, msg->predicted_class);
 }
 
 void PipelineMonitorNode::on_action(const bla_drone::DroneAction::ConstPtr& msg) {
-  account_.on_decision(msg->window_end_sample, seconds(msg->header.stamp), seconds(ros::Time::now()), msg->policy_ms);
+  // Scored against the mapping the decision names (its index in the 840), when it is one.
+  std::optional<actions::Mapping> mapping;
+  if (msg->mapping_index < actions::kNumMappings) mapping = actions::mapping_at(msg->mapping_index);
+  account_.on_decision(msg->window_end_sample, seconds(msg->header.stamp), seconds(ros::Time::now()), msg->policy_ms,
+                       mapping, actions::action_from_name(msg->action));
   decided_once_ = decided_once_ || msg->window_end_sample != 0;
 }
 

@@ -450,4 +450,20 @@ TEST(LiveScore, CountsExactAndFidelityOnCueWindowsOfKnownClass) {
       << s.summary();
 }
 
+TEST(LiveScore, ADecisionThatArrivesBeforeItsWindowIsScoredWhenTheWindowComes) {
+  eval::LiveScore s;
+  // On two topics the action can overtake the tokens it descends from.
+  s.on_decision(100, kDefaultMapping, Action::Forward);  // left hand -> forward
+  EXPECT_EQ(s.scored(), 0);
+  s.on_window(100, true, 0, 1);
+  EXPECT_EQ(s.scored(), 1);
+  EXPECT_NEAR(s.exact(), 1.0, 1e-12);
+  EXPECT_NEAR(s.fidelity(), 0.0, 1e-12);  // decoded right hand would have ascended
+  // An early decision on what turns out to be a sliding window is dropped, not scored later.
+  s.on_decision(200, kDefaultMapping, Action::Forward);
+  s.on_window(200, false, 0, 0);
+  s.on_window(200, true, 0, 0);
+  EXPECT_EQ(s.scored(), 1);
+}
+
 }  // namespace

@@ -127,3 +127,28 @@ TEST(SoakAccount, RejectedTrialsAreNotExpectedToBeDecided) {
   EXPECT_EQ(r.trials_rejected, 1);
   EXPECT_EQ(r.trials_without_decision, 1);  // trial 3; trial 1 was rejected
 }
+
+TEST(SoakAccount, ScoresDecisionsAgainstTheMappingTheyName) {
+  namespace acts = bla::actions;
+  SoakAccount a(10.0);
+  const acts::Mapping m = acts::mapping_at(0);
+  // Four cue windows of true classes 0..3; the encoder decodes class 0 every time, the policy
+  // follows it: exact on the first only, faithful on all four. One decision arrives first.
+  for (int c = 0; c < 4; ++c) {
+    const std::uint64_t end = 1500 + 2000 * static_cast<std::uint64_t>(c);
+    a.on_trial_start(end - 1500);
+    if (c == 2) a.on_decision(end, 1.0, 1.001, 1.0, m, m[0]);
+    a.on_window(end, true, 1.0, 1.002, 3.0, c, 0);
+    if (c != 2) a.on_decision(end, 1.0, 1.003, 1.0, m, m[0]);
+  }
+  a.on_window(9000, true, 1.0, 1.002, 3.0, 1, 1);
+  a.on_decision(9000, 1.0, 1.003, 1.0);  // no mapping: counted, not scored
+  const SoakReport r = a.report();
+  EXPECT_EQ(r.decisions, 5);
+  EXPECT_EQ(r.scored_windows, 4);
+  EXPECT_NEAR(r.exact, 0.25, 1e-12);
+  EXPECT_NEAR(r.fidelity, 1.0, 1e-12);
+  const std::string json = bla::eval::to_json(r);
+  EXPECT_NE(json.find("\"scored_windows\": 4"), std::string::npos) << json;
+  EXPECT_NE(bla::eval::to_text(r).find("exact 25.0 % of 4 cue windows"), std::string::npos) << bla::eval::to_text(r);
+}

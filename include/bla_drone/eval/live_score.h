@@ -14,8 +14,9 @@ namespace bla::eval {
 // Live accuracy of the decisions on cue windows whose true class is known (an evaluation
 // session with its true labels attached, or a training session): exact = the action is the
 // one the active mapping gives the true class; fidelity = the one it gives the encoder's
-// decoded class. Windows and decisions are joined on window_end_sample; decisions on other
-// windows (sliding ones, unknown class, the watchdog's) are not counted.
+// decoded class. Windows and decisions are joined on window_end_sample, in either order (on
+// two topics a decision can arrive before its window's tokens); decisions on other windows
+// (sliding ones, unknown class, the watchdog's) are not counted.
 class LiveScore {
  public:
   // A policy answering one of the mapping's four actions at random is exact this often.
@@ -35,7 +36,14 @@ class LiveScore {
   struct Window {
     int true_class = -1, decoded_class = -1;
   };
+  struct Decision {
+    actions::Mapping mapping{};
+    std::optional<actions::Action> action;
+  };
+  void score(const Window& window, const Decision& decision);
+
   std::map<std::uint64_t, Window> windows_;  // the last few hundred cue windows of known class
+  std::map<std::uint64_t, Decision> early_;  // decisions whose window has not arrived (yet)
   int scored_ = 0, exact_ = 0, faithful_ = 0;
 };
 

@@ -6,11 +6,14 @@
 
 #include <cstdint>
 #include <map>
+#include <optional>
 #include <set>
 #include <string>
 #include <vector>
 
+#include "bla_drone/actions/actions.h"
 #include "bla_drone/common/stats.h"
+#include "bla_drone/eval/live_score.h"
 
 namespace bla::eval {
 
@@ -40,6 +43,10 @@ struct SoakReport {
   // its tokens on the other topic); encode, policy: the nodes' own times.
   common::Summary window_to_tokens_ms, encode_ms, tokens_to_action_ms, policy_ms, window_to_action_ms;
   std::map<std::string, MemoryUse> memory;  // per node
+  // The decisions on cue windows of known class (bla::eval::LiveScore): how many, and the share
+  // whose action is the mapping's for the true class (exact) and for the decoded one (fidelity).
+  std::int64_t scored_windows = 0;
+  double exact = 0, fidelity = 0;
   // /diagnostics: each node's counters, the last totals it reported ("chunks dropped": 0).
   std::map<std::string, std::map<std::string, double>> counters;
 };
@@ -56,9 +63,15 @@ class SoakAccount {
   void on_trial_rejected(std::uint64_t sample);  // code 1023: the trial started last at or before it
   // bla/brain_tokens of the window ending at `end_sample`: acquisition stamp of its last
   // sample, arrival time, the encoder's own time.
-  void on_window(std::uint64_t end_sample, bool cue, double stamp_s, double now_s, double encode_ms);
+  // `true_class` / `decoded_class` (-1: unknown) feed the live score.
+  void on_window(std::uint64_t end_sample, bool cue, double stamp_s, double now_s, double encode_ms,
+                 int true_class = -1, int decoded_class = -1);
   // bla/action; `end_sample` 0 is the policy's watchdog hover (no window behind it).
-  void on_decision(std::uint64_t end_sample, double stamp_s, double now_s, double policy_ms);
+  // `mapping` (the one the decision used) and `action` (nullopt: none or unknown) feed the live
+  // score; without a mapping the decision is counted but not scored.
+  void on_decision(std::uint64_t end_sample, double stamp_s, double now_s, double policy_ms,
+                   const std::optional<actions::Mapping>& mapping = std::nullopt,
+                   const std::optional<actions::Action>& action = std::nullopt);
   void on_memory(const std::string& node, double rss_kib);  // first reading = start, last = end
   void on_counters(const std::string& node, const std::map<std::string, double>& totals);
 
@@ -74,6 +87,7 @@ class SoakAccount {
   std::set<std::uint64_t> cue_ends_;
   std::map<std::uint64_t, double> token_arrival_, action_arrival_;  // window end -> arrival time
   std::vector<double> window_to_tokens_, encode_, policy_, window_to_action_;
+  LiveScore score_;
 };
 
 // The report as JSON (2-space indented), and as the lines scripts/soak prints.
