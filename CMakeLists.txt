@@ -393,6 +393,7 @@ bla_unit_test(test_cli TOOL LIBS bla_common)
 bla_unit_test(test_cli_encode TOOL LIBS bla_encoder)
 bla_unit_test(test_cli_eval TOOL LIBS bla_policy)
 bla_unit_test(test_cli_lm TOOL LIBS bla_lm)
+bla_unit_test(test_cli_model TOOL LIBS bla_policy)  # bla attach-encoder on the bundled models
 # train (LibTorch): the runtime against LibTorch, and the trainers
 bla_unit_test(test_torch_bla_export LIBS bla_train)
 bla_unit_test(test_torch_bla_model LIBS bla_train)

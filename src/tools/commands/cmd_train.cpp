@@ -11,6 +11,7 @@
 #include <fstream>
 #include <iomanip>
 #include <iostream>
+#include <limits>
 #include <nlohmann/json.hpp>
 
 #include "bla_drone/eeg/csp_lda.h"
@@ -56,7 +57,14 @@ double csp_lda_accuracy(const bla::train::SubjectData& data, const bla::eval::Tr
   train.insert(train.end(), validation.begin(), validation.end());  // CSP needs no selection
   const auto test = windows_of(split.test, test_labels);
   bla::eeg::CspLda model;
-  model.fit(train, train_labels);
+  try {
+    model.fit(train, train_labels);
+  } catch (const std::invalid_argument& e) {
+    // A short session (a few calibration trials) can lack the two trials per class CSP needs:
+    // the encoder still trains; the figure is absent (NaN, null in JSON).
+    std::cerr << "A0" << data.subject << ": no CSP+LDA baseline: " << e.what() << std::endl;
+    return std::numeric_limits<double>::quiet_NaN();
+  }
   return model.accuracy(test, test_labels);
 }
 
@@ -210,6 +218,11 @@ BLA_COMMAND(run_train_encoder, "train-encoder",
 
   std::vector<RunResult> runs;
   std::map<int, double> baseline;
+  // The files a run read (absolute; "" for a session there is none of), in its metrics.
+  const auto session_path = [&](int subject, char session) {
+    const std::string p = files.path(subject, session);
+    return p.empty() ? p : fs::absolute(p).lexically_normal().string();
+  };
   json summary = {{"protocol", bla::eval::to_string(protocol)}, {"seed", options.seed},
                   {"epochs", options.epochs}, {"quick", quick}, {"batch", options.batch}, {"lr", options.lr},
                   {"threads", options.threads}, {"replicas", args.get("replicas")},
@@ -311,6 +324,7 @@ BLA_COMMAND(run_train_encoder, "train-encoder",
                       {"train_windows_per_second", run.result.windows_per_second},
                       {"csp_lda_accuracy", baseline[s]}, {"weights", run.weights},
                       {"train_trials", split.train.size()}, {"test_trials", split.test.size()},
+                      {"train_session", session_path(s, 'T')}, {"test_session", session_path(s, 'E')},
                       {"pretrained_on_subjects", pretrain ? json(subjects) : json()}};
       bla::tools::write_json_file(metrics, (dir / "metrics.json").string());
       summary["runs"].push_back(metrics);
