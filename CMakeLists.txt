@@ -448,6 +448,17 @@ if(BLA_WITH_ROS AND CATKIN_ENABLE_TESTING)
   target_compile_options(demo_loopback PRIVATE ${BLA_WARNINGS})
   target_compile_definitions(demo_loopback PRIVATE BLA_SOURCE_DIR="${CMAKE_CURRENT_SOURCE_DIR}"
     BLA_LOOPBACK_LIBRARY="$<TARGET_FILE:bla_loopback_only>")
+  # The calibration loop end to end (scripts/calibration_loop: record through eegdev, train,
+  # attach, fly). Built with the tests, not run by run_tests: it waits on a real-time device for
+  # minutes, and scripts/test runs it beside them. It trains an encoder: LibTorch builds only.
+  if(TARGET bla_train)
+    catkin_add_executable_with_gtest(calibration_loop_test test/ros/calibration_loop_test.cpp EXCLUDE_FROM_ALL)
+    add_dependencies(tests calibration_loop_test)
+    target_link_libraries(calibration_loop_test bla_eeg nlohmann_json::nlohmann_json GTest::gtest_main)
+    add_dependencies(calibration_loop_test bla ${BLA_NODE_TARGETS})
+    target_compile_options(calibration_loop_test PRIVATE ${BLA_WARNINGS})
+    target_compile_definitions(calibration_loop_test PRIVATE BLA_SOURCE_DIR="${CMAKE_CURRENT_SOURCE_DIR}")
+  endif()
 endif()
 
 if(BLA_WITH_ROS)

@@ -14,12 +14,15 @@
          eeg_replay already publishes those events, so cue_presenter publishes none;
        device: an EEG amplifier through eegdev (eeg_acquisition, arg device = the eegdev device
          string): cue_presenter draws a seeded schedule (runs, trials, seed) and publishes its
-         events.
+         events; with cues_from:=FILE it shows that recording's cue sequence instead (a
+         datafile device playing FILE: the recorded labels then match the signal) and
+         publishes those events, which the datafile plugin does not deliver.
 
      Examples:
        roslaunch bla_drone calibrate.launch subject:=S01
        roslaunch bla_drone calibrate.launch subject:=S01 source:=synthetic:A03T speed:=4 out:=/tmp/S01T.gdf
-       roslaunch bla_drone calibrate.launch subject:=S01 source:=device device:='biosemi|numch|64' 
+       roslaunch bla_drone calibrate.launch subject:=S01 source:=device device:='biosemi|numch|64'
+       roslaunch bla_drone calibrate.launch subject:=A05 source:=device device:='datafile|path|/tmp/A05T_24.gdf' cues_from:=/tmp/A05T_24.gdf
        rosrun rqt_image_view rqt_image_view cue/image -->
 <launch>
   <!-- roscpp's XML-RPC servers listen on every interface; while ROS_HOSTNAME / ROS_IP name the
@@ -38,7 +41,9 @@
   <arg name="show_window" default="false" doc="also show the cues in an OpenCV window (needs a display)"/>
   <arg name="dashboard" default="true" doc="render bla/dashboard"/>
   <arg name="device" default="" doc="with source:=device, the eegdev device string, e.g. biosemi|numch|64 or datafile|path|FILE"/>
+  <arg name="cues_from" default="" doc="with source:=device, a recording whose cue sequence to show and publish (e.g. the file of a datafile device); empty: the seeded schedule"/>
   <arg name="live" value="$(eval arg('source') == 'device')"/>
+  <arg name="live_cues_from" value="$(eval arg('source') == 'device' and arg('cues_from') != '')"/>
 
   <!-- ======== the source ======== -->
   <group unless="$(arg live)">
@@ -66,6 +71,7 @@
     <param name="seed" value="$(arg seed)"/>
     <param name="show_window" value="$(arg show_window)"/>
     <param unless="$(arg live)" name="cues_from" value="$(arg source)"/>
+    <param if="$(arg live_cues_from)" name="cues_from" value="$(arg cues_from)"/>
     <param unless="$(arg live)" name="publish_events" value="false"/>
   </node>
 
