@@ -42,6 +42,7 @@
   <arg name="dashboard" default="true" doc="render bla/dashboard"/>
   <arg name="device" default="" doc="with source:=device, the eegdev device string, e.g. biosemi|numch|64 or datafile|path|FILE"/>
   <arg name="cues_from" default="" doc="with source:=device, a recording whose cue sequence to show and publish (e.g. the file of a datafile device); empty: the seeded schedule"/>
+  <arg name="presenter_events" default="true" doc="with source:=device, cue_presenter publishes the cue events; false when the amplifier's trigger input already carries them (a trigger cable from the cue display), so the recording has each event once"/>
   <arg name="live" value="$(eval arg('source') == 'device')"/>
   <arg name="live_cues_from" value="$(eval arg('source') == 'device' and arg('cues_from') != '')"/>
 
@@ -73,6 +74,7 @@
     <param unless="$(arg live)" name="cues_from" value="$(arg source)"/>
     <param if="$(arg live_cues_from)" name="cues_from" value="$(arg cues_from)"/>
     <param unless="$(arg live)" name="publish_events" value="false"/>
+    <param if="$(arg live)" name="publish_events" value="$(arg presenter_events)"/>
   </node>
 
   <!-- ======== the recording ======== -->
