@@ -102,4 +102,8 @@ std::string models_dir() { return (fs::path(package_share_dir()) / "models").str
 
 std::string default_urdf_path() { return (fs::path(package_share_dir()) / "urdf" / "quadrotor.urdf").string(); }
 
+std::string absolute_path(const std::string& path) {
+  return path.empty() ? path : std::filesystem::absolute(path).lexically_normal().string();
+}
+
 }  // namespace bla::common

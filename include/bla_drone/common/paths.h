@@ -35,4 +35,8 @@ std::string package_share_dir();  // find_package_share().dir
 std::string models_dir();         // <share>/models
 std::string default_urdf_path();  // <share>/urdf/quadrotor.urdf
 
+// `path` made absolute and normalised, as the manifests and metrics record file names (an
+// empty path stays empty: a file there is none of).
+std::string absolute_path(const std::string& path);
+
 }  // namespace bla::common

@@ -12,6 +12,7 @@
 #include <nlohmann/json.hpp>
 #include <string>
 
+#include "bla_drone/common/paths.h"
 #include "bla_drone/encoder/eeg_inception.h"
 #include "bla_drone/policy/policy.h"
 #include "support/cli.h"
@@ -20,8 +21,6 @@ namespace fs = std::filesystem;
 using nlohmann::json;
 
 namespace {
-
-std::string absolute_path(const fs::path& p) { return fs::absolute(p).lexically_normal().string(); }
 
 // The encoder's metrics.json next to (or one folder above) its runtime folder, when
 // `bla train-encoder` wrote one: the card then states the figures it was trained to.
@@ -96,9 +95,9 @@ BLA_COMMAND(run_attach_encoder, "attach-encoder",
   const json language_training = json::parse(source.training_json);
   const json metrics = encoder_metrics(encoder_dir);
   manifest.training_json = json{{"attached",
-                                 {{"bla", absolute_path(bla_dir)},
-                                  {"lm", absolute_path(lm_source)},
-                                  {"encoder", absolute_path(encoder_dir)},
+                                 {{"bla", bla::common::absolute_path(bla_dir.string())},
+                                  {"lm", bla::common::absolute_path(lm_source.string())},
+                                  {"encoder", bla::common::absolute_path(encoder_dir.string())},
                                   {"encoder_metrics", metrics}}},
                                 {"language_part_training", language_training}}
                                .dump();
@@ -106,15 +105,15 @@ BLA_COMMAND(run_attach_encoder, "attach-encoder",
 
   std::ofstream card(out / "README.md");
   card << "# BLA policy: an attached encoder\n\n"
-       << "The language part (Qwen3 LM `lm/`, `projector.safetensors`) of `" << absolute_path(bla_dir)
-       << "`, with the EEG-Inception encoder of `" << absolute_path(encoder_dir) << "` (`encoder/`), joined by "
+       << "The language part (Qwen3 LM `lm/`, `projector.safetensors`) of `" << bla::common::absolute_path(bla_dir.string())
+       << "`, with the EEG-Inception encoder of `" << bla::common::absolute_path(encoder_dir.string()) << "` (`encoder/`), joined by "
        << "`bla attach-encoder`. The LM reads the encoder's decided class (`brain_input: decoded_class`), "
        << "so it routes this encoder's decisions through the instruction as it routed the encoder it was "
        << "trained with: the flight follows this encoder's accuracy.\n\n";
   if (metrics.contains("test_accuracy"))
     card << "Encoder test accuracy (its `metrics.json`): " << metrics["test_accuracy"].dump() << ".\n\n";
   card << "The language part's own training and figures: `language_part_training` in `bla.json` and the "
-       << "card of `" << absolute_path(bla_dir) << "`.\n";
+       << "card of `" << bla::common::absolute_path(bla_dir.string()) << "`.\n";
   std::cout << "attach-encoder: wrote " << out.string() << " (lm and projector of " << bla_dir.string()
             << ", encoder " << encoder_dir.string() << ")\n";
   return 0;

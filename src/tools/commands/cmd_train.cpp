@@ -14,6 +14,7 @@
 #include <limits>
 #include <nlohmann/json.hpp>
 
+#include "bla_drone/common/paths.h"
 #include "bla_drone/eeg/csp_lda.h"
 #include "bla_drone/train/encoder_trainer.h"
 #include "support/cli.h"
@@ -220,8 +221,7 @@ BLA_COMMAND(run_train_encoder, "train-encoder",
   std::map<int, double> baseline;
   // The files a run read (absolute; "" for a session there is none of), in its metrics.
   const auto session_path = [&](int subject, char session) {
-    const std::string p = files.path(subject, session);
-    return p.empty() ? p : fs::absolute(p).lexically_normal().string();
+    return bla::common::absolute_path(files.path(subject, session));
   };
   json summary = {{"protocol", bla::eval::to_string(protocol)}, {"seed", options.seed},
                   {"epochs", options.epochs}, {"quick", quick}, {"batch", options.batch}, {"lr", options.lr},

@@ -449,7 +449,7 @@ BLA_COMMAND(run_train_bla, "train-bla",
   const auto training_json = [&](const SubjectRun& r) {
     // `bla eval` rebuilds the split from "data" (a folder); a run on files names them
     // instead, and eval then asks for --data.
-    const auto absolute = [](const std::string& p) { return p.empty() ? p : fs::absolute(p).lexically_normal().string(); };
+    const auto absolute = bla::common::absolute_path;
     return json{{"data", absolute(files.dir)},
                 {"train_file", absolute(files.train_file)},
                 {"test_file", absolute(files.test_file)},
@@ -475,7 +475,7 @@ BLA_COMMAND(run_train_bla, "train-bla",
                 {"adapt_phrasing_weights", options.adapt_phrasing_weights},
                 {"lm", lm_name},
                 {"brain_input", bla::policy::to_string(brain_input)},
-                {"encoder", fs::absolute(r.encoder_path).lexically_normal().string()},
+                {"encoder", bla::common::absolute_path(r.encoder_path)},
                 {"encoder_arch", bla::train::to_string(arch)},
                 {"metrics", bla::tools::report_json(per_subject[r.subject])}};
   };
