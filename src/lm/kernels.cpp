@@ -17,6 +17,7 @@
 #include <sys/syscall.h>
 #include <unistd.h>
 #include <thread>
+#include <utility>
 
 namespace bla::lm {
 
@@ -119,15 +120,61 @@ void quantize_q8_block(const float* w, std::uint8_t* block) {
   _mm256_storeu_si256(reinterpret_cast<__m256i*>(block + 2), packed);
 }
 
+// ---- Q8 panels (see Q8Layout): panel p holds rows [16p, 16p + 16) as
+//   [nb blocks][8 groups of 4 columns][16 rows][4 bytes]  quants + 128 (unsigned), then
+//   [nb blocks][16 rows]                                   fp16 scales,
+// so a block's quants are 8 whole 64-byte lines and one panel is nb * 16 * 34 bytes.
+constexpr std::size_t kPanelBlockQuants = kQ8PanelRows * kQ8Block;  // 512 bytes
+constexpr std::size_t kPanelBlockBytes = kQ8PanelRows * kQ8BlockBytes;  // 544 bytes
+
+inline std::size_t panel_bytes(std::int64_t nb) { return static_cast<std::size_t>(nb) * kPanelBlockBytes; }
+
+// Writes GGML block bytes (fp16 scale, 32 int8) as row r's block b of a panel matrix.
+void panel_put_block(std::uint8_t* data, std::int64_t nb, std::int64_t r, std::int64_t b,
+                     const std::uint8_t* block) {
+  std::uint8_t* panel = data + static_cast<std::size_t>(r / kQ8PanelRows) * panel_bytes(nb);
+  const std::size_t lane = static_cast<std::size_t>(r % kQ8PanelRows);
+  std::uint8_t* quants = panel + static_cast<std::size_t>(b) * kPanelBlockQuants + 4 * lane;
+  for (int g = 0; g < kQ8Block / 4; ++g)
+    for (int i = 0; i < 4; ++i) quants[64 * g + i] = static_cast<std::uint8_t>(block[2 + 4 * g + i] ^ 0x80u);
+  std::memcpy(panel + static_cast<std::size_t>(nb) * kPanelBlockQuants + (static_cast<std::size_t>(b) * kQ8PanelRows + lane) * 2,
+              block, 2);
+}
+
+// The inverse: row r's block b as GGML block bytes.
+void panel_get_block(const std::uint8_t* data, std::int64_t nb, std::int64_t r, std::int64_t b,
+                     std::uint8_t* block) {
+  const std::uint8_t* panel = data + static_cast<std::size_t>(r / kQ8PanelRows) * panel_bytes(nb);
+  const std::size_t lane = static_cast<std::size_t>(r % kQ8PanelRows);
+  const std::uint8_t* quants = panel + static_cast<std::size_t>(b) * kPanelBlockQuants + 4 * lane;
+  for (int g = 0; g < kQ8Block / 4; ++g)
+    for (int i = 0; i < 4; ++i) block[2 + 4 * g + i] = static_cast<std::uint8_t>(quants[64 * g + i] ^ 0x80u);
+  std::memcpy(block,
+              panel + static_cast<std::size_t>(nb) * kPanelBlockQuants + (static_cast<std::size_t>(b) * kQ8PanelRows + lane) * 2,
+              2);
+}
+
+// An empty panel row: zero scale, quants 0 (stored as 128).
+void panel_clear_row(std::uint8_t* data, std::int64_t nb, std::int64_t r) {
+  std::uint8_t zero[kQ8BlockBytes] = {};
+  for (std::int64_t b = 0; b < nb; ++b) panel_put_block(data, nb, r, b, zero);
+}
+
+// Whether Q8Layout::Auto means panels now (defined with the instruction-set choice below).
+bool panels_preferred();
+
 }  // namespace
 
 struct PackedMatrix::Impl {
   std::int64_t rows = 0;
   std::int64_t cols = 0;
   WeightFormat format = WeightFormat::F32;
+  bool panels = false;  // Q8 in Q8Layout::Panels (row() is then meaningless)
   std::size_t bytes = 0;
   std::size_t row_bytes = 0;
   std::unique_ptr<std::uint8_t[], AlignedFree> data;
+
+  std::int64_t blocks() const { return cols / kQ8Block; }
 
   const std::uint8_t* row(std::int64_t r) const {
     return data.get() + static_cast<std::size_t>(r) * row_bytes;
@@ -148,15 +195,32 @@ struct PackedMatrix::Impl {
           }
           break;
         case WeightFormat::Q8:
-          for (std::int64_t b = 0; b < cols / kQ8Block; ++b)
-            quantize_q8_block(v + b * kQ8Block, dst + b * kQ8BlockBytes);
+          if (panels) {
+            std::uint8_t block[kQ8BlockBytes];
+            for (std::int64_t b = 0; b < blocks(); ++b) {
+              quantize_q8_block(v + b * kQ8Block, block);
+              panel_put_block(data.get(), blocks(), r0 + i, b, block);
+            }
+          } else {
+            for (std::int64_t b = 0; b < blocks(); ++b)
+              quantize_q8_block(v + b * kQ8Block, dst + b * kQ8BlockBytes);
+          }
           break;
       }
     }
   }
 
+  // Row r's blocks as GGML bytes (Q8).
+  void q8_row(std::int64_t r, std::uint8_t* out) const {
+    if (!panels) {
+      std::memcpy(out, row(r), row_bytes);
+      return;
+    }
+    for (std::int64_t b = 0; b < blocks(); ++b) panel_get_block(data.get(), blocks(), r, b, out + b * kQ8BlockBytes);
+  }
+
   static std::unique_ptr<Impl> make(std::int64_t rows, std::int64_t cols, WeightFormat format,
-                                    const std::string& what) {
+                                    Q8Layout layout, const std::string& what) {
     if (rows <= 0 || cols <= 0)
       throw LmError(what + ": weight shape [" + std::to_string(rows) + ", " +
                     std::to_string(cols) + "] has an empty dimension");
@@ -174,8 +238,13 @@ struct PackedMatrix::Impl {
         impl->row_bytes = static_cast<std::size_t>(cols / kQ8Block) * kQ8BlockBytes;
         break;
     }
-    impl->bytes = impl->row_bytes * static_cast<std::size_t>(rows);
+    impl->panels = format == WeightFormat::Q8 &&
+                   (layout == Q8Layout::Panels || (layout == Q8Layout::Auto && panels_preferred()));
+    const std::int64_t stored_rows =
+        impl->panels ? (rows + kQ8PanelRows - 1) / kQ8PanelRows * kQ8PanelRows : rows;
+    impl->bytes = impl->row_bytes * static_cast<std::size_t>(stored_rows);
     impl->data = aligned_bytes(impl->bytes);
+    for (std::int64_t r = rows; r < stored_rows; ++r) panel_clear_row(impl->data.get(), impl->blocks(), r);
     return impl;
   }
 };
@@ -186,14 +255,14 @@ PackedMatrix::PackedMatrix(PackedMatrix&&) noexcept = default;
 PackedMatrix& PackedMatrix::operator=(PackedMatrix&&) noexcept = default;
 
 PackedMatrix PackedMatrix::from_float(const float* values, std::int64_t rows, std::int64_t cols,
-                                      WeightFormat format) {
+                                      WeightFormat format, Q8Layout layout) {
   PackedMatrix m;
-  m.impl_ = Impl::make(rows, cols, format, "PackedMatrix::from_float");
+  m.impl_ = Impl::make(rows, cols, format, layout, "PackedMatrix::from_float");
   m.impl_->store_rows(0, rows, values);
   return m;
 }
 
-PackedMatrix PackedMatrix::from_tensor(const TensorView& tensor, WeightFormat format) {
+PackedMatrix PackedMatrix::from_tensor(const TensorView& tensor, WeightFormat format, Q8Layout layout) {
   const std::string what = tensor.file + ": tensor " + tensor.name;
   if (tensor.shape.size() != 2)
     throw LmError(what + " has shape " + shape_to_string(tensor.shape) +
@@ -204,7 +273,7 @@ PackedMatrix PackedMatrix::from_tensor(const TensorView& tensor, WeightFormat fo
   const std::int64_t rows = tensor.shape[0];
   const std::int64_t cols = tensor.shape[1];
   PackedMatrix m;
-  m.impl_ = Impl::make(rows, cols, format, what);
+  m.impl_ = Impl::make(rows, cols, format, layout, what);
   if (tensor.bytes != static_cast<std::size_t>(rows * cols) * element_size(tensor.dtype))
     throw LmError(what + ": " + std::to_string(tensor.bytes) + " bytes do not match shape " +
                   shape_to_string(tensor.shape));
@@ -230,14 +299,15 @@ PackedMatrix PackedMatrix::from_tensor(const TensorView& tensor, WeightFormat fo
 std::int64_t PackedMatrix::rows() const { return impl_ ? impl_->rows : 0; }
 std::int64_t PackedMatrix::cols() const { return impl_ ? impl_->cols : 0; }
 WeightFormat PackedMatrix::format() const { return impl_ ? impl_->format : WeightFormat::F32; }
+Q8Layout PackedMatrix::layout() const { return impl_ && impl_->panels ? Q8Layout::Panels : Q8Layout::Rows; }
 std::size_t PackedMatrix::bytes() const { return impl_ ? impl_->bytes : 0; }
 
 void PackedMatrix::row_to_float(std::int64_t r, float* out) const {
   if (!impl_ || r < 0 || r >= impl_->rows)
     throw LmError("PackedMatrix::row_to_float: row " + std::to_string(r) + " outside [0, " +
                   std::to_string(rows()) + ")");
-  const std::uint8_t* src = impl_->row(r);
   const std::int64_t cols = impl_->cols;
+  const std::uint8_t* src = impl_->panels ? nullptr : impl_->row(r);
   switch (impl_->format) {
     case WeightFormat::F32: std::memcpy(out, src, static_cast<std::size_t>(cols) * 4); break;
     case WeightFormat::BF16:
@@ -249,7 +319,9 @@ void PackedMatrix::row_to_float(std::int64_t r, float* out) const {
       break;
     case WeightFormat::Q8:
       for (std::int64_t b = 0; b < cols / kQ8Block; ++b) {
-        const std::uint8_t* blk = src + b * kQ8BlockBytes;
+        std::uint8_t unpacked[kQ8BlockBytes];
+        if (impl_->panels) panel_get_block(impl_->data.get(), impl_->blocks(), r, b, unpacked);
+        const std::uint8_t* blk = impl_->panels ? unpacked : src + b * kQ8BlockBytes;
         std::uint16_t h;
         std::memcpy(&h, blk, 2);
         const float d = f16_to_float(h);
@@ -260,12 +332,13 @@ void PackedMatrix::row_to_float(std::int64_t r, float* out) const {
   }
 }
 
-const std::uint8_t* PackedMatrix::raw_q8_row(std::int64_t r) const {
-  if (!impl_ || impl_->format != WeightFormat::Q8) return nullptr;
+void PackedMatrix::q8_row_blocks(std::int64_t r, std::uint8_t* out) const {
+  if (!impl_ || impl_->format != WeightFormat::Q8)
+    throw LmError(std::string("PackedMatrix::q8_row_blocks: the matrix is ") + to_string(format()) + ", not q8");
   if (r < 0 || r >= impl_->rows)
-    throw LmError("PackedMatrix::raw_q8_row: row " + std::to_string(r) + " outside [0, " +
+    throw LmError("PackedMatrix::q8_row_blocks: row " + std::to_string(r) + " outside [0, " +
                   std::to_string(rows()) + ")");
-  return impl_->row(r);
+  impl_->q8_row(r, out);
 }
 
 const std::uint16_t* PackedMatrix::raw_bf16() const {
@@ -308,6 +381,8 @@ struct QuantizedActs {
   std::vector<std::int32_t> amx_q;  // q8: [tiles, nb, 8, 16], 4 int8 of K per token
   std::vector<float> amx_dx;        // q8: [tiles, nb, 16], dx per token
   std::vector<std::uint16_t> amx_x; // bf16: [3 (hi, mid, lo), tiles, cols / 32, 16, 16, 2]
+  // Q8 panels (see q8_panel_512): [n, nb], -128 * the sum of each block's q.
+  std::vector<std::int32_t> panel_bias;
 };
 
 void quantize_acts(const float* x, std::int64_t n, std::int64_t cols, QuantizedActs& out) {
@@ -360,15 +435,29 @@ inline float load_f16(const std::uint8_t* p) {
   return _cvtsh_ss(h);
 }
 
-// The weight as the kernels see it: base pointer and byte stride between rows.
+// The weight as the kernels see it: base pointer and byte stride between rows (or, for Q8
+// panels, the first panel).
 struct WeightRef {
   const std::uint8_t* base = nullptr;
   std::size_t row_bytes = 0;
   std::int64_t rows = 0;
   std::int64_t cols = 0;
   WeightFormat format = WeightFormat::F32;
-  const std::uint8_t* row(std::int64_t r) const {
+  bool panels = false;
+  const std::uint8_t* row(std::int64_t r) const {  // not for panels
     return base + static_cast<std::size_t>(r) * row_bytes;
+  }
+  const std::uint8_t* panel(std::int64_t p) const {
+    return base + static_cast<std::size_t>(p) * panel_bytes(cols / kQ8Block);
+  }
+  // Row r in row layout (row_bytes bytes; for Q8 the GGML blocks) into dst.
+  void copy_row(std::int64_t r, std::uint8_t* dst) const {
+    if (!panels) {
+      std::memcpy(dst, row(r), row_bytes);
+      return;
+    }
+    const std::int64_t nb = cols / kQ8Block;
+    for (std::int64_t b = 0; b < nb; ++b) panel_get_block(base, nb, r, b, dst + b * kQ8BlockBytes);
   }
 };
 
@@ -755,6 +844,96 @@ TileFn tile_fn_f512(WeightFormat, int rows, int tokens) {
   }
 }
 
+// ---- Q8 panels on AVX-512 VNNI (see Q8Layout).
+//
+// A block's 8 quant lines are loaded once per panel and token group; per token, each line
+// meets a broadcast of the token's 4 activation bytes of that column group in one vpdpbusd
+// (16 rows x 4 multiply-adds into each row's int32 lane), so 8 instructions give the 16
+// rows' exact block sums, started from -128 * sum(x) to cancel the + 128 of the stored
+// quants. One fma then adds sum * dw * dx into the token's 16-row float accumulator. Per
+// 512 multiply-adds that is 8 vpdpbusd and 3 float operations, where the row-layout tile
+// above needs 8 vpdpbusd and 24 float operations, and a token's result does not depend on
+// how many tokens share the pass (a decode step and a batch give the same numbers).
+
+// Per token and block: -128 * (sum of the block's 32 quantized activations).
+BLA_AVX512 void build_panel_acts(QuantizedActs& q, std::int64_t n, std::int64_t cols) {
+  const std::int64_t nb = cols / kQ8Block;
+  q.panel_bias.resize(static_cast<std::size_t>(n * nb));
+  for (std::int64_t i = 0; i < n * nb; ++i) {
+    const std::int8_t* v = q.values.data() + i * kQ8Block;  // rows are contiguous
+    int sum = 0;
+    for (int k = 0; k < kQ8Block; ++k) sum += v[k];
+    q.panel_bias[static_cast<std::size_t>(i)] = -128 * sum;
+  }
+}
+
+// sum + the 16 dword dot products of w's unsigned bytes with the 4 signed bytes at x,
+// broadcast: vpdpbusd with an embedded {1to16} memory operand. GCC 12 emits a separate
+// vpbroadcastd for _mm512_dpbusd_epi32(sum, w, _mm512_set1_epi32(...)), which costs a
+// vector slot of its own: here the whole panel product ran about 1.7x slower that way.
+BLA_AVX512 inline __m512i dpbusd_broadcast(__m512i sum, __m512i w, const std::int8_t* x) {
+  asm("vpdpbusd %2%{1to16%}, %1, %0" : "+v"(sum) : "v"(w), "m"(*reinterpret_cast<const std::int32_t*>(x)));
+  return sum;
+}
+
+constexpr int kPanelPrefetch = 64;  // blocks (of 512 quant bytes) ahead
+
+// Tokens [t0, t0 + T) against one panel: y[t * ldy + r] for the panel's first `rows` rows.
+template <int T>
+BLA_AVX512 void q8_panel_512(const std::uint8_t* panel, std::int64_t nb, const QuantizedActs& q, std::int64_t cols,
+                             std::int64_t t0, float* y, std::int64_t ldy, int rows) {
+  const std::uint8_t* quants = panel;
+  const std::uint8_t* scales = panel + static_cast<std::size_t>(nb) * kPanelBlockQuants;
+  const std::int8_t* x = q.values.data() + t0 * cols;
+  const std::int32_t* bias = q.panel_bias.data() + t0 * nb;
+  const float* dx = q.scale.data() + t0 * nb;
+  __m512 acc[T];
+#pragma GCC unroll 16
+  for (int t = 0; t < T; ++t) acc[t] = _mm512_setzero_ps();
+  for (std::int64_t b = 0; b < nb; ++b) {
+    const std::uint8_t* line = quants + static_cast<std::size_t>(b) * kPanelBlockQuants;
+    // The panel streams from memory in the first token group: ask for the 8 lines of the
+    // block kPanelPrefetch blocks on, into L2 (the hardware prefetcher alone left the loads
+    // waiting; in alternating runs of 12 and 17 tokens, 32 KB ahead into L2 beat 2-16 KB
+    // into L1 or L2 by 10-30 %). Past the panel's end it fetches the next panel's lines.
+#pragma GCC unroll 8
+    for (int g = 0; g < 8; ++g)
+      _mm_prefetch(reinterpret_cast<const char*>(line) + kPanelPrefetch * kPanelBlockQuants + 64 * g, _MM_HINT_T2);
+    __m512i w[8];
+    for (int g = 0; g < 8; ++g) w[g] = _mm512_loadu_si512(line + 64 * g);
+    const __m512 dw =
+        _mm512_cvtph_ps(_mm256_loadu_si256(reinterpret_cast<const __m256i*>(scales + b * 2 * kQ8PanelRows)));
+    // (Unrolled so the accumulators stay in registers and the tokens' dependency chains
+    // interleave.)
+#pragma GCC unroll 16
+    for (int t = 0; t < T; ++t) {
+      const std::int8_t* xb = x + t * cols + b * kQ8Block;
+      __m512i sum = _mm512_set1_epi32(bias[t * nb + b]);
+#pragma GCC unroll 8
+      for (int g = 0; g < 8; ++g) sum = dpbusd_broadcast(sum, w[g], xb + 4 * g);
+      acc[t] = _mm512_fmadd_ps(_mm512_cvtepi32_ps(sum), _mm512_mul_ps(dw, _mm512_set1_ps(dx[t * nb + b])), acc[t]);
+    }
+  }
+  const __mmask16 keep = static_cast<__mmask16>(rows >= 16 ? 0xffffu : (1u << rows) - 1u);
+#pragma GCC unroll 16
+  for (int t = 0; t < T; ++t) _mm512_mask_storeu_ps(y + t * ldy, keep, acc[t]);
+}
+
+using PanelFn = void (*)(const std::uint8_t*, std::int64_t, const QuantizedActs&, std::int64_t, std::int64_t, float*,
+                         std::int64_t, int);
+
+// Tokens per panel pass: 8 quant lines, the scales and this many accumulators stay in the
+// 32 zmm registers.
+constexpr int kPanelTokens = 12;
+
+template <int... Ts>
+PanelFn pick_panel_impl(int tokens, std::integer_sequence<int, Ts...>) {
+  PanelFn fn = nullptr;
+  ((tokens == Ts + 1 ? (fn = &q8_panel_512<Ts + 1>, 0) : 0), ...);
+  return fn;
+}
+PanelFn pick_panel(int tokens) { return pick_panel_impl(tokens, std::make_integer_sequence<int, kPanelTokens>{}); }
+
 // ---- AMX path (tile registers, Sapphire Rapids and later; chosen at run time once the
 // kernel has granted this process the tile state, see amx_usable).
 //
@@ -1018,7 +1197,7 @@ BLA_AMX void compute_amx(const WeightRef& w, const std::int32_t* ids, const Quan
     base.resize(static_cast<std::size_t>(nt));
     for (std::int64_t i = 0; i < nt; ++i) {
       const std::int64_t j = rb + i * kAmxTile;
-      if (!ids && j + kAmxTile <= w.rows) {
+      if (!ids && !w.panels && j + kAmxTile <= w.rows) {
         base[static_cast<std::size_t>(i)] = w.row(j);
         continue;
       }
@@ -1027,7 +1206,7 @@ BLA_AMX void compute_amx(const WeightRef& w, const std::int32_t* ids, const Quan
       std::uint8_t* dst = copies.data() + static_cast<std::size_t>(i) * tile_bytes;
       std::memset(dst, 0, tile_bytes);
       for (std::int64_t r = 0; r < kAmxTile && j + r < re; ++r)
-        std::memcpy(dst + static_cast<std::size_t>(r) * w.row_bytes, w.row(ids ? ids[j + r] : j + r), w.row_bytes);
+        w.copy_row(ids ? ids[j + r] : j + r, dst + static_cast<std::size_t>(r) * w.row_bytes);
       base[static_cast<std::size_t>(i)] = dst;
     }
     if (q8) {
@@ -1053,9 +1232,10 @@ BLA_AMX void compute_amx(const WeightRef& w, const std::int32_t* ids, const Quan
         // The first pass over a row block reads it from memory: prefetch the next tile
         // (across the block's end too); later passes find the block in L2.
         const std::uint8_t* next = nullptr;
-        if (tt == 0 && !ids && j + 2 * kAmxTile <= std::min(j1, w.rows)) next = w.row(j + kAmxTile);
+        const bool rows_in_place = !ids && !w.panels;
+        if (tt == 0 && rows_in_place && j + 2 * kAmxTile <= std::min(j1, w.rows)) next = w.row(j + kAmxTile);
         if (!q8 && i + 1 < nt) {
-          if (tt == 0 && !ids && j + 3 * kAmxTile <= std::min(j1, w.rows)) next = w.row(j + 2 * kAmxTile);
+          if (tt == 0 && rows_in_place && j + 3 * kAmxTile <= std::min(j1, w.rows)) next = w.row(j + 2 * kAmxTile);
           else next = nullptr;
           const std::size_t part = static_cast<std::size_t>(tiles * nb * 512);
           const std::uint16_t* hi = q.amx_x.data() + static_cast<std::size_t>(tt * nb * 512);
@@ -1127,6 +1307,8 @@ std::atomic<int>& isa_state() {
 
 Isa current_isa() { return static_cast<Isa>(isa_state().load(std::memory_order_relaxed)); }
 
+bool panels_preferred() { return current_isa() == Isa::Avx512; }
+
 // How a product is cut: R rows x T tokens per tile and the kernel for a (possibly partial)
 // tile.
 struct Plan {
@@ -1136,10 +1318,16 @@ struct Plan {
   bool pairs = false;   // q8 AVX-512 token-pair layout
   bool decode = false;  // q8 AVX-512 decode layout
   bool amx = false;     // AMX tiles of 16 rows x 16 tokens (compute_amx)
+  bool panel = false;   // q8 panels on AVX-512 VNNI (compute_panels), R = 16
 };
 
-Plan make_plan(WeightFormat f, std::int64_t n, std::int64_t cols) {
+Plan make_plan(WeightFormat f, bool panels, std::int64_t n, std::int64_t cols) {
   Plan p;
+  if (panels && current_isa() == Isa::Avx512) {
+    p.R = kQ8PanelRows;
+    p.panel = true;
+    return p;
+  }
   // A batch of any size on AMX (q8, or bf16 with whole chunks of 32 columns): even 2 tokens
   // cost about one read of the weights there. One token stays on the zmm decode kernels,
   // which already run at the memory's pace.
@@ -1192,11 +1380,50 @@ WeightRef weight_ref(const PackedMatrix& w, const char* where) {
       ref.row_bytes = static_cast<std::size_t>(ref.cols) * 2;
       break;
     case WeightFormat::Q8:
-      ref.base = w.raw_q8_row(0);
+      ref.base = w.impl()->data.get();
       ref.row_bytes = static_cast<std::size_t>(ref.cols / kQ8Block) * kQ8BlockBytes;
+      ref.panels = w.impl()->panels;
       break;
   }
   return ref;
+}
+
+// Output columns [j0, j1) (j0 a multiple of 16) of a product with a panel matrix; column j
+// is weight row ids[j], or j when ids is null (listed rows are first copied into a panel of
+// their own). Each panel runs all token groups while it is in L1/L2, so the weights come
+// from memory once.
+void compute_panels(const WeightRef& w, const std::int32_t* ids, const QuantizedActs& q, std::int64_t n, float* y,
+                    std::int64_t ldy, std::int64_t j0, std::int64_t j1) {
+  const std::int64_t nb = w.cols / kQ8Block;
+  const std::int64_t groups = (n + kPanelTokens - 1) / kPanelTokens;
+  const std::int64_t group = (n + groups - 1) / groups;  // tokens per pass, as even as can be
+  thread_local std::vector<std::uint8_t> gathered_tls;
+  std::vector<std::uint8_t>& gathered = gathered_tls;
+  if (ids && gathered.size() < panel_bytes(nb) + 64) gathered.assign(panel_bytes(nb) + 64, 0);
+  const PanelFn full = pick_panel(static_cast<int>(group));
+  for (std::int64_t j = j0; j < j1; j += kQ8PanelRows) {
+    const int rows = static_cast<int>(std::min<std::int64_t>(kQ8PanelRows, j1 - j));
+    const std::uint8_t* panel = w.panel(j / kQ8PanelRows);
+    if (ids) {
+      std::uint8_t block[kQ8BlockBytes];
+      for (int r = 0; r < kQ8PanelRows; ++r) {
+        if (r >= rows) {
+          panel_clear_row(gathered.data(), nb, r);
+          continue;
+        }
+        for (std::int64_t b = 0; b < nb; ++b) {
+          panel_get_block(w.base, nb, ids[j + r], b, block);
+          panel_put_block(gathered.data(), nb, r, b, block);
+        }
+      }
+      panel = gathered.data();
+    }
+    for (std::int64_t t = 0; t < n; t += group) {
+      const std::int64_t tokens = std::min(group, n - t);
+      (tokens == group ? full : pick_panel(static_cast<int>(tokens)))(panel, nb, q, w.cols, t, y + t * ldy + j, ldy,
+                                                                       rows);
+    }
+  }
 }
 
 // Output columns [j0, j1) for all n tokens; column j is weight row ids[j] (j when ids is
@@ -1210,6 +1437,10 @@ void compute(const WeightRef& w, const Plan& plan, const std::int32_t* ids, cons
     compute_amx(w, ids, q, n, y, ldy, j0, j1);
     return;
   }
+  if (plan.panel) {
+    compute_panels(w, ids, q, n, y, ldy, j0, j1);
+    return;
+  }
   const int R = plan.R, T = plan.T;
   // bf16 rows of a batched product are widened to fp32 once per row block (into a
   // thread-local buffer) and then run through the fp32 tiles: the widening is exact, and
@@ -1220,6 +1451,7 @@ void compute(const WeightRef& w, const Plan& plan, const std::int32_t* ids, cons
   const std::int64_t row_block =
       n == 1 ? (j1 - j0) : std::max<std::int64_t>(R, (std::int64_t{256} * 1024 / row_bytes) / R * R);
   thread_local std::vector<float> wide;
+  thread_local std::vector<std::uint8_t> unpacked;  // rows of a panel matrix in row layout
   thread_local std::vector<const std::uint8_t*> ptrs;
   const TileFn full = plan.pick(kf, R, T);
   for (std::int64_t rb = j0; rb < j1; rb += row_block) {
@@ -1227,8 +1459,18 @@ void compute(const WeightRef& w, const Plan& plan, const std::int32_t* ids, cons
     ptrs.resize(static_cast<std::size_t>(re - rb));
     if (widen && wide.size() < static_cast<std::size_t>((re - rb) * w.cols))
       wide.resize(static_cast<std::size_t>((re - rb) * w.cols));
+    if (w.panels && unpacked.size() < static_cast<std::size_t>(re - rb) * w.row_bytes + 64)
+      unpacked.resize(static_cast<std::size_t>(re - rb) * w.row_bytes + 64);
     for (std::int64_t j = rb; j < re; ++j) {
-      const std::uint8_t* src = w.row(ids ? ids[j] : j);
+      const std::int64_t r = ids ? ids[j] : j;
+      const std::uint8_t* src = nullptr;
+      if (w.panels) {
+        std::uint8_t* dst = unpacked.data() + static_cast<std::size_t>(j - rb) * w.row_bytes;
+        w.copy_row(r, dst);
+        src = dst;
+      } else {
+        src = w.row(r);
+      }
       if (widen) {
         float* dst = wide.data() + (j - rb) * w.cols;
         widen_bf16(src, w.cols, dst);
@@ -1257,9 +1499,10 @@ void run(const WeightRef& w, const std::int32_t* ids, std::int64_t out_cols, con
   // through a reference.)
   thread_local QuantizedActs q_local;
   QuantizedActs& q = q_local;
-  const Plan plan = make_plan(w.format, n, w.cols);
+  const Plan plan = make_plan(w.format, w.panels, n, w.cols);
   if (w.format == WeightFormat::Q8) {
     quantize_acts(x, n, w.cols, q);
+    if (plan.panel) build_panel_acts(q, n, w.cols);
     if (plan.pairs) build_pair_layout(q, n, w.cols);
     if (plan.decode) build_decode_layout(q, w.cols);
     if (plan.amx) build_amx_q8(q, n, w.cols);

@@ -244,8 +244,11 @@ TEST_F(GgufTest, Q8BlocksAreTheRuntimesBytesAndNormsStayF32) {
     const std::size_t row_bytes = static_cast<std::size_t>(shape[1] / 32 * 34);
     ASSERT_EQ(t.bytes, row_bytes * static_cast<std::size_t>(shape[0])) << gname;
     const auto bytes = read_gguf_tensor_data(info, gname);
-    for (std::int64_t r = 0; r < shape[0]; ++r)
-      ASSERT_EQ(std::memcmp(bytes.data() + r * row_bytes, pm.raw_q8_row(r), row_bytes), 0) << gname << " row " << r;
+    std::vector<std::uint8_t> row(row_bytes);
+    for (std::int64_t r = 0; r < shape[0]; ++r) {
+      pm.q8_row_blocks(r, row.data());
+      ASSERT_EQ(std::memcmp(bytes.data() + r * row_bytes, row.data(), row_bytes), 0) << gname << " row " << r;
+    }
     ++checked;
   }
   EXPECT_EQ(checked, 2 + 7 * 2);

@@ -83,6 +83,17 @@ Reference reference(const std::vector<float>& w, const std::vector<float>& x, st
 
 const WeightFormat kFormats[] = {WeightFormat::F32, WeightFormat::BF16, WeightFormat::Q8};
 
+// Every format, and Q8 in both layouts (the kernels read each with every instruction set).
+std::vector<std::pair<WeightFormat, Q8Layout>> format_layouts() {
+  return {{WeightFormat::F32, Q8Layout::Auto},
+          {WeightFormat::BF16, Q8Layout::Auto},
+          {WeightFormat::Q8, Q8Layout::Rows},
+          {WeightFormat::Q8, Q8Layout::Panels}};
+}
+std::string name_of(WeightFormat fmt, Q8Layout layout) {
+  return std::string(to_string(fmt)) + (fmt != WeightFormat::Q8 ? "" : layout == Q8Layout::Panels ? " panels" : " rows");
+}
+
 // Runs `body` once per kernel instruction set this CPU has (AVX2 always; AVX-512 VNNI and
 // AMX tiles where present), restoring the default afterwards.
 template <class F>
@@ -152,10 +163,14 @@ TEST(PackedMatrix, Q8BlocksMatchGgmlLayout) {
   // exponent 9, mantissa round(0.058268 * 1024) = 60 -> 0x243C; q = round(w * 60.476).
   for (int i = 0; i < 32; ++i) w[32 + i] = static_cast<float>(i - 10) / 10.0f;
   // Block 2: all zero -> d = 0, q = 0.
-  PackedMatrix m = PackedMatrix::from_float(w.data(), 1, 96, WeightFormat::Q8);
-  EXPECT_EQ(m.bytes(), 3u * 34u);
-  const std::uint8_t* p = m.raw_q8_row(0);
-  ASSERT_NE(p, nullptr);
+  // The same GGML bytes whatever the layout in memory (a panel holds 16 rows).
+  for (Q8Layout layout : {Q8Layout::Rows, Q8Layout::Panels}) {
+  SCOPED_TRACE(layout == Q8Layout::Rows ? "rows" : "panels");
+  PackedMatrix m = PackedMatrix::from_float(w.data(), 1, 96, WeightFormat::Q8, layout);
+  EXPECT_EQ(m.layout(), layout);
+  EXPECT_EQ(m.bytes(), (layout == Q8Layout::Rows ? 1u : 16u) * 3u * 34u);
+  std::vector<std::uint8_t> p(3 * 34);
+  m.q8_row_blocks(0, p.data());
   auto scale_bits = [&](int block) {
     return static_cast<std::uint16_t>(p[34 * block] | (p[34 * block + 1] << 8));
   };
@@ -173,9 +188,13 @@ TEST(PackedMatrix, Q8BlocksMatchGgmlLayout) {
   EXPECT_EQ(q(1, 31), 127);
   EXPECT_EQ(scale_bits(2), 0x0000);
   for (int i = 0; i < 32; ++i) EXPECT_EQ(q(2, i), 0);
+  EXPECT_CONTAINS(error_of([&] { m.q8_row_blocks(1, p.data()); }), "row 1");
+  }
   // Other formats have no Q8 rows.
   PackedMatrix f = PackedMatrix::from_float(w.data(), 1, 96, WeightFormat::F32);
-  EXPECT_EQ(f.raw_q8_row(0), nullptr);
+  std::vector<std::uint8_t> none(3 * 34);
+  EXPECT_CONTAINS(error_of([&] { f.q8_row_blocks(0, none.data()); }), "f32");
+  EXPECT_EQ(f.layout(), Q8Layout::Rows);
   EXPECT_NE(f.raw_f32(), nullptr);
   EXPECT_EQ(f.raw_bf16(), nullptr);
 }
@@ -193,9 +212,11 @@ TEST(PackedMatrix, Q8MatchesScalarGgmlReference) {
   // Row 0: values on half steps of d = 1 (max 127), so w * id lands exactly on .5.
   for (std::int64_t c = 0; c < cols; ++c) w[c] = static_cast<float>(static_cast<int>(c % 64) - 32) + 0.5f;
   for (std::int64_t c = 0; c < cols; c += 32) w[c] = 127.0f;
-  PackedMatrix m = PackedMatrix::from_float(w.data(), rows, cols, WeightFormat::Q8);
+  for (Q8Layout layout : {Q8Layout::Rows, Q8Layout::Panels}) {
+  PackedMatrix m = PackedMatrix::from_float(w.data(), rows, cols, WeightFormat::Q8, layout);
+  std::vector<std::uint8_t> p(static_cast<std::size_t>(cols / 32 * 34));
   for (std::int64_t r = 0; r < rows; ++r) {
-    const std::uint8_t* p = m.raw_q8_row(r);
+    m.q8_row_blocks(r, p.data());
     for (std::int64_t b = 0; b < cols / 32; ++b) {
       const float* v = w.data() + r * cols + b * 32;
       float amax = 0.0f;
@@ -209,13 +230,15 @@ TEST(PackedMatrix, Q8MatchesScalarGgmlReference) {
             << "row " << r << " block " << b << " i " << i << " w " << v[i];
     }
   }
+  }
 }
 
 TEST(PackedMatrix, RowToFloatPerFormat) {
-  const std::int64_t rows = 5, cols = 96;
+  const std::int64_t rows = 21, cols = 96;
   const std::vector<float> w = random_values(static_cast<std::size_t>(rows * cols), 7);
-  for (WeightFormat fmt : kFormats) {
-    PackedMatrix m = PackedMatrix::from_float(w.data(), rows, cols, fmt);
+  for (const auto& [fmt, layout] : format_layouts()) {
+    PackedMatrix m = PackedMatrix::from_float(w.data(), rows, cols, fmt, layout);
+    std::vector<std::uint8_t> blocks(static_cast<std::size_t>(cols / 32 * 34));
     EXPECT_EQ(m.rows(), rows);
     EXPECT_EQ(m.cols(), cols);
     EXPECT_EQ(m.format(), fmt);
@@ -229,7 +252,8 @@ TEST(PackedMatrix, RowToFloatPerFormat) {
           case WeightFormat::BF16: ASSERT_EQ(out[c], bf16_to_float(float_to_bf16(v))); break;
           case WeightFormat::Q8: {
             // Exactly d * q from the stored block.
-            const std::uint8_t* blk = m.raw_q8_row(r) + (c / 32) * 34;
+            m.q8_row_blocks(r, blocks.data());
+            const std::uint8_t* blk = blocks.data() + (c / 32) * 34;
             const float d = f16_to_float(static_cast<std::uint16_t>(blk[0] | (blk[1] << 8)));
             ASSERT_EQ(out[c], d * static_cast<float>(static_cast<std::int8_t>(blk[2 + c % 32])));
             // And within half a step (plus the fp16 rounding of d, 127 * 2^-11 * d) of w.
@@ -322,22 +346,22 @@ TEST(Matmul, AllFormatsMatchDoubleReference) {
                             {7, 45}, {9, 200}};
     ThreadPool pool(2);
     std::uint32_t seed = 100;
-    double worst[3] = {0, 0, 0};
+    double worst[4] = {0, 0, 0, 0};  // f32, bf16, q8 rows, q8 panels
     for (const Shape& s : shapes) {
       for (std::int64_t n : {1, 2, 7, 64}) {
         const std::vector<float> w = random_values(static_cast<std::size_t>(s.rows * s.cols), seed++, 0.05f);
         const std::vector<float> x = random_values(static_cast<std::size_t>(n * s.cols), seed++);
-        for (int f = 0; f < 3; ++f) {
-          const WeightFormat fmt = kFormats[f];
+        for (int f = 0; f < 4; ++f) {
+          const auto [fmt, layout] = format_layouts()[static_cast<std::size_t>(f)];
           if (fmt == WeightFormat::Q8 && s.cols % 32 != 0) continue;
-          PackedMatrix m = PackedMatrix::from_float(w.data(), s.rows, s.cols, fmt);
+          PackedMatrix m = PackedMatrix::from_float(w.data(), s.rows, s.cols, fmt, layout);
           const std::vector<float> wd = dequantized(m);
           const Reference ref = reference(wd, x, s.rows, s.cols, n, fmt == WeightFormat::Q8);
           std::vector<float> y(static_cast<std::size_t>(n * s.rows), -1e30f);
           matmul(m, x.data(), n, y.data(), pool);
           for (std::size_t i = 0; i < y.size(); ++i) {
             const double err = std::fabs(y[i] - ref.y[i]);
-            ASSERT_LE(err, ref.bound[i]) << to_string(fmt) << " rows " << s.rows << " cols " << s.cols
+            ASSERT_LE(err, ref.bound[i]) << name_of(fmt, layout) << " rows " << s.rows << " cols " << s.cols
                                          << " n " << n << " index " << i << " y " << y[i]
                                          << " ref " << ref.y[i];
             worst[f] = std::max(worst[f], err / ref.bound[i]);
@@ -346,8 +370,8 @@ TEST(Matmul, AllFormatsMatchDoubleReference) {
       }
     }
     // Errors seen, as a fraction of the allowed bound (printed for the record).
-    std::printf("%s: worst error / bound: f32 %.3g  bf16 %.3g  q8 %.3g\n", kernel_isa(), worst[0], worst[1],
-              worst[2]);
+    std::printf("%s: worst error / bound: f32 %.3g  bf16 %.3g  q8 rows %.3g  q8 panels %.3g\n", kernel_isa(),
+                worst[0], worst[1], worst[2], worst[3]);
   });
 }
 
@@ -361,16 +385,16 @@ TEST(Matmul, SmallBatchesMatchDoubleReference) {
     const Shape shapes[] = {{1, 32}, {15, 96}, {16, 64}, {17, 160}, {33, 32}, {50, 1024}, {21, 48}, {18, 200}};
     ThreadPool pool(2);
     std::uint32_t seed = 700;
-    double worst[3] = {0, 0, 0};
+    double worst[4] = {0, 0, 0, 0};  // f32, bf16, q8 rows, q8 panels
     std::vector<std::int64_t> counts;
     for (std::int64_t n = 1; n <= 17; ++n) counts.push_back(n);
     for (std::int64_t n : {31, 32, 33}) counts.push_back(n);
     for (const Shape& s : shapes) {
       const std::vector<float> w = random_values(static_cast<std::size_t>(s.rows * s.cols), seed++, 0.05f);
-      for (int f = 0; f < 3; ++f) {
-        const WeightFormat fmt = kFormats[f];
+      for (int f = 0; f < 4; ++f) {
+        const auto [fmt, layout] = format_layouts()[static_cast<std::size_t>(f)];
         if (fmt == WeightFormat::Q8 && s.cols % 32 != 0) continue;
-        PackedMatrix m = PackedMatrix::from_float(w.data(), s.rows, s.cols, fmt);
+        PackedMatrix m = PackedMatrix::from_float(w.data(), s.rows, s.cols, fmt, layout);
         const std::vector<float> wd = dequantized(m);
         for (std::int64_t n : counts) {
           const std::vector<float> x = random_values(static_cast<std::size_t>(n * s.cols), seed++);
@@ -379,15 +403,15 @@ TEST(Matmul, SmallBatchesMatchDoubleReference) {
           matmul(m, x.data(), n, y.data(), pool);
           for (std::size_t i = 0; i < y.size(); ++i) {
             const double err = std::fabs(y[i] - ref.y[i]);
-            ASSERT_LE(err, ref.bound[i]) << to_string(fmt) << " rows " << s.rows << " cols " << s.cols << " n " << n
+            ASSERT_LE(err, ref.bound[i]) << name_of(fmt, layout) << " rows " << s.rows << " cols " << s.cols << " n " << n
                                          << " index " << i << " y " << y[i] << " ref " << ref.y[i];
             worst[f] = std::max(worst[f], err / ref.bound[i]);
           }
         }
       }
     }
-    std::printf("%s small batches: worst error / bound: f32 %.3g  bf16 %.3g  q8 %.3g\n", kernel_isa(), worst[0],
-                worst[1], worst[2]);
+    std::printf("%s small batches: worst error / bound: f32 %.3g  bf16 %.3g  q8 rows %.3g  q8 panels %.3g\n",
+                kernel_isa(), worst[0], worst[1], worst[2], worst[3]);
   });
 }
 
@@ -404,13 +428,49 @@ TEST(Matmul, Q8ExactWhenActivationsAreOnTheGrid) {
       for (int i = 0; i < 32; ++i) x[b + i] = static_cast<float>(static_cast<int>(rng() % 255) - 127) / 32.0f;
       x[b + rng() % 32] = 127.0f / 32.0f;
     }
-    PackedMatrix m = PackedMatrix::from_float(w.data(), rows, cols, WeightFormat::Q8);
-    const std::vector<float> wd = dequantized(m);
+    for (Q8Layout layout : {Q8Layout::Rows, Q8Layout::Panels}) {
+      PackedMatrix m = PackedMatrix::from_float(w.data(), rows, cols, WeightFormat::Q8, layout);
+      const std::vector<float> wd = dequantized(m);
+      ThreadPool pool(2);
+      std::vector<float> y(static_cast<std::size_t>(rows));
+      matmul(m, x.data(), 1, y.data(), pool);
+      const Reference ref = reference(wd, x, rows, cols, 1, false);
+      for (std::int64_t r = 0; r < rows; ++r) EXPECT_NEAR(y[r], ref.y[r], ref.bound[r]) << name_of(WeightFormat::Q8, layout) << " " << r;
+    }
+  });
+}
+
+// Q8Layout::Auto follows the instruction set at the time the matrix is made: panels where
+// the zmm kernels run without AMX tiles.
+TEST(PackedMatrix, AutoLayoutFollowsTheKernels) {
+  const std::vector<float> w = random_values(64 * 64, 41);
+  for_each_isa([&] {
+    const PackedMatrix m = PackedMatrix::from_float(w.data(), 64, 64, WeightFormat::Q8);
+    EXPECT_EQ(m.layout(), std::string(kernel_isa()) == "avx512-vnni" ? Q8Layout::Panels : Q8Layout::Rows);
+    EXPECT_EQ(PackedMatrix::from_float(w.data(), 64, 64, WeightFormat::BF16).layout(), Q8Layout::Rows);
+  });
+}
+
+// On panels a token's outputs do not depend on the batch it is computed in: the same 16-row
+// block sums and the same float sequence whether a decode step (n = 1) or a pass of many.
+TEST(Matmul, PanelTokenResultIndependentOfBatch) {
+  for_each_isa([&] {
+    if (std::string(kernel_isa()) != "avx512-vnni") return;
+    const std::int64_t rows = 83, cols = 320;
+    const std::vector<float> w = random_values(static_cast<std::size_t>(rows * cols), 51, 0.05f);
+    const PackedMatrix m = PackedMatrix::from_float(w.data(), rows, cols, WeightFormat::Q8, Q8Layout::Panels);
     ThreadPool pool(2);
-    std::vector<float> y(static_cast<std::size_t>(rows));
-    matmul(m, x.data(), 1, y.data(), pool);
-    const Reference ref = reference(wd, x, rows, cols, 1, false);
-    for (std::int64_t r = 0; r < rows; ++r) EXPECT_NEAR(y[r], ref.y[r], ref.bound[r]) << r;
+    for (std::int64_t n : {2, 5, 12, 13, 17, 40}) {
+      const std::vector<float> x = random_values(static_cast<std::size_t>(n * cols), 52 + static_cast<std::uint32_t>(n));
+      std::vector<float> batch(static_cast<std::size_t>(n * rows));
+      matmul(m, x.data(), n, batch.data(), pool);
+      for (std::int64_t t = 0; t < n; ++t) {
+        std::vector<float> one(static_cast<std::size_t>(rows));
+        matmul(m, x.data() + t * cols, 1, one.data(), pool);
+        for (std::int64_t r = 0; r < rows; ++r)
+          ASSERT_EQ(one[static_cast<std::size_t>(r)], batch[static_cast<std::size_t>(t * rows + r)]) << "n " << n << " t " << t << " r " << r;
+      }
+    }
   });
 }
 
@@ -420,14 +480,14 @@ TEST(Matmul, SameResultForAnyThreadCount) {
     const std::vector<float> w = random_values(static_cast<std::size_t>(rows * cols), 21);
     for (std::int64_t n : {1, 9, 17}) {
       const std::vector<float> x = random_values(static_cast<std::size_t>(n * cols), 22);
-      for (WeightFormat fmt : kFormats) {
-        PackedMatrix m = PackedMatrix::from_float(w.data(), rows, cols, fmt);
+      for (const auto& [fmt, layout] : format_layouts()) {
+        PackedMatrix m = PackedMatrix::from_float(w.data(), rows, cols, fmt, layout);
         std::vector<float> y1(static_cast<std::size_t>(n * rows)), y3(y1.size());
         ThreadPool p1(1), p3(3);
         matmul(m, x.data(), n, y1.data(), p1);
         matmul(m, x.data(), n, y3.data(), p3);
         // Each output is computed by the same code whichever thread runs it.
-        EXPECT_EQ(y1, y3) << to_string(fmt) << " n " << n;
+        EXPECT_EQ(y1, y3) << name_of(fmt, layout) << " n " << n;
       }
     }
   });
@@ -441,8 +501,8 @@ TEST(MatmulRows, EqualsMatchingColumnsOfMatmul) {
     ThreadPool pool(2);
     for (std::int64_t n : {1, 2, 7, 17, 64}) {
       const std::vector<float> x = random_values(static_cast<std::size_t>(n * cols), 32 + n);
-      for (WeightFormat fmt : kFormats) {
-        PackedMatrix m = PackedMatrix::from_float(w.data(), rows, cols, fmt);
+      for (const auto& [fmt, layout] : format_layouts()) {
+        PackedMatrix m = PackedMatrix::from_float(w.data(), rows, cols, fmt, layout);
         std::vector<float> full(static_cast<std::size_t>(n * rows));
         matmul(m, x.data(), n, full.data(), pool);
         std::vector<float> part(static_cast<std::size_t>(n) * ids.size());
@@ -452,7 +512,7 @@ TEST(MatmulRows, EqualsMatchingColumnsOfMatmul) {
             const float a = part[static_cast<std::size_t>(t) * ids.size() + j];
             const float b = full[static_cast<std::size_t>(t * rows + ids[j])];
             ASSERT_NEAR(a, b, 1e-5f * (1.0f + std::fabs(b)))
-                << to_string(fmt) << " n " << n << " t " << t << " j " << j;
+                << name_of(fmt, layout) << " n " << n << " t " << t << " j " << j;
           }
       }
     }
