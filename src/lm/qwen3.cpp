@@ -283,6 +283,33 @@ void rmsnorm(const float* x, std::int64_t rows, std::int64_t w, const float* wei
   }
 }
 
+// out[hd] = sum over j < count of w[j] * (row slot(j) of v, hd floats), the terms added in
+// order of j with one fma each (as the plain loop compiles), 64 dimensions at a time held
+// in registers: the plain loop stored and reloaded out[] for every term, which made this
+// sum the larger part of attention.
+template <class Slot>
+void weighted_values(const float* w, std::int64_t count, Slot slot, const float* v, std::int64_t hd, float* out) {
+  std::int64_t d0 = 0;
+#if defined(__AVX2__) && defined(__FMA__)
+  for (; d0 + 64 <= hd; d0 += 64) {
+    __m256 acc[8];
+    for (int k = 0; k < 8; ++k) acc[k] = _mm256_setzero_ps();
+    for (std::int64_t j = 0; j < count; ++j) {
+      const __m256 wj = _mm256_set1_ps(w[j]);
+      const float* vj = v + slot(j) * hd + d0;
+      for (int k = 0; k < 8; ++k) acc[k] = _mm256_fmadd_ps(wj, _mm256_loadu_ps(vj + 8 * k), acc[k]);
+    }
+    for (int k = 0; k < 8; ++k) _mm256_storeu_ps(out + d0 + 8 * k, acc[k]);
+  }
+#endif
+  if (d0 == hd) return;
+  std::fill(out + d0, out + hd, 0.0f);
+  for (std::int64_t j = 0; j < count; ++j) {
+    const float* vj = v + slot(j) * hd;
+    for (std::int64_t d = d0; d < hd; ++d) out[d] = std::fma(w[j], vj[d], out[d]);
+  }
+}
+
 // Rotate-half RoPE on one head vector v[hd]: dim i pairs with i + hd/2.
 void rope(float* v, std::int64_t half, const float* cos_t, const float* sin_t) {
   for (std::int64_t i = 0; i < half; ++i) {
@@ -434,15 +461,27 @@ void Session::State::forward(const Prompt& p, std::int64_t start, std::int64_t n
   const float scale = static_cast<float>(1.0 / std::sqrt(static_cast<double>(hd)));
   const std::int64_t total = start + rows;  // slots a query may read, at most
 
+  // x += tmp (when `add`), then xn = rmsnorm(x) with `weight`, rows split over the pool.
+  auto add_and_norm = [&](bool add, const float* weight) {
+    pool.parallel_for(rows, 4, [&](std::int64_t rb, std::int64_t re) {
+      if (add)
+        for (std::int64_t i = rb * H; i < re * H; ++i) x[sz(i)] += tmp[sz(i)];
+      rmsnorm(x.data() + rb * H, re - rb, H, weight, eps, xn.data() + rb * H);
+    });
+  };
+
   for (std::size_t l = 0; l < m->layers.size(); ++l) {
     const Qwen3Model::Impl::Layer& L = m->layers[l];
-    rmsnorm(x.data(), rows, H, L.input_norm.data(), eps, xn.data());
+    add_and_norm(l > 0, L.input_norm.data());  // (the previous layer's MLP output added here)
     matmul(L.qkv, xn.data(), rows, qkv.data(), pool);
 
-    // q_norm / k_norm over each head's hd values, then RoPE (both per position).
+    // q_norm / k_norm over each head's hd values, then RoPE (both per position); rows split
+    // over the pool (at a one-pass decision's 17 rows this and the SiLU below were a tenth
+    // of the pass on one thread while the others waited).
     float* kc = k_cache[l].data();
     float* vc = v_cache[l].data();
-    for (std::int64_t i = 0; i < rows; ++i) {
+    pool.parallel_for(rows, 1, [&](std::int64_t rb, std::int64_t re) {
+    for (std::int64_t i = rb; i < re; ++i) {
       const float* ct = cos_t.data() + i * half;
       const float* st = sin_t.data() + i * half;
       for (std::int64_t h = 0; h < nh; ++h) {
@@ -459,6 +498,7 @@ void Session::State::forward(const Prompt& p, std::int64_t start, std::int64_t n
                     sz(hd) * sizeof(float));
       }
     }
+    });
 
     // Causal attention: work item = (query head h, new row i), h-major so that a chunk's
     // items share kv heads. Prompt row i sees cached + new keys up to slot start + i; node
@@ -493,30 +533,26 @@ void Session::State::forward(const Prompt& p, std::int64_t start, std::int64_t n
           sum += s[sz(j)];
         }
         const float inv = 1.0f / sum;
-        float* out = att.data() + i * qw + h * hd;
-        std::fill(out, out + hd, 0.0f);
-        for (std::int64_t j = 0; j < seen; ++j) {
-          const float w = s[sz(j)] * inv;
-          const float* vj = vg + slot(j) * hd;
-          for (std::int64_t d = 0; d < hd; ++d) out[d] += w * vj[d];
-        }
+        for (std::int64_t j = 0; j < seen; ++j) s[sz(j)] *= inv;
+        weighted_values(s.data(), seen, slot, vg, hd, att.data() + i * qw + h * hd);
       }
     });
 
     matmul(L.o, att.data(), rows, tmp.data(), pool);
-    for (std::int64_t i = 0; i < rows * H; ++i) x[sz(i)] += tmp[sz(i)];
-
-    rmsnorm(x.data(), rows, H, L.post_norm.data(), eps, xn.data());
+    add_and_norm(true, L.post_norm.data());
     matmul(L.gate_up, xn.data(), rows, gu.data(), pool);
-    for (std::int64_t i = 0; i < rows; ++i) {
-      const float* gi = gu.data() + i * 2 * ff;
-      const float* ui = gi + ff;
-      float* ai = act.data() + i * ff;
-      for (std::int64_t j = 0; j < ff; ++j) ai[j] = gi[j] / (1.0f + std::exp(-gi[j])) * ui[j];  // silu(gate) * up
-    }
+    pool.parallel_for(rows, 1, [&](std::int64_t rb, std::int64_t re) {
+      for (std::int64_t i = rb; i < re; ++i) {
+        const float* gi = gu.data() + i * 2 * ff;
+        const float* ui = gi + ff;
+        float* ai = act.data() + i * ff;
+        for (std::int64_t j = 0; j < ff; ++j) ai[j] = gi[j] / (1.0f + std::exp(-gi[j])) * ui[j];  // silu(gate) * up
+      }
+    });
     matmul(L.down, act.data(), rows, tmp.data(), pool);
-    for (std::int64_t i = 0; i < rows * H; ++i) x[sz(i)] += tmp[sz(i)];
   }
+  if (!m->layers.empty())
+    for (std::int64_t i = 0; i < rows * H; ++i) x[sz(i)] += tmp[sz(i)];  // the last layer's MLP output
 
   last_hidden.resize(sz(H));
   if (tree_n > 0) {
