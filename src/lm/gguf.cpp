@@ -252,7 +252,7 @@ void write_tensor_data(std::ofstream& out, const PlannedTensor& p, const std::st
     buf.clear();
     if (p.type == GgmlType::Q8_0) {
       // The runtime's own quantiser, so the blocks llama.cpp reads are the runtime's bytes.
-      const PackedMatrix m = PackedMatrix::from_tensor(part, WeightFormat::Q8, Q8Layout::Rows);
+      const PackedMatrix m = PackedMatrix::from_tensor(part, WeightFormat::Q8, WeightLayout::Rows);
       const std::size_t row_bytes = static_cast<std::size_t>(cols / kQ8Block) * kQ8BlockBytes;
       buf.resize(static_cast<std::size_t>(n) * row_bytes);
       for (std::int64_t r = 0; r < n; ++r) m.q8_row_blocks(r, buf.data() + static_cast<std::size_t>(r) * row_bytes);

@@ -120,37 +120,37 @@ void quantize_q8_block(const float* w, std::uint8_t* block) {
   _mm256_storeu_si256(reinterpret_cast<__m256i*>(block + 2), packed);
 }
 
-// ---- Q8 panels (see Q8Layout): panel p holds rows [16p, 16p + 16) as
+// ---- Q8 panels (see WeightLayout): panel p holds rows [16p, 16p + 16) as
 //   [nb blocks][8 groups of 4 columns][16 rows][4 bytes]  quants + 128 (unsigned), then
 //   [nb blocks][16 rows]                                   fp16 scales,
 // so a block's quants are 8 whole 64-byte lines and one panel is nb * 16 * 34 bytes.
-constexpr std::size_t kPanelBlockQuants = kQ8PanelRows * kQ8Block;  // 512 bytes
-constexpr std::size_t kPanelBlockBytes = kQ8PanelRows * kQ8BlockBytes;  // 544 bytes
+constexpr std::size_t kPanelBlockQuants = kPanelRows * kQ8Block;  // 512 bytes
+constexpr std::size_t kPanelBlockBytes = kPanelRows * kQ8BlockBytes;  // 544 bytes
 
 inline std::size_t panel_bytes(std::int64_t nb) { return static_cast<std::size_t>(nb) * kPanelBlockBytes; }
 
 // Writes GGML block bytes (fp16 scale, 32 int8) as row r's block b of a panel matrix.
 void panel_put_block(std::uint8_t* data, std::int64_t nb, std::int64_t r, std::int64_t b,
                      const std::uint8_t* block) {
-  std::uint8_t* panel = data + static_cast<std::size_t>(r / kQ8PanelRows) * panel_bytes(nb);
-  const std::size_t lane = static_cast<std::size_t>(r % kQ8PanelRows);
+  std::uint8_t* panel = data + static_cast<std::size_t>(r / kPanelRows) * panel_bytes(nb);
+  const std::size_t lane = static_cast<std::size_t>(r % kPanelRows);
   std::uint8_t* quants = panel + static_cast<std::size_t>(b) * kPanelBlockQuants + 4 * lane;
   for (int g = 0; g < kQ8Block / 4; ++g)
     for (int i = 0; i < 4; ++i) quants[64 * g + i] = static_cast<std::uint8_t>(block[2 + 4 * g + i] ^ 0x80u);
-  std::memcpy(panel + static_cast<std::size_t>(nb) * kPanelBlockQuants + (static_cast<std::size_t>(b) * kQ8PanelRows + lane) * 2,
+  std::memcpy(panel + static_cast<std::size_t>(nb) * kPanelBlockQuants + (static_cast<std::size_t>(b) * kPanelRows + lane) * 2,
               block, 2);
 }
 
 // The inverse: row r's block b as GGML block bytes.
 void panel_get_block(const std::uint8_t* data, std::int64_t nb, std::int64_t r, std::int64_t b,
                      std::uint8_t* block) {
-  const std::uint8_t* panel = data + static_cast<std::size_t>(r / kQ8PanelRows) * panel_bytes(nb);
-  const std::size_t lane = static_cast<std::size_t>(r % kQ8PanelRows);
+  const std::uint8_t* panel = data + static_cast<std::size_t>(r / kPanelRows) * panel_bytes(nb);
+  const std::size_t lane = static_cast<std::size_t>(r % kPanelRows);
   const std::uint8_t* quants = panel + static_cast<std::size_t>(b) * kPanelBlockQuants + 4 * lane;
   for (int g = 0; g < kQ8Block / 4; ++g)
     for (int i = 0; i < 4; ++i) block[2 + 4 * g + i] = static_cast<std::uint8_t>(quants[64 * g + i] ^ 0x80u);
   std::memcpy(block,
-              panel + static_cast<std::size_t>(nb) * kPanelBlockQuants + (static_cast<std::size_t>(b) * kQ8PanelRows + lane) * 2,
+              panel + static_cast<std::size_t>(nb) * kPanelBlockQuants + (static_cast<std::size_t>(b) * kPanelRows + lane) * 2,
               2);
 }
 
@@ -160,8 +160,25 @@ void panel_clear_row(std::uint8_t* data, std::int64_t nb, std::int64_t r) {
   for (std::int64_t b = 0; b < nb; ++b) panel_put_block(data, nb, r, b, zero);
 }
 
-// Whether Q8Layout::Auto means panels now (defined with the instruction-set choice below).
-bool panels_preferred();
+// ---- BF16 panels: panel p holds rows [16p, 16p + 16) as [cols / 2 column pairs][16 rows]
+// [2 bf16], one 64-byte line per column pair; a panel is 32 * cols bytes.
+inline std::size_t bf16_panel_bytes(std::int64_t cols) { return static_cast<std::size_t>(cols) * 2 * kPanelRows; }
+inline std::size_t bf16_panel_offset(std::int64_t cols, std::int64_t r, std::int64_t c) {
+  return static_cast<std::size_t>(r / kPanelRows) * bf16_panel_bytes(cols) + static_cast<std::size_t>(c / 2) * 64 +
+         static_cast<std::size_t>(r % kPanelRows) * 4 + static_cast<std::size_t>(c % 2) * 2;
+}
+void bf16_panel_put_row(std::uint8_t* data, std::int64_t cols, std::int64_t r, const std::uint16_t* row) {
+  for (std::int64_t c = 0; c < cols; ++c) std::memcpy(data + bf16_panel_offset(cols, r, c), row + c, 2);
+}
+void bf16_panel_get_row(const std::uint8_t* data, std::int64_t cols, std::int64_t r, std::uint16_t* row) {
+  for (std::int64_t c = 0; c < cols; ++c) std::memcpy(row + c, data + bf16_panel_offset(cols, r, c), 2);
+}
+
+// Whether WeightLayout::Auto means panels now, per format (defined with the instruction-set
+// choice below).
+bool q8_panels_preferred();
+bool bf16_panels_preferred();
+bool bf16_panels_runnable();  // the CPU has AVX-512 BF16
 
 }  // namespace
 
@@ -169,7 +186,7 @@ struct PackedMatrix::Impl {
   std::int64_t rows = 0;
   std::int64_t cols = 0;
   WeightFormat format = WeightFormat::F32;
-  bool panels = false;  // Q8 in Q8Layout::Panels (row() is then meaningless)
+  bool panels = false;  // Q8 or BF16 in WeightLayout::Panels (row() is then meaningless)
   std::size_t bytes = 0;
   std::size_t row_bytes = 0;
   std::unique_ptr<std::uint8_t[], AlignedFree> data;
@@ -191,7 +208,7 @@ struct PackedMatrix::Impl {
         case WeightFormat::BF16:
           for (std::int64_t c = 0; c < cols; ++c) {
             const std::uint16_t b = float_to_bf16(v[c]);
-            std::memcpy(dst + 2 * c, &b, 2);
+            std::memcpy(panels ? data.get() + bf16_panel_offset(cols, r0 + i, c) : dst + 2 * c, &b, 2);
           }
           break;
         case WeightFormat::Q8:
@@ -220,7 +237,7 @@ struct PackedMatrix::Impl {
   }
 
   static std::unique_ptr<Impl> make(std::int64_t rows, std::int64_t cols, WeightFormat format,
-                                    Q8Layout layout, const std::string& what) {
+                                    WeightLayout layout, const std::string& what) {
     if (rows <= 0 || cols <= 0)
       throw LmError(what + ": weight shape [" + std::to_string(rows) + ", " +
                     std::to_string(cols) + "] has an empty dimension");
@@ -238,13 +255,26 @@ struct PackedMatrix::Impl {
         impl->row_bytes = static_cast<std::size_t>(cols / kQ8Block) * kQ8BlockBytes;
         break;
     }
-    impl->panels = format == WeightFormat::Q8 &&
-                   (layout == Q8Layout::Panels || (layout == Q8Layout::Auto && panels_preferred()));
+    if (format == WeightFormat::BF16 && layout == WeightLayout::Panels && cols % 2 != 0)
+      throw LmError(what + ": bf16 panels need an even column count (" + std::to_string(cols) + ")");
+    switch (format) {
+      case WeightFormat::F32: break;
+      case WeightFormat::BF16:
+        impl->panels = layout == WeightLayout::Panels ||
+                       (layout == WeightLayout::Auto && cols % 2 == 0 && bf16_panels_preferred());
+        break;
+      case WeightFormat::Q8:
+        impl->panels = layout == WeightLayout::Panels || (layout == WeightLayout::Auto && q8_panels_preferred());
+        break;
+    }
     const std::int64_t stored_rows =
-        impl->panels ? (rows + kQ8PanelRows - 1) / kQ8PanelRows * kQ8PanelRows : rows;
+        impl->panels ? (rows + kPanelRows - 1) / kPanelRows * kPanelRows : rows;
     impl->bytes = impl->row_bytes * static_cast<std::size_t>(stored_rows);
     impl->data = aligned_bytes(impl->bytes);
-    for (std::int64_t r = rows; r < stored_rows; ++r) panel_clear_row(impl->data.get(), impl->blocks(), r);
+    // Padding rows: zero (a Q8 quant of zero is stored as 128).
+    if (impl->panels && format == WeightFormat::BF16) std::memset(impl->data.get(), 0, impl->bytes);
+    if (impl->panels && format == WeightFormat::Q8)
+      for (std::int64_t r = rows; r < stored_rows; ++r) panel_clear_row(impl->data.get(), impl->blocks(), r);
     return impl;
   }
 };
@@ -255,14 +285,14 @@ PackedMatrix::PackedMatrix(PackedMatrix&&) noexcept = default;
 PackedMatrix& PackedMatrix::operator=(PackedMatrix&&) noexcept = default;
 
 PackedMatrix PackedMatrix::from_float(const float* values, std::int64_t rows, std::int64_t cols,
-                                      WeightFormat format, Q8Layout layout) {
+                                      WeightFormat format, WeightLayout layout) {
   PackedMatrix m;
   m.impl_ = Impl::make(rows, cols, format, layout, "PackedMatrix::from_float");
   m.impl_->store_rows(0, rows, values);
   return m;
 }
 
-PackedMatrix PackedMatrix::from_tensor(const TensorView& tensor, WeightFormat format, Q8Layout layout) {
+PackedMatrix PackedMatrix::from_tensor(const TensorView& tensor, WeightFormat format, WeightLayout layout) {
   const std::string what = tensor.file + ": tensor " + tensor.name;
   if (tensor.shape.size() != 2)
     throw LmError(what + " has shape " + shape_to_string(tensor.shape) +
@@ -299,7 +329,7 @@ PackedMatrix PackedMatrix::from_tensor(const TensorView& tensor, WeightFormat fo
 std::int64_t PackedMatrix::rows() const { return impl_ ? impl_->rows : 0; }
 std::int64_t PackedMatrix::cols() const { return impl_ ? impl_->cols : 0; }
 WeightFormat PackedMatrix::format() const { return impl_ ? impl_->format : WeightFormat::F32; }
-Q8Layout PackedMatrix::layout() const { return impl_ && impl_->panels ? Q8Layout::Panels : Q8Layout::Rows; }
+WeightLayout PackedMatrix::layout() const { return impl_ && impl_->panels ? WeightLayout::Panels : WeightLayout::Rows; }
 std::size_t PackedMatrix::bytes() const { return impl_ ? impl_->bytes : 0; }
 
 void PackedMatrix::row_to_float(std::int64_t r, float* out) const {
@@ -313,7 +343,7 @@ void PackedMatrix::row_to_float(std::int64_t r, float* out) const {
     case WeightFormat::BF16:
       for (std::int64_t c = 0; c < cols; ++c) {
         std::uint16_t b;
-        std::memcpy(&b, src + 2 * c, 2);
+        std::memcpy(&b, impl_->panels ? impl_->data.get() + bf16_panel_offset(cols, r, c) : src + 2 * c, 2);
         out[c] = bf16_to_float(b);
       }
       break;
@@ -342,7 +372,7 @@ void PackedMatrix::q8_row_blocks(std::int64_t r, std::uint8_t* out) const {
 }
 
 const std::uint16_t* PackedMatrix::raw_bf16() const {
-  if (!impl_ || impl_->format != WeightFormat::BF16) return nullptr;
+  if (!impl_ || impl_->format != WeightFormat::BF16 || impl_->panels) return nullptr;
   return reinterpret_cast<const std::uint16_t*>(impl_->data.get());
 }
 
@@ -383,6 +413,10 @@ struct QuantizedActs {
   std::vector<std::uint16_t> amx_x; // bf16: [3 (hi, mid, lo), tiles, cols / 32, 16, 16, 2]
   // Q8 panels (see q8_panel_512): [n, nb], -128 * the sum of each block's q.
   std::vector<std::int32_t> panel_bias;
+  // BF16 panels (see build_bf16_parts): [groups, kBf16Parts, cols / 2, bf16_group] bf16
+  // pairs, x = hi + lo + (rest).
+  std::vector<std::uint32_t> bf16_parts;
+  std::int64_t bf16_group = 0;
 };
 
 void quantize_acts(const float* x, std::int64_t n, std::int64_t cols, QuantizedActs& out) {
@@ -447,17 +481,47 @@ struct WeightRef {
   const std::uint8_t* row(std::int64_t r) const {  // not for panels
     return base + static_cast<std::size_t>(r) * row_bytes;
   }
-  const std::uint8_t* panel(std::int64_t p) const {
-    return base + static_cast<std::size_t>(p) * panel_bytes(cols / kQ8Block);
+  std::size_t panel_size() const {
+    return format == WeightFormat::Q8 ? panel_bytes(cols / kQ8Block) : bf16_panel_bytes(cols);
   }
+  const std::uint8_t* panel(std::int64_t p) const { return base + static_cast<std::size_t>(p) * panel_size(); }
   // Row r in row layout (row_bytes bytes; for Q8 the GGML blocks) into dst.
   void copy_row(std::int64_t r, std::uint8_t* dst) const {
     if (!panels) {
       std::memcpy(dst, row(r), row_bytes);
       return;
     }
+    if (format == WeightFormat::BF16) {
+      std::vector<std::uint16_t> values(static_cast<std::size_t>(cols));
+      bf16_panel_get_row(base, cols, r, values.data());
+      std::memcpy(dst, values.data(), row_bytes);
+      return;
+    }
     const std::int64_t nb = cols / kQ8Block;
     for (std::int64_t b = 0; b < nb; ++b) panel_get_block(base, nb, r, b, dst + b * kQ8BlockBytes);
+  }
+  // Row r of this matrix as row `lane` of the panel at dst (same format, same layout).
+  void put_in_panel(std::int64_t r, std::uint8_t* dst, std::int64_t lane) const {
+    if (format == WeightFormat::BF16) {
+      std::vector<std::uint16_t> values(static_cast<std::size_t>(cols));
+      bf16_panel_get_row(base, cols, r, values.data());
+      bf16_panel_put_row(dst, cols, lane, values.data());
+      return;
+    }
+    const std::int64_t nb = cols / kQ8Block;
+    std::uint8_t block[kQ8BlockBytes];
+    for (std::int64_t b = 0; b < nb; ++b) {
+      panel_get_block(base, nb, r, b, block);
+      panel_put_block(dst, nb, lane, b, block);
+    }
+  }
+  void clear_in_panel(std::uint8_t* dst, std::int64_t lane) const {
+    if (format == WeightFormat::BF16) {
+      const std::vector<std::uint16_t> zero(static_cast<std::size_t>(cols), 0);
+      bf16_panel_put_row(dst, cols, lane, zero.data());
+      return;
+    }
+    panel_clear_row(dst, cols / kQ8Block, lane);
   }
 };
 
@@ -844,7 +908,7 @@ TileFn tile_fn_f512(WeightFormat, int rows, int tokens) {
   }
 }
 
-// ---- Q8 panels on AVX-512 VNNI (see Q8Layout).
+// ---- Q8 panels on AVX-512 VNNI (see WeightLayout).
 //
 // A block's 8 quant lines are loaded once per panel and token group; per token, each line
 // meets a broadcast of the token's 4 activation bytes of that column group in one vpdpbusd
@@ -902,7 +966,7 @@ BLA_AVX512 void q8_panel_512(const std::uint8_t* panel, std::int64_t nb, const Q
     __m512i w[8];
     for (int g = 0; g < 8; ++g) w[g] = _mm512_loadu_si512(line + 64 * g);
     const __m512 dw =
-        _mm512_cvtph_ps(_mm256_loadu_si256(reinterpret_cast<const __m256i*>(scales + b * 2 * kQ8PanelRows)));
+        _mm512_cvtph_ps(_mm256_loadu_si256(reinterpret_cast<const __m256i*>(scales + b * 2 * kPanelRows)));
     // (Unrolled so the accumulators stay in registers and the tokens' dependency chains
     // interleave.)
 #pragma GCC unroll 16
@@ -932,7 +996,118 @@ PanelFn pick_panel_impl(int tokens, std::integer_sequence<int, Ts...>) {
   ((tokens == Ts + 1 ? (fn = &q8_panel_512<Ts + 1>, 0) : 0), ...);
   return fn;
 }
-PanelFn pick_panel(int tokens) { return pick_panel_impl(tokens, std::make_integer_sequence<int, kPanelTokens>{}); }
+PanelFn pick_q8_panel(int tokens) { return pick_panel_impl(tokens, std::make_integer_sequence<int, kPanelTokens>{}); }
+
+// ---- BF16 panels on AVX-512 BF16 (see WeightLayout).
+//
+// vdpbf16ps adds the two products of a bf16 pair into each fp32 lane: a panel line (one
+// column pair of 16 rows) against a broadcast of a token's pair is 32 multiply-adds in one
+// instruction, accumulated straight into fp32, one accumulator per token and part. The
+// activations are fp32, so each is split into kBf16Parts bf16 parts, x = hi + lo + r with
+// hi = bf16(x), lo = bf16(x - hi): |r| <= 2^-16 |x| (bf16 keeps 8 significant bits), so a
+// product differs from the fp32 one by at most 2^-16 sum |w x| plus fp32 rounding (the
+// weights are exact). A third part would make that 2^-24 at 1.5x the instructions; the
+// weights themselves are rounded to 2^-8.
+#define BLA_AVX512_BF16 __attribute__((target("avx512f,avx512bw,avx512dq,avx512vl,avx512vnni,avx512bf16")))
+constexpr int kBf16Parts = 2;
+constexpr int kBf16PanelTokens = 12;    // 2 x 12 accumulators + the line stay in registers
+constexpr int kBf16PanelPrefetch = 512;  // lines (of one column pair) ahead: 32 KB
+
+// Tokens per pass over a panel for a batch of n (as even as can be).
+std::int64_t panel_group(std::int64_t n, std::int64_t most) {
+  const std::int64_t groups = (n + most - 1) / most;
+  return (n + groups - 1) / groups;
+}
+
+// Layout [token group][part][column pair][token in group] of bf16 pairs (one dword each):
+// a pass reads its tokens' pairs as one sequential stream (a run per token, or a run per
+// column pair across the whole batch, ran at half speed and less at 3072 columns or 256
+// tokens).
+BLA_AVX512_BF16 void build_bf16_parts(const float* x, std::int64_t n, std::int64_t cols, QuantizedActs& q) {
+  const std::int64_t pairs = cols / 2;
+  const std::int64_t group = panel_group(n, kBf16PanelTokens), groups = (n + group - 1) / group;
+  q.bf16_group = group;
+  q.bf16_parts.assign(static_cast<std::size_t>(groups * kBf16Parts * pairs * group), 0u);
+  for (std::int64_t t = 0; t < n; ++t) {
+    std::uint32_t* out = q.bf16_parts.data() + (t / group) * kBf16Parts * pairs * group + t % group;
+    for (std::int64_t c = 0; c < cols; c += 16) {
+      const __mmask16 m = static_cast<__mmask16>(cols - c >= 16 ? 0xffffu : (1u << (cols - c)) - 1u);
+      __m512 v = _mm512_maskz_loadu_ps(m, x + t * cols + c);
+      for (int part = 0; part < kBf16Parts; ++part) {
+        const __m256i h = reinterpret_cast<__m256i>(_mm512_cvtneps_pbh(v));  // round to nearest even
+        alignas(32) std::uint32_t dw[8];
+        _mm256_store_si256(reinterpret_cast<__m256i*>(dw), h);
+        std::uint32_t* dst = out + (part * pairs + c / 2) * group;
+        for (std::int64_t k = 0; k < std::min<std::int64_t>(8, (cols - c) / 2); ++k) dst[k * group] = dw[k];
+        v = _mm512_sub_ps(v, _mm512_castsi512_ps(_mm512_slli_epi32(_mm512_cvtepu16_epi32(h), 16)));
+      }
+    }
+  }
+}
+
+// acc + the 16 lanes' pair products of w with the bf16 pair at x, broadcast (embedded
+// {1to16}, as dpbusd_broadcast).
+BLA_AVX512_BF16 inline __m512 dpbf16_broadcast(__m512 acc, __m512 w, const std::uint32_t* x) {
+  asm("vdpbf16ps %2%{1to16%}, %1, %0" : "+v"(acc) : "v"(w), "m"(*reinterpret_cast<const std::int32_t*>(x)));
+  return acc;
+}
+
+// Tokens [t0, t0 + T) against one bf16 panel. A few tokens alone would leave each
+// accumulator's add chain waiting on the last one: then S accumulator sets take turns over
+// the column pairs and are added at the end.
+template <int T>
+BLA_AVX512_BF16 void bf16_panel_512(const std::uint8_t* panel, std::int64_t, const QuantizedActs& q, std::int64_t cols,
+                                    std::int64_t t0, float* y, std::int64_t ldy, int rows) {
+  constexpr int P = kBf16Parts;
+  constexpr int S = T * P >= 8 ? 1 : 8 / (T * P);
+  // t0 starts a token group (see build_bf16_parts): pair c of token t0 + t, part p, is
+  // x[(p * pairs + c) * group + t].
+  const std::int64_t pairs = cols / 2, n = q.bf16_group;
+  const std::size_t part_stride = static_cast<std::size_t>(pairs * n);
+  const std::uint32_t* x = q.bf16_parts.data() + (t0 / n) * kBf16Parts * part_stride;
+  __m512 acc[S][P][T];
+  for (int k = 0; k < S; ++k)
+    for (int p = 0; p < P; ++p)
+#pragma GCC unroll 16
+      for (int t = 0; t < T; ++t) acc[k][p][t] = _mm512_setzero_ps();
+  std::int64_t c = 0;
+  for (; c + S <= pairs; c += S) {
+#pragma GCC unroll 8
+    for (int k = 0; k < S; ++k) {
+      const std::uint8_t* line = panel + static_cast<std::size_t>(c + k) * 64;
+      _mm_prefetch(reinterpret_cast<const char*>(line) + kBf16PanelPrefetch * 64, _MM_HINT_T2);
+      const __m512 w = _mm512_load_ps(reinterpret_cast<const float*>(line));
+      for (int p = 0; p < P; ++p)
+#pragma GCC unroll 16
+        for (int t = 0; t < T; ++t)
+          acc[k][p][t] = dpbf16_broadcast(acc[k][p][t], w, x + p * part_stride + (c + k) * n + t);
+    }
+  }
+  for (; c < pairs; ++c) {
+    const __m512 w = _mm512_load_ps(reinterpret_cast<const float*>(panel + static_cast<std::size_t>(c) * 64));
+    for (int p = 0; p < P; ++p)
+      for (int t = 0; t < T; ++t) acc[0][p][t] = dpbf16_broadcast(acc[0][p][t], w, x + p * part_stride + c * n + t);
+  }
+  const __mmask16 keep = static_cast<__mmask16>(rows >= 16 ? 0xffffu : (1u << rows) - 1u);
+#pragma GCC unroll 16
+  for (int t = 0; t < T; ++t) {
+    __m512 sum = acc[0][0][t];
+    for (int k = 0; k < S; ++k)
+      for (int p = 0; p < P; ++p)
+        if (k + p > 0) sum = _mm512_add_ps(sum, acc[k][p][t]);
+    _mm512_mask_storeu_ps(y + t * ldy, keep, sum);
+  }
+}
+
+template <int... Ts>
+PanelFn pick_bf16_panel_impl(int tokens, std::integer_sequence<int, Ts...>) {
+  PanelFn fn = nullptr;
+  ((tokens == Ts + 1 ? (fn = &bf16_panel_512<Ts + 1>, 0) : 0), ...);
+  return fn;
+}
+PanelFn pick_bf16_panel(int tokens) {
+  return pick_bf16_panel_impl(tokens, std::make_integer_sequence<int, kBf16PanelTokens>{});
+}
 
 // ---- AMX path (tile registers, Sapphire Rapids and later; chosen at run time once the
 // kernel has granted this process the tile state, see amx_usable).
@@ -1307,7 +1482,15 @@ std::atomic<int>& isa_state() {
 
 Isa current_isa() { return static_cast<Isa>(isa_state().load(std::memory_order_relaxed)); }
 
-bool panels_preferred() { return current_isa() == Isa::Avx512; }
+bool bf16_panels_runnable() {
+  static const bool has = [] {
+    __builtin_cpu_init();
+    return cpu_has_avx512() && __builtin_cpu_supports("avx512bf16");
+  }();
+  return has;
+}
+bool q8_panels_preferred() { return current_isa() == Isa::Avx512; }
+bool bf16_panels_preferred() { return current_isa() == Isa::Avx512 && bf16_panels_runnable(); }
 
 // How a product is cut: R rows x T tokens per tile and the kernel for a (possibly partial)
 // tile.
@@ -1318,13 +1501,13 @@ struct Plan {
   bool pairs = false;   // q8 AVX-512 token-pair layout
   bool decode = false;  // q8 AVX-512 decode layout
   bool amx = false;     // AMX tiles of 16 rows x 16 tokens (compute_amx)
-  bool panel = false;   // q8 panels on AVX-512 VNNI (compute_panels), R = 16
+  bool panel = false;   // q8 / bf16 panels on AVX-512 VNNI / BF16 (compute_panels), R = 16
 };
 
 Plan make_plan(WeightFormat f, bool panels, std::int64_t n, std::int64_t cols) {
   Plan p;
-  if (panels && current_isa() == Isa::Avx512) {
-    p.R = kQ8PanelRows;
+  if (panels && current_isa() == Isa::Avx512 && (f == WeightFormat::Q8 || bf16_panels_runnable())) {
+    p.R = kPanelRows;
     p.panel = true;
     return p;
   }
@@ -1376,8 +1559,9 @@ WeightRef weight_ref(const PackedMatrix& w, const char* where) {
       ref.row_bytes = static_cast<std::size_t>(ref.cols) * 4;
       break;
     case WeightFormat::BF16:
-      ref.base = reinterpret_cast<const std::uint8_t*>(w.raw_bf16());
+      ref.base = w.impl()->data.get();
       ref.row_bytes = static_cast<std::size_t>(ref.cols) * 2;
+      ref.panels = w.impl()->panels;
       break;
     case WeightFormat::Q8:
       ref.base = w.impl()->data.get();
@@ -1389,39 +1573,52 @@ WeightRef weight_ref(const PackedMatrix& w, const char* where) {
 }
 
 // Output columns [j0, j1) (j0 a multiple of 16) of a product with a panel matrix; column j
-// is weight row ids[j], or j when ids is null (listed rows are first copied into a panel of
-// their own). Each panel runs all token groups while it is in L1/L2, so the weights come
-// from memory once.
+// is weight row ids[j], or j when ids is null (listed rows are first copied into panels of
+// their own). Panels go in blocks of about 256 KB that stay in L2 while every token group
+// runs over them (a group's activations stay in L1), so the weights come from memory once
+// and a large batch does not stream all its activations past every panel.
 void compute_panels(const WeightRef& w, const std::int32_t* ids, const QuantizedActs& q, std::int64_t n, float* y,
                     std::int64_t ldy, std::int64_t j0, std::int64_t j1) {
+  const bool q8 = w.format == WeightFormat::Q8;
   const std::int64_t nb = w.cols / kQ8Block;
-  const std::int64_t groups = (n + kPanelTokens - 1) / kPanelTokens;
-  const std::int64_t group = (n + groups - 1) / groups;  // tokens per pass, as even as can be
+  const std::int64_t group = panel_group(n, q8 ? kPanelTokens : kBf16PanelTokens);  // tokens per pass
+  auto pick = [&](std::int64_t tokens) {
+    return q8 ? pick_q8_panel(static_cast<int>(tokens)) : pick_bf16_panel(static_cast<int>(tokens));
+  };
+  const std::size_t panel_size = w.panel_size();
+  // (A batch of one or two token groups goes panel by panel: the second group then finds
+  // the panel in L1. A one-pass decision's 17 tokens took about 1.4x as long in blocks.)
+  const bool few_groups = n <= 2 * group;
+  const std::int64_t block_panels =
+      few_groups ? 1 : std::max<std::int64_t>(1, static_cast<std::int64_t>((std::size_t{256} << 10) / panel_size));
   thread_local std::vector<std::uint8_t> gathered_tls;
   std::vector<std::uint8_t>& gathered = gathered_tls;
-  if (ids && gathered.size() < panel_bytes(nb) + 64) gathered.assign(panel_bytes(nb) + 64, 0);
-  const PanelFn full = pick_panel(static_cast<int>(group));
-  for (std::int64_t j = j0; j < j1; j += kQ8PanelRows) {
-    const int rows = static_cast<int>(std::min<std::int64_t>(kQ8PanelRows, j1 - j));
-    const std::uint8_t* panel = w.panel(j / kQ8PanelRows);
+  const PanelFn full = pick(group);
+  const std::int64_t p0 = j0 / kPanelRows, p1 = (j1 + kPanelRows - 1) / kPanelRows;
+  for (std::int64_t pb = p0; pb < p1; pb += block_panels) {
+    const std::int64_t pe = std::min(p1, pb + block_panels);
+    auto rows_of = [&](std::int64_t p) { return static_cast<int>(std::min<std::int64_t>(kPanelRows, j1 - p * kPanelRows)); };
+    // The listed rows as panels of their own, 64-byte aligned (the bf16 kernel loads lines).
+    std::uint8_t* own = nullptr;
     if (ids) {
-      std::uint8_t block[kQ8BlockBytes];
-      for (int r = 0; r < kQ8PanelRows; ++r) {
-        if (r >= rows) {
-          panel_clear_row(gathered.data(), nb, r);
-          continue;
-        }
-        for (std::int64_t b = 0; b < nb; ++b) {
-          panel_get_block(w.base, nb, ids[j + r], b, block);
-          panel_put_block(gathered.data(), nb, r, b, block);
+      const std::size_t need = static_cast<std::size_t>(pe - pb) * panel_size + 64;
+      if (gathered.size() < need) gathered.resize(need);
+      own = gathered.data() + (64 - reinterpret_cast<std::uintptr_t>(gathered.data()) % 64) % 64;
+      for (std::int64_t p = pb; p < pe; ++p) {
+        std::uint8_t* dst = own + static_cast<std::size_t>(p - pb) * panel_size;
+        for (int r = 0; r < kPanelRows; ++r) {
+          if (r < rows_of(p)) w.put_in_panel(ids[p * kPanelRows + r], dst, r);
+          else w.clear_in_panel(dst, r);
         }
       }
-      panel = gathered.data();
     }
     for (std::int64_t t = 0; t < n; t += group) {
       const std::int64_t tokens = std::min(group, n - t);
-      (tokens == group ? full : pick_panel(static_cast<int>(tokens)))(panel, nb, q, w.cols, t, y + t * ldy + j, ldy,
-                                                                       rows);
+      const PanelFn fn = tokens == group ? full : pick(tokens);
+      for (std::int64_t p = pb; p < pe; ++p) {
+        const std::uint8_t* panel = ids ? own + static_cast<std::size_t>(p - pb) * panel_size : w.panel(p);
+        fn(panel, nb, q, w.cols, t, y + t * ldy + p * kPanelRows, ldy, rows_of(p));
+      }
     }
   }
 }
@@ -1506,6 +1703,8 @@ void run(const WeightRef& w, const std::int32_t* ids, std::int64_t out_cols, con
     if (plan.pairs) build_pair_layout(q, n, w.cols);
     if (plan.decode) build_decode_layout(q, w.cols);
     if (plan.amx) build_amx_q8(q, n, w.cols);
+  } else if (plan.panel) {
+    build_bf16_parts(x, n, w.cols, q);
   } else if (plan.amx) {
     build_amx_bf16(x, n, w.cols, q);
   }

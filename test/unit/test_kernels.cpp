@@ -55,7 +55,7 @@ struct Reference {
 //     x differs by at most dx / 2: |error| <= sum_blocks dx/2 * sum |w| (plus the float
 //     rounding allowance above, and 1e-6 * dx * sum |w| for the rounding of the scales).
 Reference reference(const std::vector<float>& w, const std::vector<float>& x, std::int64_t rows,
-                    std::int64_t cols, std::int64_t n, bool q8) {
+                    std::int64_t cols, std::int64_t n, bool q8, double activation_rel = 0.0) {
   Reference ref;
   ref.y.assign(static_cast<std::size_t>(n * rows), 0.0);
   ref.bound.assign(static_cast<std::size_t>(n * rows), 0.0);
@@ -75,7 +75,7 @@ Reference reference(const std::vector<float>& w, const std::vector<float>& x, st
         qerr += (amax / 127.0) * (0.5 + 1e-6) * wabs;
       }
       ref.y[static_cast<std::size_t>(t * rows + r)] = s;
-      ref.bound[static_cast<std::size_t>(t * rows + r)] = 1e-6 * sabs + 1e-30 + (q8 ? qerr : 0.0);
+      ref.bound[static_cast<std::size_t>(t * rows + r)] = (1e-6 + activation_rel) * sabs + 1e-30 + (q8 ? qerr : 0.0);
     }
   }
   return ref;
@@ -83,15 +83,28 @@ Reference reference(const std::vector<float>& w, const std::vector<float>& x, st
 
 const WeightFormat kFormats[] = {WeightFormat::F32, WeightFormat::BF16, WeightFormat::Q8};
 
-// Every format, and Q8 in both layouts (the kernels read each with every instruction set).
-std::vector<std::pair<WeightFormat, Q8Layout>> format_layouts() {
-  return {{WeightFormat::F32, Q8Layout::Auto},
-          {WeightFormat::BF16, Q8Layout::Auto},
-          {WeightFormat::Q8, Q8Layout::Rows},
-          {WeightFormat::Q8, Q8Layout::Panels}};
+// Every format, Q8 and BF16 in both layouts (the kernels read each with every instruction
+// set).
+std::vector<std::pair<WeightFormat, WeightLayout>> format_layouts() {
+  return {{WeightFormat::F32, WeightLayout::Rows},  {WeightFormat::BF16, WeightLayout::Rows},
+          {WeightFormat::Q8, WeightLayout::Rows},   {WeightFormat::Q8, WeightLayout::Panels},
+          {WeightFormat::BF16, WeightLayout::Panels}};
 }
-std::string name_of(WeightFormat fmt, Q8Layout layout) {
-  return std::string(to_string(fmt)) + (fmt != WeightFormat::Q8 ? "" : layout == Q8Layout::Panels ? " panels" : " rows");
+std::string name_of(WeightFormat fmt, WeightLayout layout) {
+  return std::string(to_string(fmt)) + (fmt == WeightFormat::F32 ? "" : layout == WeightLayout::Panels ? " panels" : " rows");
+}
+// A layout the shape allows (bf16 panels hold column pairs; q8 whole blocks).
+bool fits(WeightFormat fmt, WeightLayout layout, std::int64_t cols) {
+  if (fmt == WeightFormat::Q8) return cols % 32 == 0;
+  return !(fmt == WeightFormat::BF16 && layout == WeightLayout::Panels && cols % 2 != 0);
+}
+// The relative error the activations may add on top of the format's bound: the AVX-512 BF16
+// panel products split fp32 activations into two bf16 parts (x - hi - lo <= 2^-16 |x|).
+double activation_rounding(const PackedMatrix& m) {
+  return m.format() == WeightFormat::BF16 && m.layout() == WeightLayout::Panels &&
+                 std::string(kernel_isa()) == "avx512-vnni"
+             ? std::ldexp(1.0, -16)
+             : 0.0;
 }
 
 // Runs `body` once per kernel instruction set this CPU has (AVX2 always; AVX-512 VNNI and
@@ -164,11 +177,11 @@ TEST(PackedMatrix, Q8BlocksMatchGgmlLayout) {
   for (int i = 0; i < 32; ++i) w[32 + i] = static_cast<float>(i - 10) / 10.0f;
   // Block 2: all zero -> d = 0, q = 0.
   // The same GGML bytes whatever the layout in memory (a panel holds 16 rows).
-  for (Q8Layout layout : {Q8Layout::Rows, Q8Layout::Panels}) {
-  SCOPED_TRACE(layout == Q8Layout::Rows ? "rows" : "panels");
+  for (WeightLayout layout : {WeightLayout::Rows, WeightLayout::Panels}) {
+  SCOPED_TRACE(layout == WeightLayout::Rows ? "rows" : "panels");
   PackedMatrix m = PackedMatrix::from_float(w.data(), 1, 96, WeightFormat::Q8, layout);
   EXPECT_EQ(m.layout(), layout);
-  EXPECT_EQ(m.bytes(), (layout == Q8Layout::Rows ? 1u : 16u) * 3u * 34u);
+  EXPECT_EQ(m.bytes(), (layout == WeightLayout::Rows ? 1u : 16u) * 3u * 34u);
   std::vector<std::uint8_t> p(3 * 34);
   m.q8_row_blocks(0, p.data());
   auto scale_bits = [&](int block) {
@@ -194,7 +207,7 @@ TEST(PackedMatrix, Q8BlocksMatchGgmlLayout) {
   PackedMatrix f = PackedMatrix::from_float(w.data(), 1, 96, WeightFormat::F32);
   std::vector<std::uint8_t> none(3 * 34);
   EXPECT_CONTAINS(error_of([&] { f.q8_row_blocks(0, none.data()); }), "f32");
-  EXPECT_EQ(f.layout(), Q8Layout::Rows);
+  EXPECT_EQ(f.layout(), WeightLayout::Rows);
   EXPECT_NE(f.raw_f32(), nullptr);
   EXPECT_EQ(f.raw_bf16(), nullptr);
 }
@@ -212,7 +225,7 @@ TEST(PackedMatrix, Q8MatchesScalarGgmlReference) {
   // Row 0: values on half steps of d = 1 (max 127), so w * id lands exactly on .5.
   for (std::int64_t c = 0; c < cols; ++c) w[c] = static_cast<float>(static_cast<int>(c % 64) - 32) + 0.5f;
   for (std::int64_t c = 0; c < cols; c += 32) w[c] = 127.0f;
-  for (Q8Layout layout : {Q8Layout::Rows, Q8Layout::Panels}) {
+  for (WeightLayout layout : {WeightLayout::Rows, WeightLayout::Panels}) {
   PackedMatrix m = PackedMatrix::from_float(w.data(), rows, cols, WeightFormat::Q8, layout);
   std::vector<std::uint8_t> p(static_cast<std::size_t>(cols / 32 * 34));
   for (std::int64_t r = 0; r < rows; ++r) {
@@ -269,7 +282,8 @@ TEST(PackedMatrix, RowToFloatPerFormat) {
     EXPECT_THROW(m.row_to_float(rows, out.data()), LmError);
     EXPECT_THROW(m.row_to_float(-1, out.data()), LmError);
   }
-  PackedMatrix bf = PackedMatrix::from_float(w.data(), rows, cols, WeightFormat::BF16);
+  PackedMatrix bf = PackedMatrix::from_float(w.data(), rows, cols, WeightFormat::BF16, WeightLayout::Rows);
+  EXPECT_EQ(PackedMatrix::from_float(w.data(), rows, cols, WeightFormat::BF16, WeightLayout::Panels).raw_bf16(), nullptr);
   ASSERT_NE(bf.raw_bf16(), nullptr);
   EXPECT_EQ(bf.raw_bf16()[7], float_to_bf16(w[7]));
   EXPECT_EQ(bf.bytes(), static_cast<std::size_t>(rows * cols * 2));
@@ -346,17 +360,17 @@ TEST(Matmul, AllFormatsMatchDoubleReference) {
                             {7, 45}, {9, 200}};
     ThreadPool pool(2);
     std::uint32_t seed = 100;
-    double worst[4] = {0, 0, 0, 0};  // f32, bf16, q8 rows, q8 panels
+    double worst[5] = {0, 0, 0, 0, 0};  // as format_layouts()
     for (const Shape& s : shapes) {
       for (std::int64_t n : {1, 2, 7, 64}) {
         const std::vector<float> w = random_values(static_cast<std::size_t>(s.rows * s.cols), seed++, 0.05f);
         const std::vector<float> x = random_values(static_cast<std::size_t>(n * s.cols), seed++);
-        for (int f = 0; f < 4; ++f) {
+        for (int f = 0; f < 5; ++f) {
           const auto [fmt, layout] = format_layouts()[static_cast<std::size_t>(f)];
-          if (fmt == WeightFormat::Q8 && s.cols % 32 != 0) continue;
+          if (!fits(fmt, layout, s.cols)) continue;
           PackedMatrix m = PackedMatrix::from_float(w.data(), s.rows, s.cols, fmt, layout);
           const std::vector<float> wd = dequantized(m);
-          const Reference ref = reference(wd, x, s.rows, s.cols, n, fmt == WeightFormat::Q8);
+          const Reference ref = reference(wd, x, s.rows, s.cols, n, fmt == WeightFormat::Q8, activation_rounding(m));
           std::vector<float> y(static_cast<std::size_t>(n * s.rows), -1e30f);
           matmul(m, x.data(), n, y.data(), pool);
           for (std::size_t i = 0; i < y.size(); ++i) {
@@ -370,8 +384,8 @@ TEST(Matmul, AllFormatsMatchDoubleReference) {
       }
     }
     // Errors seen, as a fraction of the allowed bound (printed for the record).
-    std::printf("%s: worst error / bound: f32 %.3g  bf16 %.3g  q8 rows %.3g  q8 panels %.3g\n", kernel_isa(),
-                worst[0], worst[1], worst[2], worst[3]);
+    std::printf("%s: worst error / bound: f32 %.3g  bf16 rows %.3g  q8 rows %.3g  q8 panels %.3g  bf16 panels %.3g\n",
+                kernel_isa(), worst[0], worst[1], worst[2], worst[3], worst[4]);
   });
 }
 
@@ -385,20 +399,21 @@ TEST(Matmul, SmallBatchesMatchDoubleReference) {
     const Shape shapes[] = {{1, 32}, {15, 96}, {16, 64}, {17, 160}, {33, 32}, {50, 1024}, {21, 48}, {18, 200}};
     ThreadPool pool(2);
     std::uint32_t seed = 700;
-    double worst[4] = {0, 0, 0, 0};  // f32, bf16, q8 rows, q8 panels
+    double worst[5] = {0, 0, 0, 0, 0};  // as format_layouts()
     std::vector<std::int64_t> counts;
     for (std::int64_t n = 1; n <= 17; ++n) counts.push_back(n);
     for (std::int64_t n : {31, 32, 33}) counts.push_back(n);
     for (const Shape& s : shapes) {
       const std::vector<float> w = random_values(static_cast<std::size_t>(s.rows * s.cols), seed++, 0.05f);
-      for (int f = 0; f < 4; ++f) {
+      for (int f = 0; f < 5; ++f) {
         const auto [fmt, layout] = format_layouts()[static_cast<std::size_t>(f)];
-        if (fmt == WeightFormat::Q8 && s.cols % 32 != 0) continue;
+        if (!fits(fmt, layout, s.cols)) continue;
         PackedMatrix m = PackedMatrix::from_float(w.data(), s.rows, s.cols, fmt, layout);
         const std::vector<float> wd = dequantized(m);
         for (std::int64_t n : counts) {
           const std::vector<float> x = random_values(static_cast<std::size_t>(n * s.cols), seed++);
-          const Reference ref = reference(wd, x, s.rows, s.cols, n, fmt == WeightFormat::Q8);
+          const Reference ref =
+              reference(wd, x, s.rows, s.cols, n, fmt == WeightFormat::Q8, activation_rounding(m));
           std::vector<float> y(static_cast<std::size_t>(n * s.rows), -1e30f);
           matmul(m, x.data(), n, y.data(), pool);
           for (std::size_t i = 0; i < y.size(); ++i) {
@@ -410,8 +425,9 @@ TEST(Matmul, SmallBatchesMatchDoubleReference) {
         }
       }
     }
-    std::printf("%s small batches: worst error / bound: f32 %.3g  bf16 %.3g  q8 rows %.3g  q8 panels %.3g\n",
-                kernel_isa(), worst[0], worst[1], worst[2], worst[3]);
+    std::printf("%s small batches: worst error / bound: f32 %.3g  bf16 rows %.3g  q8 rows %.3g  q8 panels %.3g  "
+                "bf16 panels %.3g\n",
+                kernel_isa(), worst[0], worst[1], worst[2], worst[3], worst[4]);
   });
 }
 
@@ -428,7 +444,7 @@ TEST(Matmul, Q8ExactWhenActivationsAreOnTheGrid) {
       for (int i = 0; i < 32; ++i) x[b + i] = static_cast<float>(static_cast<int>(rng() % 255) - 127) / 32.0f;
       x[b + rng() % 32] = 127.0f / 32.0f;
     }
-    for (Q8Layout layout : {Q8Layout::Rows, Q8Layout::Panels}) {
+    for (WeightLayout layout : {WeightLayout::Rows, WeightLayout::Panels}) {
       PackedMatrix m = PackedMatrix::from_float(w.data(), rows, cols, WeightFormat::Q8, layout);
       const std::vector<float> wd = dequantized(m);
       ThreadPool pool(2);
@@ -440,14 +456,23 @@ TEST(Matmul, Q8ExactWhenActivationsAreOnTheGrid) {
   });
 }
 
-// Q8Layout::Auto follows the instruction set at the time the matrix is made: panels where
+// WeightLayout::Auto follows the instruction set at the time the matrix is made: panels where
 // the zmm kernels run without AMX tiles.
 TEST(PackedMatrix, AutoLayoutFollowsTheKernels) {
   const std::vector<float> w = random_values(64 * 64, 41);
   for_each_isa([&] {
     const PackedMatrix m = PackedMatrix::from_float(w.data(), 64, 64, WeightFormat::Q8);
-    EXPECT_EQ(m.layout(), std::string(kernel_isa()) == "avx512-vnni" ? Q8Layout::Panels : Q8Layout::Rows);
-    EXPECT_EQ(PackedMatrix::from_float(w.data(), 64, 64, WeightFormat::BF16).layout(), Q8Layout::Rows);
+    EXPECT_EQ(m.layout(), std::string(kernel_isa()) == "avx512-vnni" ? WeightLayout::Panels : WeightLayout::Rows);
+    __builtin_cpu_init();
+    const bool bf16_panels = std::string(kernel_isa()) == "avx512-vnni" && __builtin_cpu_supports("avx512bf16");
+    EXPECT_EQ(PackedMatrix::from_float(w.data(), 64, 64, WeightFormat::BF16).layout(),
+              bf16_panels ? WeightLayout::Panels : WeightLayout::Rows);
+    // bf16 panels hold column pairs: an odd width stays in rows, and asking for panels fails.
+    EXPECT_EQ(PackedMatrix::from_float(w.data(), 64, 63, WeightFormat::BF16).layout(), WeightLayout::Rows);
+    EXPECT_CONTAINS(error_of([&] { PackedMatrix::from_float(w.data(), 64, 63, WeightFormat::BF16, WeightLayout::Panels); }),
+                    "even column count");
+    EXPECT_EQ(PackedMatrix::from_float(w.data(), 64, 64, WeightFormat::F32, WeightLayout::Panels).layout(),
+              WeightLayout::Rows);
   });
 }
 
@@ -458,7 +483,7 @@ TEST(Matmul, PanelTokenResultIndependentOfBatch) {
     if (std::string(kernel_isa()) != "avx512-vnni") return;
     const std::int64_t rows = 83, cols = 320;
     const std::vector<float> w = random_values(static_cast<std::size_t>(rows * cols), 51, 0.05f);
-    const PackedMatrix m = PackedMatrix::from_float(w.data(), rows, cols, WeightFormat::Q8, Q8Layout::Panels);
+    const PackedMatrix m = PackedMatrix::from_float(w.data(), rows, cols, WeightFormat::Q8, WeightLayout::Panels);
     ThreadPool pool(2);
     for (std::int64_t n : {2, 5, 12, 13, 17, 40}) {
       const std::vector<float> x = random_values(static_cast<std::size_t>(n * cols), 52 + static_cast<std::uint32_t>(n));

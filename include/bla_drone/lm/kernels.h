@@ -28,21 +28,23 @@ using bla::common::ThreadPool;
 enum class WeightFormat { F32, BF16, Q8 };
 constexpr int kQ8Block = 32;
 
-// Where a Q8 matrix's blocks lie in memory (the other formats are always row-major):
-//   Rows:   GGML's block_q8_0 rows, one after the other.
-//   Panels: 16 rows at a time (kQ8PanelRows). Per block of 32 columns a panel holds the 16
-//           rows' quants interleaved 4 columns at a time (a 64-byte line = 4 columns of all
-//           16 rows), stored + 128 as unsigned bytes, and apart from them the 16 fp16 scales.
-//           The AVX-512 VNNI products read that: one load of a line feeds a 16-row product
-//           for every token of a batch, so a pass over a few to a few dozen tokens costs
-//           about one read of the weights. Rows are padded to a multiple of 16 (zero scale).
-//   Auto:   Panels when the kernels run on AVX-512 VNNI without AMX tiles at the time the
-//           matrix is made (kernel_isa() == "avx512-vnni"), Rows otherwise (AMX tiles and
-//           the AVX2 kernels read rows). Products work on either layout with every
-//           instruction set; a layout the current one does not read is unpacked per block of
-//           rows, which is slower but gives the same results as the other layout there.
-enum class Q8Layout { Auto, Rows, Panels };
-constexpr int kQ8PanelRows = 16;
+// Where a matrix's values lie in memory (F32 is always row-major):
+//   Rows:   row after row (for Q8 GGML's block_q8_0 rows).
+//   Panels: 16 rows at a time (kPanelRows), so that one 64-byte load holds a few columns of
+//           all 16 rows and feeds a 16-row product for every token of a batch: a pass over a
+//           few to a few dozen tokens then costs about one read of the weights.
+//           Q8: per block of 32 columns the 16 rows' quants interleaved 4 columns at a time,
+//           stored + 128 as unsigned bytes, and apart from them the 16 fp16 scales (read by
+//           AVX-512 VNNI). BF16: the 16 rows interleaved 2 columns at a time (read by
+//           AVX-512 BF16; needs an even column count). Rows are padded to a multiple of 16.
+//   Auto:   Panels where the kernels run on AVX-512 without AMX tiles at the time the matrix
+//           is made (kernel_isa() == "avx512-vnni"; for BF16 also the CPU's AVX-512 BF16
+//           and an even column count), Rows otherwise (AMX tiles and the AVX2 kernels read
+//           rows). Products work on either layout with every instruction set; a layout the
+//           current one does not read is unpacked per block of rows, which is slower but
+//           gives the same results as the other layout there.
+enum class WeightLayout { Auto, Rows, Panels };
+constexpr int kPanelRows = 16;
 
 const char* to_string(WeightFormat format);  // "f32", "bf16", "q8"
 // Accepts "f32"/"fp32", "bf16", "q8"/"int8"/"q8_0" (case-insensitive); throws LmError.
@@ -58,17 +60,17 @@ class PackedMatrix {
   PackedMatrix& operator=(PackedMatrix&&) noexcept;
 
   // Converts a 2-D F32/F16/BF16 tensor; throws LmError naming the tensor and file if it is
-  // not 2-D or has another dtype. `layout` matters for Q8 only.
+  // not 2-D or has another dtype. `layout` matters for Q8 and BF16.
   static PackedMatrix from_tensor(const io::TensorView& tensor, WeightFormat format,
-                                  Q8Layout layout = Q8Layout::Auto);
-  // `values` is [rows, cols] row-major.
+                                  WeightLayout layout = WeightLayout::Auto);
+  // `values` is [rows, cols] row-major. `layout` matters for Q8 and BF16.
   static PackedMatrix from_float(const float* values, std::int64_t rows, std::int64_t cols,
-                                 WeightFormat format, Q8Layout layout = Q8Layout::Auto);
+                                 WeightFormat format, WeightLayout layout = WeightLayout::Auto);
 
   std::int64_t rows() const;
   std::int64_t cols() const;
   WeightFormat format() const;
-  Q8Layout layout() const;    // Rows or Panels (Rows for F32 and BF16)
+  WeightLayout layout() const;    // Rows or Panels (always Rows for F32)
   std::size_t bytes() const;  // storage size (what one pass over the weights reads)
 
   // Row r as float (dequantized): out[cols]. Used for embedding lookups.
@@ -78,7 +80,7 @@ class PackedMatrix {
   // 34]. For export. Throws LmError for another format or a row outside [0, rows).
   void q8_row_blocks(std::int64_t r, std::uint8_t* out) const;
   // BF16 only: raw_bf16(), F32 only: raw_f32(), both [rows, cols] row-major; nullptr when
-  // the matrix has another format.
+  // the matrix has another format (or BF16 panels: row_to_float reads any layout).
   const std::uint16_t* raw_bf16() const;
   const float* raw_f32() const;
 
