@@ -283,6 +283,73 @@ void rmsnorm(const float* x, std::int64_t rows, std::int64_t w, const float* wei
   }
 }
 
+#if defined(__AVX2__) && defined(__FMA__)
+// e^x for 8 floats: x = k ln2 + r with |r| <= ln2 / 2 (ln2 in two parts, so r is exact),
+// e^r by the degree-6 minimax polynomial of Cephes' expf, times 2^k through the exponent
+// bits; within 1 ulp of the correctly rounded value over [-87.3, 88.7] (every 97th float
+// there checked against double exp). Inputs are clamped to that range: far below, e^x is
+// then 1e-38 instead of 0, which no softmax or SiLU here tells apart. (The libm call per
+// value made the softmax and SiLU exponentials a tenth of a one-pass decision.)
+inline __m256 exp8(__m256 x) {
+  x = _mm256_min_ps(_mm256_max_ps(x, _mm256_set1_ps(-87.3365447f)), _mm256_set1_ps(88.7228391f));
+  const __m256 k = _mm256_round_ps(_mm256_mul_ps(x, _mm256_set1_ps(1.44269504088896341f)),
+                                   _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC);
+  __m256 r = _mm256_fnmadd_ps(k, _mm256_set1_ps(0.693359375f), x);
+  r = _mm256_fnmadd_ps(k, _mm256_set1_ps(-2.12194440e-4f), r);
+  __m256 p = _mm256_set1_ps(1.9875691500e-4f);
+  p = _mm256_fmadd_ps(p, r, _mm256_set1_ps(1.3981999507e-3f));
+  p = _mm256_fmadd_ps(p, r, _mm256_set1_ps(8.3334519073e-3f));
+  p = _mm256_fmadd_ps(p, r, _mm256_set1_ps(4.1665795894e-2f));
+  p = _mm256_fmadd_ps(p, r, _mm256_set1_ps(1.6666665459e-1f));
+  p = _mm256_fmadd_ps(p, r, _mm256_set1_ps(5.0000001201e-1f));
+  p = _mm256_fmadd_ps(p, _mm256_mul_ps(r, r), _mm256_add_ps(r, _mm256_set1_ps(1.0f)));
+  // 2^k: k + 127 into the exponent field (k in [-126, 128]; 2^128 would overflow, so the
+  // scaling goes in two halves).
+  const __m256i ki = _mm256_cvtps_epi32(k);
+  const __m256i half = _mm256_srai_epi32(ki, 1);
+  const __m256 s1 = _mm256_castsi256_ps(_mm256_slli_epi32(_mm256_add_epi32(half, _mm256_set1_epi32(127)), 23));
+  const __m256 s2 = _mm256_castsi256_ps(
+      _mm256_slli_epi32(_mm256_add_epi32(_mm256_sub_epi32(ki, half), _mm256_set1_epi32(127)), 23));
+  return _mm256_mul_ps(_mm256_mul_ps(p, s1), s2);
+}
+#endif
+
+// s[j] = e^(s[j] - shift) for j < count; returns their sum.
+float exp_shifted(float* s, std::int64_t count, float shift) {
+  std::int64_t j = 0;
+  float sum = 0.0f;
+#if defined(__AVX2__) && defined(__FMA__)
+  __m256 acc = _mm256_setzero_ps();
+  for (; j + 8 <= count; j += 8) {
+    const __m256 e = exp8(_mm256_sub_ps(_mm256_loadu_ps(s + j), _mm256_set1_ps(shift)));
+    _mm256_storeu_ps(s + j, e);
+    acc = _mm256_add_ps(acc, e);
+  }
+  alignas(32) float lanes[8];
+  _mm256_store_ps(lanes, acc);
+  for (float v : lanes) sum += v;
+#endif
+  for (; j < count; ++j) {
+    s[j] = std::exp(s[j] - shift);
+    sum += s[j];
+  }
+  return sum;
+}
+
+// out[j] = silu(g[j]) * u[j] = g / (1 + e^-g) * u for j < count.
+void silu_mul(const float* g, const float* u, float* out, std::int64_t count) {
+  std::int64_t j = 0;
+#if defined(__AVX2__) && defined(__FMA__)
+  const __m256 one = _mm256_set1_ps(1.0f), zero = _mm256_setzero_ps();
+  for (; j + 8 <= count; j += 8) {
+    const __m256 gv = _mm256_loadu_ps(g + j);
+    const __m256 d = _mm256_add_ps(one, exp8(_mm256_sub_ps(zero, gv)));
+    _mm256_storeu_ps(out + j, _mm256_mul_ps(_mm256_div_ps(gv, d), _mm256_loadu_ps(u + j)));
+  }
+#endif
+  for (; j < count; ++j) out[j] = g[j] / (1.0f + std::exp(-g[j])) * u[j];
+}
+
 // out[hd] = sum over j < count of w[j] * (row slot(j) of v, hd floats), the terms added in
 // order of j with one fma each (as the plain loop compiles), 64 dimensions at a time held
 // in registers: the plain loop stored and reloaded out[] for every term, which made this
@@ -527,12 +594,7 @@ void Session::State::forward(const Prompt& p, std::int64_t start, std::int64_t n
           s[sz(j)] = dot(qh, kg + slot(j) * hd, hd) * scale;
           mx = std::max(mx, s[sz(j)]);
         }
-        float sum = 0.0f;
-        for (std::int64_t j = 0; j < seen; ++j) {
-          s[sz(j)] = std::exp(s[sz(j)] - mx);
-          sum += s[sz(j)];
-        }
-        const float inv = 1.0f / sum;
+        const float inv = 1.0f / exp_shifted(s.data(), seen, mx);
         for (std::int64_t j = 0; j < seen; ++j) s[sz(j)] *= inv;
         weighted_values(s.data(), seen, slot, vg, hd, att.data() + i * qw + h * hd);
       }
@@ -546,7 +608,7 @@ void Session::State::forward(const Prompt& p, std::int64_t start, std::int64_t n
         const float* gi = gu.data() + i * 2 * ff;
         const float* ui = gi + ff;
         float* ai = act.data() + i * ff;
-        for (std::int64_t j = 0; j < ff; ++j) ai[j] = gi[j] / (1.0f + std::exp(-gi[j])) * ui[j];  // silu(gate) * up
+        silu_mul(gi, ui, ai, ff);  // silu(gate) * up
       }
     });
     matmul(L.down, act.data(), rows, tmp.data(), pool);
