@@ -96,8 +96,12 @@ class PackedMatrix {
 // product, weights read once per block of rows). For Q8 the activations are quantized to
 // 8 bits per kQ8Block group as GGML does (dx = max|x| / 127, kept in fp32); the result then
 // differs from the product with the dequantized weights by at most
-// sum over blocks of dx / 2 * sum |w|. Each output is computed the same way whatever the
-// thread count (results are reproducible run to run). x and y must not overlap.
+// sum over blocks of dx / 2 * sum |w|. For BF16 panels on AVX-512 BF16 the fp32
+// activations are split into two bf16 parts, so the result differs from the fp32 product
+// with the weights by at most 2^-16 * sum |w x| (plus fp32 rounding). Each output is
+// computed the same way whatever the thread count (results are reproducible run to run);
+// on Q8 panels a token's outputs are also the same whatever the batch it comes in. x and y
+// must not overlap.
 void matmul(const PackedMatrix& w, const float* x, std::int64_t n, float* y, ThreadPool& pool);
 
 // Only the listed output rows: y[n, rows.size()], column j = row rows[j] of w. Used for
@@ -117,7 +121,8 @@ std::uint64_t read_once(const void* data, std::size_t bytes, ThreadPool& pool);
 //      decision) costs about one read of the weights; one token stays on the zmm kernels.
 //      bf16 activations are split into three bf16 parts there, so results keep fp32
 //      accuracy.
-//   "avx512-vnni": AVX-512 F/BW/DQ/VL and VNNI.   "avx2": otherwise.
+//   "avx512-vnni": AVX-512 F/BW/DQ/VL and VNNI (and BF16 where the CPU has it): the zmm
+//      kernels, which read Q8 and BF16 panels (see WeightLayout).   "avx2": otherwise.
 // The environment variable BLA_KERNEL_ISA=avx2 / avx512 or set_kernel_isa("avx2" /
 // "avx512" / "amx") forces a level (tests cover each the CPU has); set_kernel_isa("auto")
 // restores the best. Not to be called while a product runs.
