@@ -167,11 +167,9 @@ inline std::size_t bf16_panel_offset(std::int64_t cols, std::int64_t r, std::int
   return static_cast<std::size_t>(r / kPanelRows) * bf16_panel_bytes(cols) + static_cast<std::size_t>(c / 2) * 64 +
          static_cast<std::size_t>(r % kPanelRows) * 4 + static_cast<std::size_t>(c % 2) * 2;
 }
-void bf16_panel_put_row(std::uint8_t* data, std::int64_t cols, std::int64_t r, const std::uint16_t* row) {
-  for (std::int64_t c = 0; c < cols; ++c) std::memcpy(data + bf16_panel_offset(cols, r, c), row + c, 2);
-}
-void bf16_panel_get_row(const std::uint8_t* data, std::int64_t cols, std::int64_t r, std::uint16_t* row) {
-  for (std::int64_t c = 0; c < cols; ++c) std::memcpy(row + c, data + bf16_panel_offset(cols, r, c), 2);
+// Row r of a bf16 panel matrix as a row-major row of cols bf16 values (bytes).
+void bf16_panel_get_row(const std::uint8_t* data, std::int64_t cols, std::int64_t r, std::uint8_t* row) {
+  for (std::int64_t c = 0; c < cols; ++c) std::memcpy(row + 2 * c, data + bf16_panel_offset(cols, r, c), 2);
 }
 
 // Whether WeightLayout::Auto means panels now, per format (defined with the instruction-set
@@ -272,7 +270,10 @@ struct PackedMatrix::Impl {
     impl->bytes = impl->row_bytes * static_cast<std::size_t>(stored_rows);
     impl->data = aligned_bytes(impl->bytes);
     // Padding rows: zero (a Q8 quant of zero is stored as 128).
-    if (impl->panels && format == WeightFormat::BF16) std::memset(impl->data.get(), 0, impl->bytes);
+    if (impl->panels && format == WeightFormat::BF16 && stored_rows > rows) {
+      const std::size_t last = bf16_panel_bytes(cols);  // the padding rows' values lie in the last panel
+      std::memset(impl->data.get() + impl->bytes - last, 0, last);
+    }
     if (impl->panels && format == WeightFormat::Q8)
       for (std::int64_t r = rows; r < stored_rows; ++r) panel_clear_row(impl->data.get(), impl->blocks(), r);
     return impl;
@@ -469,7 +470,7 @@ inline float load_f16(const std::uint8_t* p) {
   return _cvtsh_ss(h);
 }
 
-// The weight as the kernels see it: base pointer and byte stride between rows (or, for Q8
+// The weight as the kernels see it: base pointer and byte stride between rows (or, for
 // panels, the first panel).
 struct WeightRef {
   const std::uint8_t* base = nullptr;
@@ -492,9 +493,7 @@ struct WeightRef {
       return;
     }
     if (format == WeightFormat::BF16) {
-      std::vector<std::uint16_t> values(static_cast<std::size_t>(cols));
-      bf16_panel_get_row(base, cols, r, values.data());
-      std::memcpy(dst, values.data(), row_bytes);
+      bf16_panel_get_row(base, cols, r, dst);
       return;
     }
     const std::int64_t nb = cols / kQ8Block;
@@ -503,9 +502,8 @@ struct WeightRef {
   // Row r of this matrix as row `lane` of the panel at dst (same format, same layout).
   void put_in_panel(std::int64_t r, std::uint8_t* dst, std::int64_t lane) const {
     if (format == WeightFormat::BF16) {
-      std::vector<std::uint16_t> values(static_cast<std::size_t>(cols));
-      bf16_panel_get_row(base, cols, r, values.data());
-      bf16_panel_put_row(dst, cols, lane, values.data());
+      for (std::int64_t c = 0; c < cols; ++c)
+        std::memcpy(dst + bf16_panel_offset(cols, lane, c), base + bf16_panel_offset(cols, r, c), 2);
       return;
     }
     const std::int64_t nb = cols / kQ8Block;
@@ -517,8 +515,7 @@ struct WeightRef {
   }
   void clear_in_panel(std::uint8_t* dst, std::int64_t lane) const {
     if (format == WeightFormat::BF16) {
-      const std::vector<std::uint16_t> zero(static_cast<std::size_t>(cols), 0);
-      bf16_panel_put_row(dst, cols, lane, zero.data());
+      for (std::int64_t c = 0; c < cols; ++c) std::memset(dst + bf16_panel_offset(cols, lane, c), 0, 2);
       return;
     }
     panel_clear_row(dst, cols / kQ8Block, lane);
