@@ -154,6 +154,11 @@ void panel_get_block(const std::uint8_t* data, std::int64_t nb, std::int64_t r, 
               2);
 }
 
+// Row r of a Q8 panel matrix as GGML block bytes (nb blocks of 34 bytes).
+void panel_get_row(const std::uint8_t* data, std::int64_t nb, std::int64_t r, std::uint8_t* row) {
+  for (std::int64_t b = 0; b < nb; ++b) panel_get_block(data, nb, r, b, row + b * kQ8BlockBytes);
+}
+
 // An empty panel row: zero scale, quants 0 (stored as 128).
 void panel_clear_row(std::uint8_t* data, std::int64_t nb, std::int64_t r) {
   std::uint8_t zero[kQ8BlockBytes] = {};
@@ -231,7 +236,7 @@ struct PackedMatrix::Impl {
       std::memcpy(out, row(r), row_bytes);
       return;
     }
-    for (std::int64_t b = 0; b < blocks(); ++b) panel_get_block(data.get(), blocks(), r, b, out + b * kQ8BlockBytes);
+    panel_get_row(data.get(), blocks(), r, out);
   }
 
   static std::unique_ptr<Impl> make(std::int64_t rows, std::int64_t cols, WeightFormat format,
@@ -395,7 +400,8 @@ namespace {
 // or matmul_rows.
 
 // Activations quantized like GGML's q8_0 rows: per 32 values a float scale dx = max|x| / 127
-// and 32 int8 q = round(x / dx); |q| is kept too for the maddubs sign trick.
+// and 32 int8 q = round(x / dx); |q| is kept too for the AVX2 tile's maddubs sign trick
+// (quantize_acts with_abs; the AVX-512 and AMX kernels do not read it).
 struct QuantizedActs {
   std::int64_t nb = 0;              // blocks per row
   std::vector<float> scale;         // [n, nb]
@@ -420,12 +426,12 @@ struct QuantizedActs {
   std::int64_t bf16_group = 0;
 };
 
-void quantize_acts(const float* x, std::int64_t n, std::int64_t cols, QuantizedActs& out) {
+void quantize_acts(const float* x, std::int64_t n, std::int64_t cols, bool with_abs, QuantizedActs& out) {
   const std::int64_t nb = cols / kQ8Block;
   out.nb = nb;
   out.scale.resize(static_cast<std::size_t>(n * nb));
   out.values.resize(static_cast<std::size_t>(n * cols));
-  out.absv.resize(static_cast<std::size_t>(n * cols));
+  if (with_abs) out.absv.resize(static_cast<std::size_t>(n * cols));
   const __m256 sign_mask = _mm256_set1_ps(-0.0f);
   const __m256i perm = _mm256_setr_epi32(0, 4, 1, 5, 2, 6, 3, 7);
   for (std::int64_t i = 0; i < n * nb; ++i) {
@@ -452,8 +458,8 @@ void quantize_acts(const float* x, std::int64_t n, std::int64_t cols, QuantizedA
     const __m256i p = _mm256_permutevar8x32_epi32(
         _mm256_packs_epi16(_mm256_packs_epi32(i0, i1), _mm256_packs_epi32(i2, i3)), perm);
     _mm256_storeu_si256(reinterpret_cast<__m256i*>(out.values.data() + i * kQ8Block), p);
-    _mm256_storeu_si256(reinterpret_cast<__m256i*>(out.absv.data() + i * kQ8Block),
-                        _mm256_abs_epi8(p));
+    if (with_abs)
+      _mm256_storeu_si256(reinterpret_cast<__m256i*>(out.absv.data() + i * kQ8Block), _mm256_abs_epi8(p));
   }
 }
 
@@ -496,8 +502,7 @@ struct WeightRef {
       bf16_panel_get_row(base, cols, r, dst);
       return;
     }
-    const std::int64_t nb = cols / kQ8Block;
-    for (std::int64_t b = 0; b < nb; ++b) panel_get_block(base, nb, r, b, dst + b * kQ8BlockBytes);
+    panel_get_row(base, cols / kQ8Block, r, dst);
   }
   // Row r of this matrix as row `lane` of the panel at dst (same format, same layout).
   void put_in_panel(std::int64_t r, std::uint8_t* dst, std::int64_t lane) const {
@@ -987,13 +992,13 @@ using PanelFn = void (*)(const std::uint8_t*, std::int64_t, const QuantizedActs&
 // 32 zmm registers.
 constexpr int kPanelTokens = 12;
 
+// The kernel for 1 <= tokens <= kPanelTokens.
 template <int... Ts>
-PanelFn pick_panel_impl(int tokens, std::integer_sequence<int, Ts...>) {
-  PanelFn fn = nullptr;
-  ((tokens == Ts + 1 ? (fn = &q8_panel_512<Ts + 1>, 0) : 0), ...);
-  return fn;
+PanelFn q8_panel_for(int tokens, std::integer_sequence<int, Ts...>) {
+  static constexpr PanelFn kernels[] = {&q8_panel_512<Ts + 1>...};
+  return kernels[tokens - 1];
 }
-PanelFn pick_q8_panel(int tokens) { return pick_panel_impl(tokens, std::make_integer_sequence<int, kPanelTokens>{}); }
+PanelFn pick_q8_panel(int tokens) { return q8_panel_for(tokens, std::make_integer_sequence<int, kPanelTokens>{}); }
 
 // ---- BF16 panels on AVX-512 BF16 (see WeightLayout).
 //
@@ -1096,14 +1101,14 @@ BLA_AVX512_BF16 void bf16_panel_512(const std::uint8_t* panel, std::int64_t, con
   }
 }
 
+// The kernel for 1 <= tokens <= kBf16PanelTokens.
 template <int... Ts>
-PanelFn pick_bf16_panel_impl(int tokens, std::integer_sequence<int, Ts...>) {
-  PanelFn fn = nullptr;
-  ((tokens == Ts + 1 ? (fn = &bf16_panel_512<Ts + 1>, 0) : 0), ...);
-  return fn;
+PanelFn bf16_panel_for(int tokens, std::integer_sequence<int, Ts...>) {
+  static constexpr PanelFn kernels[] = {&bf16_panel_512<Ts + 1>...};
+  return kernels[tokens - 1];
 }
 PanelFn pick_bf16_panel(int tokens) {
-  return pick_bf16_panel_impl(tokens, std::make_integer_sequence<int, kBf16PanelTokens>{});
+  return bf16_panel_for(tokens, std::make_integer_sequence<int, kBf16PanelTokens>{});
 }
 
 // ---- AMX path (tile registers, Sapphire Rapids and later; chosen at run time once the
@@ -1695,7 +1700,8 @@ void run(const WeightRef& w, const std::int32_t* ids, std::int64_t out_cols, con
   QuantizedActs& q = q_local;
   const Plan plan = make_plan(w.format, w.panels, n, w.cols);
   if (w.format == WeightFormat::Q8) {
-    quantize_acts(x, n, w.cols, q);
+    // (Only the AVX2 tile, picked by tile_fn, reads |q|.)
+    quantize_acts(x, n, w.cols, plan.pick == &tile_fn, q);
     if (plan.panel) build_panel_acts(q, n, w.cols);
     if (plan.pairs) build_pair_layout(q, n, w.cols);
     if (plan.decode) build_decode_layout(q, w.cols);
