@@ -548,23 +548,23 @@ void Session::State::forward(const Prompt& p, std::int64_t start, std::int64_t n
     float* kc = k_cache[l].data();
     float* vc = v_cache[l].data();
     pool.parallel_for(rows, 1, [&](std::int64_t rb, std::int64_t re) {
-    for (std::int64_t i = rb; i < re; ++i) {
-      const float* ct = cos_t.data() + i * half;
-      const float* st = sin_t.data() + i * half;
-      for (std::int64_t h = 0; h < nh; ++h) {
-        float* qh = qkv.data() + i * qkvw + h * hd;
-        rmsnorm(qh, 1, hd, L.q_norm.data(), eps, qh);
-        rope(qh, half, ct, st);
+      for (std::int64_t i = rb; i < re; ++i) {
+        const float* ct = cos_t.data() + i * half;
+        const float* st = sin_t.data() + i * half;
+        for (std::int64_t h = 0; h < nh; ++h) {
+          float* qh = qkv.data() + i * qkvw + h * hd;
+          rmsnorm(qh, 1, hd, L.q_norm.data(), eps, qh);
+          rope(qh, half, ct, st);
+        }
+        for (std::int64_t g = 0; g < kvh; ++g) {
+          float* kh = qkv.data() + i * qkvw + qw + g * hd;
+          rmsnorm(kh, 1, hd, L.k_norm.data(), eps, kh);
+          rope(kh, half, ct, st);
+          std::memcpy(kc + (g * alloc + start + i) * hd, kh, sz(hd) * sizeof(float));
+          std::memcpy(vc + (g * alloc + start + i) * hd, qkv.data() + i * qkvw + qw + kw + g * hd,
+                      sz(hd) * sizeof(float));
+        }
       }
-      for (std::int64_t g = 0; g < kvh; ++g) {
-        float* kh = qkv.data() + i * qkvw + qw + g * hd;
-        rmsnorm(kh, 1, hd, L.k_norm.data(), eps, kh);
-        rope(kh, half, ct, st);
-        std::memcpy(kc + (g * alloc + start + i) * hd, kh, sz(hd) * sizeof(float));
-        std::memcpy(vc + (g * alloc + start + i) * hd, qkv.data() + i * qkvw + qw + kw + g * hd,
-                    sz(hd) * sizeof(float));
-      }
-    }
     });
 
     // Causal attention: work item = (query head h, new row i), h-major so that a chunk's

@@ -360,13 +360,14 @@ TEST(Matmul, AllFormatsMatchDoubleReference) {
                             {7, 45}, {9, 200}};
     ThreadPool pool(2);
     std::uint32_t seed = 100;
-    double worst[5] = {0, 0, 0, 0, 0};  // as format_layouts()
+    const auto layouts = format_layouts();
+    std::vector<double> worst(layouts.size(), 0.0);  // as format_layouts()
     for (const Shape& s : shapes) {
       for (std::int64_t n : {1, 2, 7, 64}) {
         const std::vector<float> w = random_values(static_cast<std::size_t>(s.rows * s.cols), seed++, 0.05f);
         const std::vector<float> x = random_values(static_cast<std::size_t>(n * s.cols), seed++);
-        for (int f = 0; f < 5; ++f) {
-          const auto [fmt, layout] = format_layouts()[static_cast<std::size_t>(f)];
+        for (std::size_t f = 0; f < layouts.size(); ++f) {
+          const auto [fmt, layout] = layouts[f];
           if (!fits(fmt, layout, s.cols)) continue;
           PackedMatrix m = PackedMatrix::from_float(w.data(), s.rows, s.cols, fmt, layout);
           const std::vector<float> wd = dequantized(m);
@@ -399,14 +400,15 @@ TEST(Matmul, SmallBatchesMatchDoubleReference) {
     const Shape shapes[] = {{1, 32}, {15, 96}, {16, 64}, {17, 160}, {33, 32}, {50, 1024}, {21, 48}, {18, 200}};
     ThreadPool pool(2);
     std::uint32_t seed = 700;
-    double worst[5] = {0, 0, 0, 0, 0};  // as format_layouts()
+    const auto layouts = format_layouts();
+    std::vector<double> worst(layouts.size(), 0.0);  // as format_layouts()
     std::vector<std::int64_t> counts;
     for (std::int64_t n = 1; n <= 17; ++n) counts.push_back(n);
     for (std::int64_t n : {31, 32, 33}) counts.push_back(n);
     for (const Shape& s : shapes) {
       const std::vector<float> w = random_values(static_cast<std::size_t>(s.rows * s.cols), seed++, 0.05f);
-      for (int f = 0; f < 5; ++f) {
-        const auto [fmt, layout] = format_layouts()[static_cast<std::size_t>(f)];
+      for (std::size_t f = 0; f < layouts.size(); ++f) {
+        const auto [fmt, layout] = layouts[f];
         if (!fits(fmt, layout, s.cols)) continue;
         PackedMatrix m = PackedMatrix::from_float(w.data(), s.rows, s.cols, fmt, layout);
         const std::vector<float> wd = dequantized(m);
