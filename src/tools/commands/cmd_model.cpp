@@ -94,10 +94,13 @@ BLA_COMMAND(run_attach_encoder, "attach-encoder",
   manifest.projector = "projector.safetensors";
   const json language_training = json::parse(source.training_json);
   const json metrics = encoder_metrics(encoder_dir);
+  // The sources as the manifest and the card name them.
+  const std::string bla_source = bla::common::absolute_path(bla_dir.string());
+  const std::string encoder_source = bla::common::absolute_path(encoder_dir.string());
   manifest.training_json = json{{"attached",
-                                 {{"bla", bla::common::absolute_path(bla_dir.string())},
+                                 {{"bla", bla_source},
                                   {"lm", bla::common::absolute_path(lm_source.string())},
-                                  {"encoder", bla::common::absolute_path(encoder_dir.string())},
+                                  {"encoder", encoder_source},
                                   {"encoder_metrics", metrics}}},
                                 {"language_part_training", language_training}}
                                .dump();
@@ -105,15 +108,15 @@ BLA_COMMAND(run_attach_encoder, "attach-encoder",
 
   std::ofstream card(out / "README.md");
   card << "# BLA policy: an attached encoder\n\n"
-       << "The language part (Qwen3 LM `lm/`, `projector.safetensors`) of `" << bla::common::absolute_path(bla_dir.string())
-       << "`, with the EEG-Inception encoder of `" << bla::common::absolute_path(encoder_dir.string()) << "` (`encoder/`), joined by "
+       << "The language part (Qwen3 LM `lm/`, `projector.safetensors`) of `" << bla_source
+       << "`, with the EEG-Inception encoder of `" << encoder_source << "` (`encoder/`), joined by "
        << "`bla attach-encoder`. The LM reads the encoder's decided class (`brain_input: decoded_class`), "
        << "so it routes this encoder's decisions through the instruction as it routed the encoder it was "
        << "trained with: the flight follows this encoder's accuracy.\n\n";
   if (metrics.contains("test_accuracy"))
     card << "Encoder test accuracy (its `metrics.json`): " << metrics["test_accuracy"].dump() << ".\n\n";
   card << "The language part's own training and figures: `language_part_training` in `bla.json` and the "
-       << "card of `" << bla::common::absolute_path(bla_dir.string()) << "`.\n";
+       << "card of `" << bla_source << "`.\n";
   std::cout << "attach-encoder: wrote " << out.string() << " (lm and projector of " << bla_dir.string()
             << ", encoder " << encoder_dir.string() << ")\n";
   return 0;
